@@ -1,0 +1,44 @@
+"""Control architectures (SPEC §3): the one place that maps a name to how an action reaches the robot.
+
+An architecture fixes three things:
+
+* ``controller``: which tick function of :mod:`wavejax.controllers` turns the 6-D command into torques;
+* ``interpolate``: whether the 20 Hz command is held over the 25 ticks of a policy step, or ramped
+  linearly from the previous command to the new one;
+* ``label``: which recorded channel a policy of this architecture learns to predict (the wave ``u`` that
+  reached the robot, or the reference twist ``xd_r`` that it executed).
+
+Besides the paper's four there is ``WA_FORCE``, the force-input controller of eq. (8) with a held wave.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class Architecture(NamedTuple):
+    name: str
+    controller: str
+    interpolate: bool
+    label: str                 # "u" or "xd_r"
+    action_obs: tuple          # observation keys that carry the previous action (and reaction)
+
+
+ARCHITECTURES: dict[str, Architecture] = {
+    a.name: a
+    for a in (
+        Architecture("MA", "motion_impedance", True, "xd_r", ("prev_xd_r",)),
+        Architecture("WA", "wave_impedance", False, "u", ("prev_u", "prev_v")),
+        Architecture("WA_OSC", "wave_osc", False, "u", ("prev_u", "prev_v")),
+        Architecture("WA_INT", "wave_impedance", True, "u", ("prev_u", "prev_v")),
+        Architecture("WA_FORCE", "force_input", False, "u", ("prev_u", "prev_v")),
+    )
+}
+
+
+def get(name: str) -> Architecture:
+    """Look an architecture up by name, with an error that lists the allowed ones."""
+    try:
+        return ARCHITECTURES[name]
+    except KeyError:
+        raise ValueError(f"architecture = {name!r} is unknown; allowed: {sorted(ARCHITECTURES)}") from None

@@ -1,0 +1,285 @@
+"""The 500 Hz controller family (SPEC §2). One tick = one 2 ms physics step.
+
+Every controller is a pure function ``tick(gains, state, command, kin) -> (tau, state)``:
+
+* ``gains`` is a :class:`Gains` pytree of arrays, so a scan over gains is a ``vmap``, not a recompile;
+* ``state`` is a :class:`ControllerState` (reference pose, reference twist, companion force, last waves);
+* ``command`` is the 6-D action for this tick (a wave ``u_r`` [sqrt(W)] or, for motion control, a
+  reference twist ``xd_r`` [m/s, rad/s]);
+* ``kin`` is the robot's end-effector :class:`~wavejax.robot.Kinematics` at the start of the tick.
+
+All four produce joint torques with bias (gravity + Coriolis) compensation, dynamically consistent
+nullspace posture torques towards ``state.q_posture``, and the motor torque limits applied.
+
+The port quantities are recorded in the state: ``xd_port``/``f_port`` are the velocity and force at the
+wave port during this tick, and ``u``/``v`` their waves, so that ``f_port.xd_port == (u.u - v.v)/2``
+holds exactly at every tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from wavejax import spatial, wave
+from wavejax.robot import Kinematics
+
+DT = 0.002  # physics and controller period [s]
+
+LOOPS = ("delayed", "published", "closed_form")
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Gains of the controller family; defaults are the published ones (SPEC §2).
+
+    Attributes:
+      b_v, b_w: wave impedance, linear [N·s/m] and angular [N·m·s/rad].
+      k_v, k_w: impedance stiffness k, linear [N/m] and angular [N·m/rad].
+      c: impedance damping on the velocity error [N·s/m] (both parts).
+      damping: damping D on the measured velocity in the applied wrench [N·s/m] (both parts).
+      d_over_b: the companion damping d as a multiple of b; 1 is the published impedance matching d = b.
+      osc_kp: operational-space stiffness [1/s²]; osc_kv its damping [1/s] (critically damped by default).
+      osc_companion: OSC companion damping as a multiple of b (published 0.3).
+      null_kp: nullspace posture stiffness [1/s²]; null_kv its damping [1/s].
+      loop: how the algebraic loop of eq. (5)-(6) is broken: "delayed" (the previous tick's companion
+        force, the default), "published" (the same in the published order, which is unstable at Nyquist)
+        or "closed_form" (solved exactly each tick). See :func:`wave_reference`. Static: it changes the graph.
+    """
+
+    b_v: float = 75.0
+    b_w: float = 75.0
+    k_v: float = 150.0
+    k_w: float = 150.0
+    c: float = 0.0
+    damping: float = 75.0
+    d_over_b: float = 1.0
+    osc_kp: float = 70.0
+    osc_kv: float = 2.0 * math.sqrt(70.0)
+    osc_companion: float = 0.3
+    null_kp: float = 10.0
+    null_kv: float = 2.0 * math.sqrt(10.0)
+    loop: str = "delayed"
+
+    def __post_init__(self):
+        if self.loop not in LOOPS:
+            raise ValueError(f"ControllerConfig.loop = {self.loop!r}; allowed: {LOOPS}")
+        for name in ("b_v", "b_w"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ControllerConfig.{name} = {getattr(self, name)}; must be > 0")
+        for name in ("k_v", "k_w", "c", "damping", "d_over_b", "osc_kp", "osc_kv", "osc_companion",
+                     "null_kp", "null_kv"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"ControllerConfig.{name} = {getattr(self, name)}; must be >= 0")
+
+    def gains(self) -> "Gains":
+        """The numeric gains as a pytree of float32 arrays (``loop`` stays static)."""
+        six = lambda lin, ang: jnp.asarray([lin] * 3 + [ang] * 3, jnp.float32)
+        b = six(self.b_v, self.b_w)
+        return Gains(
+            b=b,
+            k=six(self.k_v, self.k_w),
+            c=six(self.c, self.c),
+            damping=six(self.damping, self.damping),
+            d=self.d_over_b * b,
+            osc_kp=jnp.float32(self.osc_kp),
+            osc_kv=jnp.float32(self.osc_kv),
+            osc_companion=jnp.float32(self.osc_companion),
+            null_kp=jnp.float32(self.null_kp),
+            null_kv=jnp.float32(self.null_kv),
+        )
+
+
+class Gains(NamedTuple):
+    """Numeric controller gains; per-axis ones are (6,), linear part first. Units as ControllerConfig."""
+
+    b: jax.Array
+    k: jax.Array
+    c: jax.Array
+    damping: jax.Array
+    d: jax.Array
+    osc_kp: jax.Array
+    osc_kv: jax.Array
+    osc_companion: jax.Array
+    null_kp: jax.Array
+    null_kv: jax.Array
+
+
+class ControllerState(NamedTuple):
+    """What the controller carries from tick to tick (world frame)."""
+
+    pos_r: jax.Array    # (3,) reference position x_r [m]
+    quat_r: jax.Array   # (4,) reference orientation
+    xd_r: jax.Array     # (6,) reference twist of the last tick
+    f_r: jax.Array      # (6,) companion force of the last tick
+    u: jax.Array        # (6,) wave into the port this tick [sqrt(W)]
+    v: jax.Array        # (6,) wave reflected by the port this tick [sqrt(W)]
+    xd_port: jax.Array  # (6,) port velocity this tick
+    f_port: jax.Array   # (6,) port force this tick
+    wrench: jax.Array   # (6,) wrench commanded to the arm this tick [N, N·m]
+    q_posture: jax.Array  # (7,) nullspace posture target [rad]
+
+
+def init_state(kin: Kinematics) -> ControllerState:
+    """Controller at rest with its reference on the current end-effector pose."""
+    z = jnp.zeros(6, kin.pos.dtype)
+    return ControllerState(pos_r=kin.pos, quat_r=kin.quat, xd_r=z, f_r=z, u=z, v=z, xd_port=z, f_port=z,
+                           wrench=z, q_posture=kin.q)
+
+
+# --- pieces shared by the controllers -------------------------------------------------------------
+
+def pose_error(state: ControllerState, kin: Kinematics) -> jax.Array:
+    """(6,) reference-minus-actual pose error: position [m], then the quaternion error vector."""
+    return jnp.concatenate([state.pos_r - kin.pos, spatial.orientation_error(state.quat_r, kin.quat)])
+
+
+def integrate_reference(state: ControllerState, xd_r: jax.Array, dt: float) -> ControllerState:
+    """Advance the reference pose by the twist ``xd_r`` for ``dt`` (orientation in the world frame)."""
+    return state._replace(pos_r=state.pos_r + xd_r[:3] * dt,
+                          quat_r=spatial.quat_integrate_world(state.quat_r, xd_r[3:], dt))
+
+
+def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
+    """End-effector inertia ``Lambda = (J M^-1 J^T)^-1`` (6, 6) and ``M^-1 J^T`` (7, 6)."""
+    minv_jt = jnp.linalg.solve(kin.mass, kin.jac.T)
+    lam = jnp.linalg.inv(kin.jac @ minv_jt)
+    return 0.5 * (lam + lam.T), minv_jt
+
+
+def joint_torques(gains: Gains, state: ControllerState, kin: Kinematics, wrench: jax.Array,
+                  tau_limit: jax.Array) -> jax.Array:
+    """``tau = J^T F + bias + N^T M (kp (q0 - q) - kv qd)``, clipped to the motor limits (7,) [N·m].
+
+    ``N = I - Jbar J`` with ``Jbar = M^-1 J^T Lambda`` is the dynamically consistent nullspace projector,
+    so the posture torques do not disturb the end effector.
+    """
+    lam, minv_jt = task_inertia(kin)
+    jbar = minv_jt @ lam                                        # (7, 6)
+    posture = kin.mass @ (gains.null_kp * (state.q_posture - kin.q) - gains.null_kv * kin.qd)
+    null = posture - kin.jac.T @ (jbar.T @ posture)
+    tau = kin.jac.T @ wrench + kin.bias + null
+    return jnp.clip(tau, -tau_limit, tau_limit)
+
+
+def _record_port(state: ControllerState, gains: Gains, xd_port, f_port, wrench) -> ControllerState:
+    u, v = wave.to_waves(xd_port, f_port, gains.b)
+    return state._replace(u=u, v=v, xd_port=xd_port, f_port=f_port, wrench=wrench)
+
+
+# --- the four controllers ------------------------------------------------------------------------
+
+def wave_reference(gains: Gains, state: ControllerState, u_r, kin: Kinematics, stiff_fn, damp, loop: str,
+                   dt: float):
+    """Solve eq. (6), ``b xd_r = sqrt(2b) u_r - f_r``, with a companion force ``f_r = stiff + damp * xd_r``.
+
+    ``stiff_fn(state) -> (6,)`` is the part of ``f_r`` that does not depend on ``xd_r`` (for the impedance
+    law ``k e - c xd_e``; for the OSC ``Lambda kp e``), evaluated at the reference pose held in ``state``.
+    The three ways of breaking the algebraic loop:
+
+    * ``"delayed"`` (default): ``xd_r`` from the previous tick's ``f_r``; then ``f_r`` with the stiffness
+      at the reference pose of the start of this tick; then integrate the reference.
+    * ``"published"``: as delayed, but the reference is integrated before ``f_r`` is formed (the published
+      order). With ``d = b`` this has a period-2 mode that grows by ``1 + k dt / (2b)`` per tick
+      (x1.002 at the published gains): harmless in the mean motion, but ``xd_r`` and ``v`` oscillate
+      without bound. Kept for reproduction; tested.
+    * ``"closed_form"``: ``xd_r = (sqrt(2b) u_r - stiff) / (b + damp)``, exact within the tick.
+
+    Returns:
+      (state with the integrated reference and new ``xd_r``, ``f_r``; ``f_port``, the force paired with
+      ``xd_r`` in the wave relation this tick).
+    """
+    s = jnp.sqrt(2.0 * gains.b)
+    if loop == "closed_form":
+        stiff = stiff_fn(state)
+        xd_r = (s * u_r - stiff) / (gains.b + damp)
+        f_r = stiff + damp * xd_r
+        f_port = f_r
+        state = integrate_reference(state, xd_r, dt)
+    else:
+        f_port = state.f_r
+        xd_r = (s * u_r - f_port) / gains.b
+        if loop == "published":
+            state = integrate_reference(state, xd_r, dt)
+            f_r = stiff_fn(state) + damp * xd_r
+        else:
+            f_r = stiff_fn(state) + damp * xd_r
+            state = integrate_reference(state, xd_r, dt)
+    return state._replace(xd_r=xd_r, f_r=f_r), f_port
+
+
+def wave_impedance(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
+                   tau_limit, loop: str = "delayed", dt: float = DT):
+    """Wave-input impedance control, eq. (5)-(6) (architectures WA and WA_INT).
+
+    Companion force ``f_r = c(xd_r - xd_e) + k(x_r - x_e) + d xd_r`` in the wave relation (see
+    :func:`wave_reference` for the loop); applied wrench ``F = -D xd_e + c(xd_r - xd_e) + k(x_r - x_e)``
+    at the integrated reference.
+    """
+    xd_e = kin.twist
+    stiff_fn = lambda st: gains.k * pose_error(st, kin) - gains.c * xd_e
+    state, f_port = wave_reference(gains, state, u_r, kin, stiff_fn, gains.c + gains.d, loop, dt)
+    wrench = -gains.damping * xd_e + gains.c * (state.xd_r - xd_e) + gains.k * pose_error(state, kin)
+    state = _record_port(state, gains, state.xd_r, f_port, wrench)
+    return joint_torques(gains, state, kin, wrench, tau_limit), state
+
+
+def wave_osc(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
+             tau_limit, loop: str = "delayed", dt: float = DT):
+    """Wave-input operational-space control, eq. (7) as published (architecture WA_OSC).
+
+    ``tau = J^T Lambda [kp e - kv xd_e] + bias + nullspace``; the companion force in the wave relation is
+    ``f_r = Lambda kp e + osc_companion * b * xd_r``.
+    """
+    lam, _ = task_inertia(kin)
+    stiff_fn = lambda st: lam @ (gains.osc_kp * pose_error(st, kin))
+    state, f_port = wave_reference(gains, state, u_r, kin, stiff_fn, gains.osc_companion * gains.b, loop, dt)
+    wrench = lam @ (gains.osc_kp * pose_error(state, kin) - gains.osc_kv * kin.twist)
+    state = _record_port(state, gains, state.xd_r, f_port, wrench)
+    return joint_torques(gains, state, kin, wrench, tau_limit), state
+
+
+def force_input(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
+                tau_limit, loop: str = "delayed", dt: float = DT):
+    """Force-input control, eq. (8): ``f_r = sqrt(2b) u_r - b xd_e`` applied as the wrench.
+
+    The port is the end effector itself (velocity ``xd_e``, force ``f_r``), so there is no algebraic loop;
+    ``loop`` is accepted for a uniform signature. The reference pose follows the end effector.
+    """
+    del loop
+    f_r = jnp.sqrt(2.0 * gains.b) * u_r - gains.b * kin.twist
+    state = state._replace(pos_r=kin.pos, quat_r=kin.quat, xd_r=kin.twist, f_r=f_r)
+    state = _record_port(state, gains, kin.twist, f_r, f_r)
+    return joint_torques(gains, state, kin, f_r, tau_limit), state
+
+
+def motion_impedance(gains: Gains, state: ControllerState, xd_r: jax.Array, kin: Kinematics, *,
+                     tau_limit, loop: str = "delayed", dt: float = DT):
+    """Motion-input impedance control (architecture MA): the command is the reference twist ``xd_r``.
+
+    ``x_r`` integrates ``xd_r`` and the same impedance law as :func:`wave_impedance` applies. The companion
+    force ``f_r = c(xd_r - xd_e) + k e + d xd_r`` is recorded with its waves for logging and observation.
+    """
+    del loop
+    xd_e = kin.twist
+    state = integrate_reference(state, xd_r, dt)
+    e = pose_error(state, kin)
+    f_r = gains.c * (xd_r - xd_e) + gains.k * e + gains.d * xd_r
+    wrench = -gains.damping * xd_e + gains.c * (xd_r - xd_e) + gains.k * e
+    state = _record_port(state._replace(xd_r=xd_r, f_r=f_r), gains, xd_r, f_r, wrench)
+    return joint_torques(gains, state, kin, wrench, tau_limit), state
+
+
+Controller = Callable[..., tuple]
+
+#: controller name -> tick function; the architectures in wavejax.architectures pick from these.
+CONTROLLERS: dict[str, Controller] = {
+    "wave_impedance": wave_impedance,
+    "wave_osc": wave_osc,
+    "force_input": force_input,
+    "motion_impedance": motion_impedance,
+}

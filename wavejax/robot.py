@@ -1,0 +1,142 @@
+"""The Panda model and its end-effector kinematics.
+
+The arm is the first seven dofs of every wavejax scene, followed by the two finger slides. Ids are resolved
+once, when a scene is loaded, and captured in an immutable :class:`Robot`.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from wavejax import spatial
+
+#: robosuite's initial arm configuration [rad]; each episode adds N(0, 0.02) per joint.
+Q_INIT = np.array([0.0, np.pi / 16, 0.0, -np.pi / 2 - np.pi / 3, 0.0, np.pi - 0.2, np.pi / 4])
+ARM_DOFS = 7
+FINGER_OPEN = 0.04  # finger slide at fully open [m]
+
+
+def asset_path(name: str) -> str:
+    """Absolute path of a model file shipped in ``wavejax/assets``."""
+    return str(resources.files("wavejax") / "assets" / name)
+
+
+def load_model(scene: str) -> mujoco.MjModel:
+    """Compile a shipped scene, e.g. ``"lift.xml"``."""
+    return mujoco.MjModel.from_xml_path(asset_path(scene))
+
+
+class Robot(NamedTuple):
+    """Static facts about the Panda inside one compiled scene (plain ints and numpy arrays)."""
+
+    tcp_site: int
+    hand_body: int
+    root_body: int
+    arm_qpos: np.ndarray     # (7,) qpos addresses of the arm joints
+    arm_dof: np.ndarray      # (7,) dof addresses
+    finger_qpos: np.ndarray  # (2,)
+    finger_dof: np.ndarray   # (2,)
+    arm_ctrl: np.ndarray     # (7,) actuator ids of the joint motors
+    finger_ctrl: np.ndarray  # (2,) actuator ids of the finger position servos
+    tau_limit: np.ndarray    # (7,) [N·m]
+    robot_geoms: np.ndarray  # (ngeom,) bool: geoms that belong to the hand
+
+
+def make_robot(mj_model: mujoco.MjModel) -> Robot:
+    """Resolve the Panda's ids in a compiled scene."""
+    joint = lambda n: mj_model.joint(n)
+    arm = [joint(f"joint{i}") for i in range(1, 8)]
+    fingers = [joint("finger_joint1"), joint("finger_joint2")]
+    arm_ctrl = np.array([mj_model.actuator(f"motor{i}").id for i in range(1, 8)])
+    hand = mj_model.body("hand").id
+    # Every body in the hand's subtree (hand and fingers) counts as the end effector for contact wrenches.
+    in_hand = np.zeros(mj_model.nbody, bool)
+    for b in range(mj_model.nbody):
+        p = b
+        while p > 0 and p != hand:
+            p = mj_model.body_parentid[p]
+        in_hand[b] = p == hand
+    return Robot(
+        tcp_site=mj_model.site("tcp").id,
+        hand_body=hand,
+        root_body=int(mj_model.body_rootid[hand]),
+        arm_qpos=np.array([j.qposadr[0] for j in arm]),
+        arm_dof=np.array([j.dofadr[0] for j in arm]),
+        finger_qpos=np.array([j.qposadr[0] for j in fingers]),
+        finger_dof=np.array([j.dofadr[0] for j in fingers]),
+        arm_ctrl=arm_ctrl,
+        finger_ctrl=np.array([mj_model.actuator("finger1").id, mj_model.actuator("finger2").id]),
+        tau_limit=mj_model.actuator_ctrlrange[arm_ctrl, 1].copy(),
+        robot_geoms=in_hand[mj_model.geom_bodyid],
+    )
+
+
+class Kinematics(NamedTuple):
+    """End-effector quantities at one instant, world frame, for the TCP site."""
+
+    pos: jax.Array    # (3,) [m]
+    quat: jax.Array   # (4,) (w, x, y, z)
+    twist: jax.Array  # (6,) linear [m/s], angular [rad/s]
+    jac: jax.Array    # (6, 7) TCP Jacobian of the arm dofs, linear rows first
+    mass: jax.Array   # (7, 7) arm joint-space inertia [kg·m²]
+    bias: jax.Array   # (7,) Coriolis, centrifugal and gravity torques [N·m]
+    q: jax.Array      # (7,) arm joints [rad]
+    qd: jax.Array     # (7,) [rad/s]
+
+
+def tcp_jacobian(robot: Robot, d: mjx.Data) -> jax.Array:
+    """(6, 7) Jacobian of the TCP site over the arm dofs; needs ``d`` after ``fwd_position``.
+
+    Every arm dof is an ancestor of the hand, so this is MuJoCo's ``mj_jacSite`` restricted to those
+    columns, built directly from ``cdof`` without MJX's run-time ancestor mask.
+    """
+    cdof = d.cdof[robot.arm_dof]                                    # (7, 6): angular, linear
+    offset = d.site_xpos[robot.tcp_site] - d.subtree_com[robot.root_body]
+    jacp = cdof[:, 3:] + jnp.cross(cdof[:, :3], offset)
+    return jnp.concatenate([jacp.T, cdof[:, :3].T], axis=0)
+
+
+def kinematics(m: mjx.Model, robot: Robot, d: mjx.Data) -> Kinematics:
+    """End-effector state of ``d``; needs ``d`` after ``fwd_position`` and ``fwd_velocity``."""
+    jac = tcp_jacobian(robot, d)
+    qd = d.qvel[robot.arm_dof]
+    mass = mjx.full_m(m, d)[robot.arm_dof[:, None], robot.arm_dof[None, :]]
+    return Kinematics(
+        pos=d.site_xpos[robot.tcp_site],
+        quat=spatial.mat_to_quat(d.site_xmat[robot.tcp_site].reshape(3, 3)),
+        twist=jac @ qd,
+        jac=jac,
+        mass=mass,
+        bias=d.qfrc_bias[robot.arm_dof],
+        q=d.qpos[robot.arm_qpos],
+        qd=qd,
+    )
+
+
+def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
+    """Wrench the environment applies to the hand and fingers (6,) [N, N·m about the TCP], world frame.
+
+    This is the interaction force ``f_e`` of the paper's ablation. Reads the constraint forces of the last
+    solve in ``d``.
+    """
+    contact = d._impl.contact
+    if contact.geom.shape[0] == 0:
+        return jnp.zeros(6)
+    forces, ids = mjx._src.support.contact_force_dim(m, d, 3)  # contact frame, (n, 6)
+    geom = contact.geom[ids]
+    frame = contact.frame[ids].reshape(-1, 3, 3)
+    # The contact force acts on geom[1] along +normal; the hand gets +f if it is geom[1], -f if geom[0].
+    on_hand = (jnp.asarray(robot.robot_geoms)[geom[:, 1]].astype(forces.dtype)
+               - jnp.asarray(robot.robot_geoms)[geom[:, 0]].astype(forces.dtype))
+    f_world = jnp.einsum("ni,nij->nj", forces[:, :3], frame) * on_hand[:, None]
+    arm = contact.pos[ids] - d.site_xpos[robot.tcp_site]
+    torque = jnp.cross(arm, f_world)
+    valid = (contact.dist[ids] <= 0)[:, None]
+    return jnp.concatenate([jnp.sum(f_world * valid, 0), jnp.sum(torque * valid, 0)])

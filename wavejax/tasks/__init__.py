@@ -1,0 +1,37 @@
+"""The task registry: one name -> one task module. ``make("lift", arch="WA")`` builds a Task."""
+
+from __future__ import annotations
+
+from wavejax import controllers
+from wavejax.robot import load_model
+from wavejax.tasks import lift
+from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
+
+#: name -> (module with SCENE and make_spec)
+REGISTRY = {"lift": lift}
+
+
+def make(name: str, arch: str = "WA", loop: str = "delayed", horizon: int | None = None,
+         controller_config: controllers.ControllerConfig | None = None) -> Task:
+    """Build a registered task bound to an architecture.
+
+    Args:
+      name: task name, one of ``REGISTRY``.
+      arch: architecture name (see ``wavejax.architectures``).
+      loop: "delayed" (published) or "closed_form" wave loop.
+      horizon: policy steps per episode; the task's default if None.
+      controller_config: gains; the published ones if None.
+    """
+    try:
+        module = REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"task = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
+    mj_model = load_model(module.SCENE)
+    kwargs = {} if horizon is None else {"horizon": int(horizon)}
+    if horizon is not None and horizon < 1:
+        raise ValueError(f"horizon = {horizon}; must be >= 1")
+    spec = module.make_spec(mj_model, **kwargs)
+    return build(spec, mj_model, arch=arch, loop=loop, controller_config=controller_config)
+
+
+__all__ = ["REGISTRY", "TICKS", "Task", "TaskParams", "TaskState", "make"]

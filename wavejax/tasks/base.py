@@ -1,0 +1,231 @@
+"""What every task shares: state, the 500 Hz tick with the controller fused in, reset and the 20 Hz step.
+
+A task module (lift, door, wipe) supplies a :class:`TaskSpec` of pure hooks: how to sample an episode,
+how an episode changes the model, what it observes and when it succeeds. :func:`build` turns a spec and an
+architecture into a :class:`Task` of jittable functions written for one environment; batch with ``vmap``.
+
+One physics tick follows MuJoCo's ``mj_step1`` / control / ``mj_step2`` split (what ``mjcb_control`` sees):
+position and velocity stages, then the controller reads fresh kinematics and writes torques, then
+actuation, constraint solve and the Euler update. One forward pass per tick, and the controller is never a
+tick stale.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from wavejax import architectures, controllers, robot as robot_lib, spatial
+from wavejax.controllers import ControllerState, Gains
+
+TICKS = 25                 # physics ticks per policy step (500 Hz / 20 Hz)
+POLICY_DT = TICKS * controllers.DT
+GRIPPER_RATE = 0.2         # change of the normalised finger state per policy step (robosuite)
+
+
+class TaskParams(NamedTuple):
+    """Everything numeric a rollout depends on, as arrays: vmap over any leaf without recompiling."""
+
+    gains: Gains
+    ranges: Any            # the task's randomisation ranges (a NamedTuple of arrays)
+
+
+class TaskState(NamedTuple):
+    data: mjx.Data
+    ctrl: ControllerState
+    episode: Any           # the task's sampled episode constants (a NamedTuple of arrays)
+    command: jax.Array     # (6,) the 20 Hz command now in force; an interpolation starts from it
+    gripper: jax.Array     # () normalised finger state in [-1, 1]; +1 is closed
+    obs: dict
+    reward: jax.Array      # ()
+    success: jax.Array     # () bool
+    done: jax.Array        # () bool
+    nan: jax.Array         # () bool: the physics produced a non-finite state; the episode ended there
+    t: jax.Array           # () int32 policy steps taken
+
+
+class TaskSpec(NamedTuple):
+    """The hooks a task module provides; ids are captured in the closures."""
+
+    name: str
+    horizon: int                                  # policy steps per episode
+    has_gripper: bool
+    default_ranges: Callable[[], Any]
+    sample_episode: Callable[[Any, jax.Array], Any]          # (ranges, key) -> episode
+    episode_model: Callable[[mjx.Model, Any], mjx.Model]     # (m, episode) -> m for this episode
+    initial_qpos: Callable[[jax.Array, Any, jax.Array], jax.Array]  # (qpos0, episode, q_arm) -> qpos
+    observe: Callable[[mjx.Model, mjx.Data, Any], dict]      # task part of the observation
+    evaluate: Callable[[mjx.Model, mjx.Data, Any], tuple]    # -> (success, reward, failed)
+
+
+class Task(NamedTuple):
+    """A task bound to an architecture. Functions are pure and written for one environment."""
+
+    name: str
+    arch: architectures.Architecture
+    loop: str
+    horizon: int
+    has_gripper: bool
+    mj_model: mujoco.MjModel
+    model: mjx.Model
+    robot: robot_lib.Robot
+    spec: TaskSpec
+    default_params: Callable[[], TaskParams]
+    reset: Callable[[TaskParams, jax.Array], TaskState]
+    step: Callable[[TaskParams, TaskState, jax.Array], TaskState]
+    advance: Callable[..., tuple]
+
+
+def physics_tick(m: mjx.Model, d: mjx.Data, control: Callable[[mjx.Data], tuple]):
+    """One 2 ms step with a control callback between the velocity and actuation stages.
+
+    Args:
+      m: the episode's model.
+      d: data at the start of the tick.
+      control: ``control(d) -> (ctrl, aux)``, given ``d`` after ``fwd_position`` and ``fwd_velocity``.
+
+    Returns:
+      (data after the Euler update, aux).
+    """
+    d = mjx.fwd_position(m, d)
+    d = mjx.fwd_velocity(m, d)
+    ctrl, aux = control(d)
+    d = d.replace(ctrl=ctrl)
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:
+        d = d.replace(qacc=d.qacc_smooth)
+    else:
+        d = mjx.solve(m, d)
+    return mjx.euler(m, d), aux
+
+
+def hold_or_ramp(interpolate: bool):
+    """Command source for a policy: hold the new command, or ramp to it from the previous one."""
+
+    def source(ss, cs, k):
+        del cs
+        prev, new = ss
+        if interpolate:
+            return prev + (new - prev) * ((k + 1.0) / TICKS), ss
+        return new, ss
+
+    return source
+
+
+def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA", loop: str = "delayed",
+          controller_config: controllers.ControllerConfig | None = None) -> Task:
+    """Bind a task spec to an architecture and return its jittable functions."""
+    arch_ = architectures.get(arch)
+    if loop not in controllers.LOOPS:
+        raise ValueError(f"loop = {loop!r}; allowed: {controllers.LOOPS}")
+    controller_config = controller_config or controllers.ControllerConfig(loop=loop)
+    rb = robot_lib.make_robot(mj_model)
+    m = mjx.put_model(mj_model, impl="jax")
+    d_template = mjx.make_data(m)
+    controller = controllers.CONTROLLERS[arch_.controller]
+    tau_limit = jnp.asarray(rb.tau_limit, jnp.float32)
+    qpos0 = jnp.asarray(mj_model.qpos0, jnp.float32)
+
+    def default_params() -> TaskParams:
+        return TaskParams(gains=controller_config.gains(), ranges=spec.default_ranges())
+
+    def finger_target(gripper):
+        return robot_lib.FINGER_OPEN * 0.5 * (1.0 - gripper)
+
+    def observe(m_ep, d, episode, ctrl_mean):
+        kin_pos = d.site_xpos[rb.tcp_site]
+        obs = {
+            "ee_pos": kin_pos,
+            "ee_quat": spatial.mat_to_quat(d.site_xmat[rb.tcp_site].reshape(3, 3)),
+            "prev_u": ctrl_mean["u"],
+            "prev_v": ctrl_mean["v"],
+            "prev_xd_r": ctrl_mean["xd_r"],
+            "force": robot_lib.contact_wrench(m_ep, rb, d),
+        }
+        if spec.has_gripper:
+            obs["gripper_qpos"] = d.qpos[rb.finger_qpos]
+        obs.update(spec.observe(m_ep, d, episode))
+        return obs
+
+    def reset(params: TaskParams, key: jax.Array) -> TaskState:
+        k_ep, k_q = jax.random.split(key)
+        episode = spec.sample_episode(params.ranges, k_ep)
+        m_ep = spec.episode_model(m, episode)
+        q_arm = jnp.asarray(robot_lib.Q_INIT, jnp.float32) + params.ranges.joint_noise * jax.random.normal(k_q, (7,))
+        qpos = spec.initial_qpos(qpos0, episode, q_arm)
+        gripper = jnp.float32(-1.0)
+        ctrl = d_template.ctrl
+        if spec.has_gripper:
+            qpos = qpos.at[rb.finger_qpos].set(finger_target(gripper))
+            ctrl = ctrl.at[rb.finger_ctrl].set(finger_target(gripper))
+        d = d_template.replace(qpos=qpos, ctrl=ctrl)
+        d = mjx.fwd_position(m_ep, d)
+        d = mjx.fwd_velocity(m_ep, d)
+        cs = controllers.init_state(robot_lib.kinematics(m_ep, rb, d))
+        zero = jnp.zeros(6, jnp.float32)
+        obs = observe(m_ep, d, episode, {"u": zero, "v": zero, "xd_r": zero})
+        success, reward, _ = spec.evaluate(m_ep, d, episode)
+        return TaskState(data=d, ctrl=cs, episode=episode, command=zero, gripper=gripper, obs=obs,
+                         reward=reward, success=success, done=jnp.bool_(False), nan=jnp.bool_(False),
+                         t=jnp.int32(0))
+
+    def advance(params: TaskParams, state: TaskState, gripper_cmd, source, source_state):
+        """One policy step of 25 ticks, commands drawn per tick from ``source``.
+
+        ``source(source_state, controller_state, k) -> (command (6,), source_state)`` is called at tick
+        ``k`` with the controller state before that tick (so a teleoperation master sees the last reflected
+        wave). Returns (new task state, final source state, per-tick records (25, ...)).
+        A finished episode (``state.done``) is frozen: it comes back unchanged.
+        """
+        m_ep = spec.episode_model(m, state.episode)
+        gripper = state.gripper
+        if spec.has_gripper:
+            gripper = jnp.clip(gripper + GRIPPER_RATE * jnp.sign(gripper_cmd), -1.0, 1.0)
+        target = finger_target(gripper)
+
+        def tick(carry, k):
+            d, cs, ss = carry
+            command, ss = source(ss, cs, k)
+
+            def control(d):
+                kin = robot_lib.kinematics(m_ep, rb, d)
+                tau, cs_new = controller(params.gains, cs, command, kin, tau_limit=tau_limit, loop=loop)
+                ctrl = d.ctrl.at[rb.arm_ctrl].set(tau)
+                if spec.has_gripper:
+                    ctrl = ctrl.at[rb.finger_ctrl].set(target)
+                return ctrl, cs_new
+
+            d, cs = physics_tick(m_ep, d, control)
+            return (d, cs, ss), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r}
+
+        (d, cs, source_state), ticks = jax.lax.scan(
+            tick, (state.data, state.ctrl, source_state), jnp.arange(TICKS, dtype=jnp.float32))
+        d = mjx.kinematics(m_ep, d)  # observe the pose after the last update
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        mean = {k: jnp.mean(ticks[k], axis=0) for k in ("u", "v", "xd_r")}
+        obs = observe(m_ep, d, state.episode, mean)
+        success, reward, failed = spec.evaluate(m_ep, d, state.episode)
+        success = success & finite
+        t = state.t + 1
+        new = TaskState(data=d, ctrl=cs, episode=state.episode, command=ticks["command"][-1], gripper=gripper,
+                        obs=obs, reward=jnp.where(finite, reward, 0.0), success=success,
+                        done=success | failed | ~finite | (t >= spec.horizon), nan=~finite, t=t)
+        new = jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
+        return new, source_state, ticks
+
+    def step(params: TaskParams, state: TaskState, action: jax.Array) -> TaskState:
+        """Apply a 20 Hz action (7,): the 6-D command of the architecture, then the gripper command."""
+        action = jnp.asarray(action, jnp.float32)
+        source = hold_or_ramp(arch_.interpolate)
+        new, _, _ = advance(params, state, action[6], source, (state.command, action[:6]))
+        return new
+
+    return Task(name=spec.name, arch=arch_, loop=loop, horizon=spec.horizon, has_gripper=spec.has_gripper,
+                mj_model=mj_model, model=m, robot=rb, spec=spec, default_params=default_params,
+                reset=reset, step=step, advance=advance)
