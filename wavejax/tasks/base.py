@@ -199,10 +199,10 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA", loop: str 
                 ctrl = d.ctrl.at[rb.arm_ctrl].set(tau)
                 if spec.has_gripper:
                     ctrl = ctrl.at[rb.finger_ctrl].set(target)
-                return ctrl, cs_new
+                return ctrl, (cs_new, kin.twist)
 
-            d, cs = physics_tick(m_ep, d, control)
-            return (d, cs, ss), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r}
+            d, (cs, xd_e) = physics_tick(m_ep, d, control)
+            return (d, cs, ss), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r, "xd_e": xd_e}
 
         (d, cs, source_state), ticks = jax.lax.scan(
             tick, (state.data, state.ctrl, source_state), jnp.arange(TICKS, dtype=jnp.float32))

@@ -44,7 +44,7 @@ def default_ranges() -> Ranges:
                   cube_yaw=jnp.array([-np.pi, np.pi], jnp.float32), joint_noise=jnp.float32(0.02))
 
 
-def make_spec(mj_model: mujoco.MjModel, horizon: int = 150) -> TaskSpec:
+def make_spec(mj_model: mujoco.MjModel, horizon: int = 250) -> TaskSpec:
     cube_geom = mj_model.geom("cube").id
     cube_body = mj_model.body("cube").id
     cube_qpos = mj_model.joint("cube_joint").qposadr[0]

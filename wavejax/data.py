@@ -1,0 +1,194 @@
+"""Demonstration datasets: collection by wave teleoperation, and atomic save/load.
+
+A dataset is a folder holding ``demos.npz`` (arrays padded to the longest demo, with ``length``) and
+``manifest.json`` (schema version, task, controller and operator settings, seeds, counts, and the sha256
+of ``demos.npz``). Both are written to a temporary file and renamed, the manifest last, so a reader sees
+either the old dataset or the new one, never half of one.
+
+Arrays, for N demos of at most T steps at 20 Hz:
+  ``obs/<key>`` (N, T, ...) the observation the operator acted on;
+  ``u``, ``v``, ``xd_r``, ``xd_e`` (N, T, 6) means over each step's 25 ticks: the wave that reached the
+  robot (WA label), its reflection, the executed reference twist (MA label) and the end-effector twist;
+  ``u_ticks`` (N, T, 25, 6) the per-tick waves, for exact replay; ``gripper`` (N, T) gripper command;
+  ``length`` (N,), ``key`` (N, 2) uint32 episode key data, ``episode`` (N,) episode index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be read as it is: the message names the file and what is wrong."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectStats:
+    kept: int
+    succeeded: int
+    attempted: int
+    nan: int
+    seconds: float
+
+    @property
+    def success_rate(self) -> float:
+        return self.succeeded / max(self.attempted, 1)
+
+
+def _atomic_write(path: Path, write: Callable) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def save(directory, arrays: dict, manifest: dict) -> Path:
+    """Write a dataset atomically. ``arrays`` maps names (``obs/<key>`` for observations) to numpy arrays."""
+    directory = Path(directory)
+    npz = directory / "demos.npz"
+    _atomic_write(npz, lambda f: np.savez(f, **arrays))
+    manifest = dict(manifest, schema_version=SCHEMA_VERSION, sha256=_sha256(npz),
+                    arrays={k: [list(v.shape), str(v.dtype)] for k, v in arrays.items()})
+    _atomic_write(directory / "manifest.json",
+                  lambda f: f.write(json.dumps(manifest, indent=2, sort_keys=True).encode()))
+    return directory
+
+
+def load(directory) -> tuple[dict, dict]:
+    """Read a dataset written by :func:`save`; returns (arrays, manifest).
+
+    Raises:
+      DatasetError: the folder or a file is missing, the manifest is not JSON, the schema version is not
+        this library's, ``demos.npz`` is truncated or corrupted, or it does not match the manifest.
+    """
+    directory = Path(directory)
+    mpath, npz = directory / "manifest.json", directory / "demos.npz"
+    for p in (mpath, npz):
+        if not p.is_file():
+            raise DatasetError(f"dataset {directory}: missing file {p.name}")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"dataset {directory}: manifest.json is not valid JSON ({e})") from None
+    version = manifest.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise DatasetError(f"dataset {directory}: schema_version = {version!r}; this wavejax reads "
+                           f"version {SCHEMA_VERSION}")
+    if _sha256(npz) != manifest.get("sha256"):
+        raise DatasetError(f"dataset {directory}: demos.npz does not match its manifest (sha256 differs): "
+                           "truncated, corrupted or replaced")
+    try:
+        with np.load(npz) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+        raise DatasetError(f"dataset {directory}: demos.npz cannot be read ({e})") from None
+    return arrays, manifest
+
+
+def collect_batch_fn(task, params, operator, chunk: int):
+    """Jitted ``keys (B,) -> (final states, records)`` of teleoperated episodes, chunked over the batch."""
+    from wavejax import rollout
+
+    actor = rollout.teleop_actor(task, params, operator)
+    episode = lambda key: rollout.run_episode(task, params, actor, key)
+    return jax.jit(lambda keys: rollout.batched(episode, keys, chunk))
+
+
+def demo_arrays(recs: dict, keep: np.ndarray) -> dict:
+    """Trim batched records (B, T, ...) to the kept episodes, each up to its first success."""
+    success = np.asarray(recs["success"])[keep]
+    lengths = np.argmax(success, axis=1) + 1
+    T = int(lengths.max()) if len(lengths) else 0
+    out = {}
+    flat = {("obs/" + k): v for k, v in recs["obs"].items()}
+    flat.update({k: recs[k] for k in ("u", "v", "xd_r", "xd_e", "u_ticks", "gripper")})
+    for name, v in flat.items():
+        v = np.asarray(v)[keep][:, :T]
+        mask = (np.arange(T)[None, :] < lengths[:, None]).reshape((-1, T) + (1,) * (v.ndim - 2))
+        out[name] = np.where(mask, v, 0).astype(np.float32)
+    out["length"] = lengths.astype(np.int32)
+    return out
+
+
+def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk: int = 32,
+            max_attempts: int | None = None, params=None, progress: Callable | None = None):
+    """Collect ``n_demos`` successful teleoperated demonstrations.
+
+    Episodes run ``batch`` at a time (one compiled function); episode ``i`` uses the key
+    ``fold_in(key(seed), i)``. Failed and NaN episodes are discarded.
+
+    Returns:
+      (arrays for :func:`save`, :class:`CollectStats`).
+    """
+    params = params or task.default_params()
+    max_attempts = max_attempts or 4 * n_demos + batch
+    fn = collect_batch_fn(task, params, operator, min(chunk, batch))
+    root = jax.random.key(seed)
+    parts, attempted, nan, kept, succeeded = [], 0, 0, 0, 0
+    t0 = time.perf_counter()
+    while kept < n_demos and attempted < max_attempts:
+        idx = np.arange(attempted, attempted + batch)
+        keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(idx))
+        ts, recs = fn(keys)
+        success = np.asarray(ts.success)
+        nan += int(np.asarray(ts.nan).sum())
+        succeeded += int(success.sum())
+        keep = np.flatnonzero(success)[: n_demos - kept]
+        if len(keep):
+            arr = demo_arrays(recs, keep)
+            arr["key"] = np.asarray(jax.random.key_data(keys))[keep]
+            arr["episode"] = idx[keep].astype(np.int64)
+            parts.append(arr)
+        kept += len(keep)
+        attempted += batch
+        if progress:
+            progress(kept, attempted, time.perf_counter() - t0)
+    arrays = _concat_padded(parts)
+    return arrays, CollectStats(kept=kept, succeeded=succeeded, attempted=attempted, nan=nan, seconds=time.perf_counter() - t0)
+
+
+def _concat_padded(parts: list[dict]) -> dict:
+    if not parts:
+        return {}
+    T = max(p["u"].shape[1] for p in parts)
+    out = {}
+    for name in parts[0]:
+        vals = []
+        for p in parts:
+            v = p[name]
+            if v.ndim >= 2 and name not in ("key",):
+                pad = [(0, 0), (0, T - v.shape[1])] + [(0, 0)] * (v.ndim - 2)
+                v = np.pad(v, pad)
+            vals.append(v)
+        out[name] = np.concatenate(vals, axis=0)
+    return out

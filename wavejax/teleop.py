@@ -1,0 +1,103 @@
+"""The master side of wave teleoperation (SPEC §4).
+
+A virtual master device (mass 1.2) is moved by the operator's displacement per tick; a master port,
+coupled to the device by a spring ``K_m`` and matched to the channel by ``-b xd_md``, sends the wave
+``u_m`` to the slave controller and receives the slave's reflected wave ``v_m``. With no delay in the
+channel ``u_s = u_m`` and ``v_m = v_s``. The 6-D vectors stack the linear [m] and angular [rad] parts.
+
+As a command source for :func:`wavejax.tasks.base.build`'s ``advance``, :func:`master_source` closes the
+channel tick by tick: the master reads the slave's wave reflected on the previous tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from wavejax.controllers import DT
+
+
+@dataclasses.dataclass(frozen=True)
+class MasterConfig:
+    """Published master parameters: virtual mass [kg], spring K_m [N/m], device damping D_m [N·s/m]."""
+
+    mass: float = 1.2
+    stiffness: float = 150.0
+    damping: float = 75.0
+
+    def arrays(self) -> "MasterParams":
+        return MasterParams(*(jnp.float32(x) for x in dataclasses.astuple(self)))
+
+
+class MasterParams(NamedTuple):
+    mass: jax.Array
+    stiffness: jax.Array
+    damping: jax.Array
+
+
+class MasterState(NamedTuple):
+    x_m: jax.Array    # (6,) device position
+    xd_m: jax.Array   # (6,) device velocity
+    x_md: jax.Array   # (6,) master port position
+    xd_md: jax.Array  # (6,) master port velocity
+    f_md: jax.Array   # (6,) master port force
+    tau_m: jax.Array  # (6,) force felt by the operator's device
+
+
+def init_master() -> MasterState:
+    z = jnp.zeros(6, jnp.float32)
+    return MasterState(z, z, z, z, z, z)
+
+
+def master_tick(p: MasterParams, b: jax.Array, s: MasterState, disp: jax.Array, v_m: jax.Array,
+                dt: float = DT):
+    """One 2 ms master step.
+
+    The device moves by the operator's displacement, pushed back by the force it felt last tick::
+
+        x_m  += disp - 0.5 tau_m dt^2 / m ;  xd_m = disp/dt - tau_m dt / m
+
+    The master port obeys ``b xd_md = sqrt(2b) v_m + F_md`` with ``F_md = K_m (x_m - x_md) - b xd_md``;
+    we solve that loop exactly, ``xd_md = (sqrt(2b) v_m + K_m (x_m - x_md)) / (2b)``, then send
+    ``u_m = sqrt(2b) xd_md - v_m`` and integrate ``x_md``. The published order breaks the loop with a
+    one-tick delay instead; combined with the one-tick-delayed slave it makes the channel unstable
+    (a Nyquist mode growing about x3.4 per tick in our loop), so it is not offered here. The exact
+    port is impedance matched: it reflects none of ``v_m`` back into ``u_m``.
+
+    Args:
+      p: master parameters.
+      b: (6,) wave impedance of the channel.
+      s: master state.
+      disp: (6,) operator's displacement of the device this tick [m, rad].
+      v_m: (6,) wave arriving from the slave (its reflection of the previous tick) [sqrt(W)].
+
+    Returns:
+      (u_m (6,) wave sent to the slave, new state).
+    """
+    sq = jnp.sqrt(2.0 * b)
+    x_m = s.x_m + disp - 0.5 * s.tau_m * dt**2 / p.mass
+    xd_m = disp / dt - s.tau_m * dt / p.mass
+    xd_md = (sq * v_m + p.stiffness * (x_m - s.x_md)) / (2.0 * b)
+    u_m = sq * xd_md - v_m
+    x_md = s.x_md + xd_md * dt
+    f_md = p.stiffness * (x_m - x_md) - b * xd_md
+    tau_m = p.damping * xd_m + p.stiffness * (x_m - x_md)
+    return u_m, MasterState(x_m, xd_m, x_md, xd_md, f_md, tau_m)
+
+
+def master_source(p: MasterParams, b: jax.Array, velocity: jax.Array):
+    """Command source for ``Task.advance``: the operator moves the device at ``velocity`` (6,) this step.
+
+    Source state: a :class:`MasterState`. The slave's reflected wave of the previous tick is read from the
+    controller state (``cs.v``).
+    """
+
+    def source(ms: MasterState, cs, k):
+        del k
+        u_m, ms = master_tick(p, b, ms, velocity * DT, cs.v)
+        return u_m, ms
+
+    return source
