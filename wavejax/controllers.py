@@ -46,9 +46,10 @@ class ControllerConfig:
       osc_kp: operational-space stiffness [1/s²]; osc_kv its damping [1/s] (critically damped by default).
       osc_companion: OSC companion damping as a multiple of b (published 0.3).
       null_kp: nullspace posture stiffness [1/s²]; null_kv its damping [1/s].
-      loop: how the algebraic loop of eq. (5)-(6) is broken: "delayed" (the previous tick's companion
-        force, the default), "published" (the same in the published order, which is unstable at Nyquist)
-        or "closed_form" (solved exactly each tick). See :func:`wave_reference`. Static: it changes the graph.
+      loop: how the algebraic loop of eq. (5)-(6) is broken: "closed_form" (solved exactly each tick, the
+        default), "delayed" (the previous tick's companion force, as published) or "published" (the same
+        in the published order, which is unstable at Nyquist). See :func:`wave_reference` for why the
+        default is not the published delay. Static: it changes the graph.
     """
 
     b_v: float = 75.0
@@ -63,7 +64,7 @@ class ControllerConfig:
     osc_companion: float = 0.3
     null_kp: float = 10.0
     null_kv: float = 2.0 * math.sqrt(10.0)
-    loop: str = "delayed"
+    loop: str = "closed_form"
 
     def __post_init__(self):
         if self.loop not in LOOPS:
@@ -181,13 +182,16 @@ def wave_reference(gains: Gains, state: ControllerState, u_r, kin: Kinematics, s
     law ``k e - c xd_e``; for the OSC ``Lambda kp e``), evaluated at the reference pose held in ``state``.
     The three ways of breaking the algebraic loop:
 
-    * ``"delayed"`` (default): ``xd_r`` from the previous tick's ``f_r``; then ``f_r`` with the stiffness
-      at the reference pose of the start of this tick; then integrate the reference.
+    * ``"closed_form"`` (default): ``xd_r = (sqrt(2b) u_r - stiff) / (b + damp)``, exact within the tick.
+    * ``"delayed"``: ``xd_r`` from the previous tick's ``f_r``; then ``f_r`` with the stiffness at the
+      reference pose of the start of this tick; then integrate the reference. Stable, and its mean motion
+      equals the closed form's to O(dt), but with ``d = b`` it carries a period-2 mode that decays only as
+      ``(1 - k dt / 2b)`` per tick (about 1 s): every jump in ``u_r`` rings in ``xd_r`` and ``v_r``, and
+      the wave port, which pairs ``xd_r`` with last tick's force, is not passive (see the tests).
     * ``"published"``: as delayed, but the reference is integrated before ``f_r`` is formed (the published
       order). With ``d = b`` this has a period-2 mode that grows by ``1 + k dt / (2b)`` per tick
       (x1.002 at the published gains): harmless in the mean motion, but ``xd_r`` and ``v`` oscillate
       without bound. Kept for reproduction; tested.
-    * ``"closed_form"``: ``xd_r = (sqrt(2b) u_r - stiff) / (b + damp)``, exact within the tick.
 
     Returns:
       (state with the integrated reference and new ``xd_r``, ``f_r``; ``f_port``, the force paired with
@@ -213,7 +217,7 @@ def wave_reference(gains: Gains, state: ControllerState, u_r, kin: Kinematics, s
 
 
 def wave_impedance(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
-                   tau_limit, loop: str = "delayed", dt: float = DT):
+                   tau_limit, loop: str = "closed_form", dt: float = DT):
     """Wave-input impedance control, eq. (5)-(6) (architectures WA and WA_INT).
 
     Companion force ``f_r = c(xd_r - xd_e) + k(x_r - x_e) + d xd_r`` in the wave relation (see
@@ -229,7 +233,7 @@ def wave_impedance(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Ki
 
 
 def wave_osc(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
-             tau_limit, loop: str = "delayed", dt: float = DT):
+             tau_limit, loop: str = "closed_form", dt: float = DT):
     """Wave-input operational-space control, eq. (7) as published (architecture WA_OSC).
 
     ``tau = J^T Lambda [kp e - kv xd_e] + bias + nullspace``; the companion force in the wave relation is
@@ -244,7 +248,7 @@ def wave_osc(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinemati
 
 
 def force_input(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
-                tau_limit, loop: str = "delayed", dt: float = DT):
+                tau_limit, loop: str = "closed_form", dt: float = DT):
     """Force-input control, eq. (8): ``f_r = sqrt(2b) u_r - b xd_e`` applied as the wrench.
 
     The port is the end effector itself (velocity ``xd_e``, force ``f_r``), so there is no algebraic loop;
@@ -258,7 +262,7 @@ def force_input(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinem
 
 
 def motion_impedance(gains: Gains, state: ControllerState, xd_r: jax.Array, kin: Kinematics, *,
-                     tau_limit, loop: str = "delayed", dt: float = DT):
+                     tau_limit, loop: str = "closed_form", dt: float = DT):
     """Motion-input impedance control (architecture MA): the command is the reference twist ``xd_r``.
 
     ``x_r`` integrates ``xd_r`` and the same impedance law as :func:`wave_impedance` applies. The companion

@@ -27,10 +27,8 @@ def port_impedance(b_v, b_w):
     Returns:
       (..., 6) impedance, linear part first.
     """
-    b_v = jnp.asarray(b_v)[..., None]
-    b_w = jnp.asarray(b_w)[..., None]
-    return jnp.concatenate([jnp.broadcast_to(b_v, b_v.shape[:-1] + (3,)),
-                            jnp.broadcast_to(b_w, b_w.shape[:-1] + (3,))], axis=-1)
+    b_v, b_w = jnp.broadcast_arrays(jnp.asarray(b_v, jnp.float32), jnp.asarray(b_w, jnp.float32))
+    return jnp.concatenate([jnp.repeat(b_v[..., None], 3, -1), jnp.repeat(b_w[..., None], 3, -1)], axis=-1)
 
 
 def to_waves(xd, f, b):

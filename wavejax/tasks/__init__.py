@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from wavejax import controllers
 from wavejax.robot import load_model
 from wavejax.tasks import lift
@@ -11,14 +13,14 @@ from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 REGISTRY = {"lift": lift}
 
 
-def make(name: str, arch: str = "WA", loop: str = "delayed", horizon: int | None = None,
+def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,
          controller_config: controllers.ControllerConfig | None = None) -> Task:
     """Build a registered task bound to an architecture.
 
     Args:
       name: task name, one of ``REGISTRY``.
       arch: architecture name (see ``wavejax.architectures``).
-      loop: "delayed" (published) or "closed_form" wave loop.
+      loop: wave loop ("closed_form", "delayed" or "published"); overrides ``controller_config.loop``.
       horizon: policy steps per episode; the task's default if None.
       controller_config: gains; the published ones if None.
     """
@@ -31,7 +33,10 @@ def make(name: str, arch: str = "WA", loop: str = "delayed", horizon: int | None
     if horizon is not None and horizon < 1:
         raise ValueError(f"horizon = {horizon}; must be >= 1")
     spec = module.make_spec(mj_model, **kwargs)
-    return build(spec, mj_model, arch=arch, loop=loop, controller_config=controller_config)
+    config = controller_config or controllers.ControllerConfig()
+    if loop is not None:
+        config = dataclasses.replace(config, loop=loop)
+    return build(spec, mj_model, arch=arch, controller_config=config)
 
 
 __all__ = ["REGISTRY", "TICKS", "Task", "TaskParams", "TaskState", "make"]

@@ -118,13 +118,16 @@ def hold_or_ramp(interpolate: bool):
     return source
 
 
-def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA", loop: str = "delayed",
+def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
           controller_config: controllers.ControllerConfig | None = None) -> Task:
-    """Bind a task spec to an architecture and return its jittable functions."""
+    """Bind a task spec to an architecture and return its jittable functions.
+
+    ``controller_config`` supplies the default gains and the (static) wave loop; the published gains and
+    the closed-form loop if None.
+    """
     arch_ = architectures.get(arch)
-    if loop not in controllers.LOOPS:
-        raise ValueError(f"loop = {loop!r}; allowed: {controllers.LOOPS}")
-    controller_config = controller_config or controllers.ControllerConfig(loop=loop)
+    controller_config = controller_config or controllers.ControllerConfig()
+    loop = controller_config.loop
     rb = robot_lib.make_robot(mj_model)
     m = mjx.put_model(mj_model, impl="jax")
     d_template = mjx.make_data(m)
@@ -192,6 +195,9 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA", loop: str 
         def tick(carry, k):
             d, cs, ss = carry
             command, ss = source(ss, cs, k)
+            # Materialise the command so the physics compiles the same whatever produced it: replaying
+            # recorded waves then reproduces a teleoperated episode bitwise.
+            command = jax.lax.optimization_barrier(command)
 
             def control(d):
                 kin = robot_lib.kinematics(m_ep, rb, d)

@@ -1,0 +1,43 @@
+"""Shared fixtures. XLA's CPU flag for MJX must be set before jax is imported (see README)."""
+
+import os
+
+flags = os.environ.get("XLA_FLAGS", "")
+if "xla_cpu_use_fusion_emitters" not in flags:
+    os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--runslow"):
+        return
+    skip = pytest.mark.skip(reason="slow; run with --runslow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def lift_wa():
+    from wavejax import tasks
+
+    return tasks.make("lift", arch="WA")
+
+
+@pytest.fixture(scope="session")
+def lift_step(lift_wa):
+    return jax.jit(lift_wa.step)
+
+
+@pytest.fixture(scope="session")
+def lift_reset(lift_wa):
+    return jax.jit(lift_wa.reset)

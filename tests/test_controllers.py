@@ -1,0 +1,222 @@
+"""The controller family against SPEC §2: a NumPy transcription, closed-form cases and invariants.
+
+A 6-D point mass (seven joints, the seventh redundant) gives a plant where the algebra is exact; the Panda
+checks follow in the task-level tests below.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import controllers, wave
+from wavejax.controllers import ControllerConfig
+from wavejax.robot import Kinematics
+
+BIG = jnp.full(7, 1e6)
+
+
+# --- a 6-D point-mass plant ------------------------------------------------------------------------
+
+J_PM = jnp.concatenate([jnp.eye(6), jnp.zeros((6, 1))], axis=1)
+M_PM = jnp.diag(jnp.array([2.0, 2.0, 2.0, 0.5, 0.5, 0.5, 1.0]))
+
+
+def _pm_kin(q, qd, pos, quat):
+    return Kinematics(pos=pos, quat=quat, twist=J_PM @ qd, jac=J_PM, mass=M_PM, bias=jnp.zeros(7), q=q, qd=qd)
+
+
+def _quat_int(q, w, dt):
+    from wavejax import spatial
+    return spatial.quat_integrate_world(q, w, dt)
+
+
+@functools.partial(jax.jit, static_argnames=("name", "loop", "dt"))
+def simulate_point_mass(gains, us, name="wave_impedance", loop="delayed", dt=0.002):
+    """Run controller + point mass over waves ``us`` (T, 6); returns per-tick records."""
+    ctrl = controllers.CONTROLLERS[name]
+    q0, pos0, quat0 = jnp.zeros(7), jnp.zeros(3), jnp.array([1.0, 0, 0, 0])
+    cs = controllers.init_state(_pm_kin(q0, jnp.zeros(7), pos0, quat0))
+
+    def tick(carry, u):
+        q, qd, pos, quat, cs = carry
+        kin = _pm_kin(q, qd, pos, quat)
+        tau, cs = ctrl(gains, cs, u, kin, tau_limit=BIG, loop=loop, dt=dt)
+        qd = qd + dt * jnp.linalg.solve(M_PM, tau)
+        q = q + dt * qd
+        tw = J_PM @ qd
+        return (q, qd, pos + dt * tw[:3], _quat_int(quat, tw[3:], dt), cs), {
+            "u": cs.u, "v": cs.v, "xd": cs.xd_port, "f": cs.f_port, "pos": pos, "twist": kin.twist}
+
+    _, rec = jax.lax.scan(tick, (q0, jnp.zeros(7), pos0, quat0, cs), us)
+    return rec
+
+
+GAINS = ControllerConfig().gains()
+WAVE_CONTROLLERS = [("wave_impedance", "delayed"), ("wave_impedance", "closed_form"),
+                    ("wave_impedance", "published"), ("wave_osc", "delayed"), ("wave_osc", "closed_form"),
+                    ("force_input", "delayed")]
+
+
+def _smooth_waves(key, T, scale=2.0):
+    # Piecewise-constant waves, changed every 25 ticks as a 20 Hz policy would.
+    steps = jax.random.normal(key, (T // 25 + 1, 6)) * scale
+    return jnp.repeat(steps, 25, axis=0)[:T]
+
+
+@pytest.mark.parametrize("name,loop", WAVE_CONTROLLERS)
+def test_power_identity_every_tick(name, loop):
+    rec = simulate_point_mass(GAINS, _smooth_waves(jax.random.key(0), 500), name=name, loop=loop)
+    p_waves = wave.power(rec["u"], rec["v"])
+    p_port = jnp.sum(rec["f"] * rec["xd"], -1)
+    np.testing.assert_allclose(p_waves, p_port, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("loop", ["delayed", "closed_form"])
+def test_free_space_steady_velocity(loop):
+    # Derivation (c = 0): at steady state the robot feels no net force, k e = D xd_e, and x_r moves with
+    # x_e, so f_r = k e + b xd_r = (D + b) xd; eq. (6) b xd = sqrt(2b) u - f_r gives
+    # xd = sqrt(2b) u / (2b + D).
+    u = 1.0
+    us = jnp.zeros((3000, 6)).at[:, 0].set(u)
+    rec = simulate_point_mass(GAINS, us, loop=loop)
+    b, D = 75.0, 75.0
+    expected = np.sqrt(2 * b) * u / (2 * b + D)
+    # Discretisation moves the fixed point by O(k dt / b) = 0.2 %.
+    np.testing.assert_allclose(np.mean(rec["twist"][-500:, 0]), expected, rtol=3e-3)
+    np.testing.assert_allclose(np.asarray(rec["twist"][-500:, 1:]), 0.0, atol=1e-6)
+
+
+def test_published_order_has_growing_nyquist_mode():
+    # The published order (integrate, then form f_r) grows a period-2 mode by ~(1 + k dt / 2b) per tick.
+    us = jnp.zeros((2000, 6)).at[:, 0].set(1.0)
+    rec = simulate_point_mass(GAINS, us, loop="published")
+    alt = np.abs(np.diff(np.asarray(rec["xd"][:, 0])))
+    assert alt[-100:].mean() > 3 * alt[100:200].mean()
+    rec = simulate_point_mass(GAINS, us, loop="delayed")
+    alt = np.abs(np.diff(np.asarray(rec["xd"][:, 0])))
+    assert alt[-100:].mean() < 0.2 * alt[100:200].mean()
+
+
+def test_closed_form_and_delayed_converge_as_dt_shrinks():
+    errors = []
+    for dt in (0.004, 0.002, 0.001):
+        T = int(round(2.0 / dt))
+        t = np.arange(T) * dt
+        us = jnp.asarray(np.stack([np.sin(2 * t), np.cos(3 * t), 0.5 * np.sin(t), 0.3 * np.sin(2 * t),
+                                   0.2 * np.cos(t), 0.1 * np.sin(5 * t)], -1), jnp.float32)
+        a = simulate_point_mass(GAINS, us, loop="delayed", dt=dt)
+        b = simulate_point_mass(GAINS, us, loop="closed_form", dt=dt)
+        errors.append(float(np.max(np.abs(a["pos"] - b["pos"]))))
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 0.6 * errors[1] and errors[1] < 0.6 * errors[0]
+
+
+@pytest.mark.parametrize("name", ["wave_impedance", "wave_osc"])
+def test_wave_channel_is_passive(name):
+    # Over random wave sequences, the energy returned (v.v/2) never exceeds the energy put in (u.u/2).
+    for seed in range(3):
+        us = _smooth_waves(jax.random.key(seed), 2000, scale=3.0)
+        rec = simulate_point_mass(GAINS, us, name=name, loop="closed_form")
+        energy = np.cumsum(np.asarray(wave.power(rec["u"], rec["v"]))) * 0.002
+        assert energy.min() >= -1e-4, energy.min()
+
+
+def test_delayed_loop_port_is_not_passive():
+    # Why closed_form is the default: pairing xd_r with last tick's force lets the period-2 mode draw
+    # energy out of the wave port, although the mean motion is the same.
+    us = _smooth_waves(jax.random.key(0), 2000, scale=3.0)
+    delayed = simulate_point_mass(GAINS, us, loop="delayed")
+    exact = simulate_point_mass(GAINS, us, loop="closed_form")
+    assert np.cumsum(np.asarray(wave.power(delayed["u"], delayed["v"])))[-1] * 0.002 < -1.0
+    np.testing.assert_allclose(delayed["twist"], exact["twist"], atol=2e-3)
+
+
+# --- NumPy transcription of SPEC §2 ------------------------------------------------------------------
+
+def _np_qmul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _np_qexp(w):
+    a = np.linalg.norm(w)
+    if a < 1e-12:
+        return np.array([1.0, 0, 0, 0])
+    return np.concatenate([[np.cos(a / 2)], np.sin(a / 2) * w / a])
+
+
+def _np_err(q_r, q):
+    dq = _np_qmul(q_r, q * np.array([1, -1, -1, -1]))
+    return np.sign(dq[0] if dq[0] != 0 else 1.0) * dq[1:]
+
+
+def _np_wave_impedance(g, st, u, kin, loop, dt=0.002):
+    b, k, c, D, d = (np.asarray(x, np.float64) for x in (g.b, g.k, g.c, g.damping, g.d))
+    s = np.sqrt(2 * b)
+    xd_e = kin["J"] @ kin["qd"]
+    err = lambda st: np.concatenate([st["pos_r"] - kin["pos"], _np_err(st["quat_r"], kin["quat"])])
+    if loop == "delayed":
+        f_port = st["f_r"]
+        xd_r = (s * u - f_port) / b
+        f_r = c * (xd_r - xd_e) + k * err(st) + d * xd_r
+    else:
+        e0 = err(st)
+        xd_r = (s * u + c * xd_e - k * e0) / (b + c + d)
+        f_r = c * (xd_r - xd_e) + k * e0 + d * xd_r
+        f_port = f_r
+    q_r = _np_qmul(_np_qexp(xd_r[3:] * dt), st["quat_r"])
+    st = dict(st, pos_r=st["pos_r"] + xd_r[:3] * dt, quat_r=q_r / np.linalg.norm(q_r), f_r=f_r)
+    F = -D * xd_e + c * (xd_r - xd_e) + k * err(st)
+    J, M = kin["J"], kin["M"]
+    Minv = np.linalg.inv(M)
+    lam = np.linalg.inv(J @ Minv @ J.T)
+    N = np.eye(7) - Minv @ J.T @ lam @ J
+    posture = M @ (float(g.null_kp) * (st["q0"] - kin["q"]) - float(g.null_kv) * kin["qd"])
+    tau = J.T @ F + kin["bias"] + N.T @ posture
+    v = s * xd_r - u
+    return np.clip(tau, -kin["limit"], kin["limit"]), st, v
+
+
+@pytest.mark.parametrize("loop", ["delayed", "closed_form"])
+def test_numpy_transcription_agrees_tick_by_tick(lift_wa, loop):
+    from mujoco import mjx
+    from wavejax import robot
+
+    task = lift_wa
+    params = task.default_params()
+    s0 = jax.jit(task.reset)(params, jax.random.key(3))
+    d = s0.data.replace(qvel=s0.data.qvel.at[:7].set(jnp.array([0.1, -0.2, 0.15, 0.1, -0.3, 0.2, 0.1])))
+    d = mjx.fwd_velocity(task.model, mjx.fwd_position(task.model, d))
+    kin = robot.kinematics(task.model, task.robot, d)
+    limit = jnp.asarray(task.robot.tau_limit, jnp.float32)
+    tick = jax.jit(lambda cs, u: controllers.wave_impedance(params.gains, cs, u, kin, tau_limit=limit, loop=loop))
+    kin_np = {"pos": np.asarray(kin.pos, np.float64), "quat": np.asarray(kin.quat, np.float64),
+              "J": np.asarray(kin.jac, np.float64), "M": np.asarray(kin.mass, np.float64),
+              "bias": np.asarray(kin.bias, np.float64), "q": np.asarray(kin.q, np.float64),
+              "qd": np.asarray(kin.qd, np.float64), "limit": np.asarray(limit, np.float64)}
+    cs = s0.ctrl._replace(q_posture=s0.ctrl.q_posture + 0.05)
+    st = {"pos_r": np.asarray(cs.pos_r, np.float64), "quat_r": np.asarray(cs.quat_r, np.float64),
+          "f_r": np.zeros(6), "q0": np.asarray(cs.q_posture, np.float64)}
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        u = rng.normal(size=6).astype(np.float32)
+        tau, cs = tick(cs, jnp.asarray(u))
+        tau_np, st, v_np = _np_wave_impedance(params.gains, st, u.astype(np.float64), kin_np, loop)
+        np.testing.assert_allclose(tau, tau_np, rtol=2e-3, atol=2e-3)
+        np.testing.assert_allclose(cs.pos_r, st["pos_r"], atol=1e-5)
+        np.testing.assert_allclose(cs.f_r, st["f_r"], rtol=1e-3, atol=1e-3)
+        np.testing.assert_allclose(cs.v, v_np, rtol=1e-3, atol=1e-3)
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="loop"):
+        ControllerConfig(loop="fast")
+    with pytest.raises(ValueError, match="b_v"):
+        ControllerConfig(b_v=0.0)
+    with pytest.raises(ValueError, match="damping"):
+        ControllerConfig(damping=-1.0)

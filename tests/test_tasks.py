@@ -1,0 +1,98 @@
+"""Lift in MJX: holding still, free-space motion, batching over gains, determinism, NaN handling."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import tasks
+from wavejax.tasks import lift
+
+
+def _run(step, params, state, action, n):
+    for _ in range(n):
+        state = step(params, state, action)
+    return state
+
+
+def test_zero_wave_holds_still(lift_wa, lift_reset, lift_step):
+    p = lift_wa.default_params()
+    s0 = lift_reset(p, jax.random.key(0))
+    s = _run(lift_step, p, s0, jnp.zeros(7), 100)  # 5 s
+    assert not bool(s.nan)
+    assert float(jnp.linalg.norm(s.obs["ee_pos"] - s0.obs["ee_pos"])) < 1e-3
+
+
+def test_free_space_velocity_close_to_ideal(lift_wa, lift_reset, lift_step):
+    # Ideal sqrt(2b) u / (2b + D) = 0.0544 m/s; joint friction costs a little (SPEC §8 saw 0.051).
+    p = lift_wa.default_params()
+    s = _run(lift_step, p, lift_reset(p, jax.random.key(0)), jnp.array([1.0, 0, 0, 0, 0, 0, -1]), 60)
+    x0 = s.obs["ee_pos"]
+    s = _run(lift_step, p, s, jnp.array([1.0, 0, 0, 0, 0, 0, -1]), 20)
+    vx = float(s.obs["ee_pos"][0] - x0[0]) / 1.0
+    ideal = np.sqrt(150.0) / 225.0
+    assert 0.85 * ideal < vx < ideal
+
+
+def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa):
+    p = lift_wa.default_params()
+    bs = jnp.array([50.0, 75.0, 100.0])
+    params = jax.vmap(lambda b: p._replace(gains=p.gains._replace(b=jnp.full(6, b), d=jnp.full(6, b))))(bs)
+    action = jnp.array([1.0, 0, 0.5, 0, 0, 0, -1])
+
+    @jax.jit
+    def rollout(params):
+        s = lift_wa.reset(params, jax.random.key(0))
+        s = jax.lax.fori_loop(0, 20, lambda i, s: lift_wa.step(params, s, action), s)
+        return s.obs["ee_pos"]
+
+    pos = jax.vmap(rollout)(params)
+    assert pos.shape == (3, 3)
+    dists = [float(jnp.linalg.norm(pos[i] - pos[j])) for i, j in ((0, 1), (1, 2), (0, 2))]
+    assert min(dists) > 3e-4
+    # The same function at one value equals its batched row: vmap(step)[i] == step(i).
+    single = jax.jit(rollout)(jax.tree.map(lambda x: x[1], params))
+    np.testing.assert_allclose(single, pos[1], atol=1e-6)
+
+
+def test_reset_randomisation_and_determinism(lift_wa, lift_reset):
+    p = lift_wa.default_params()
+    a, b, c = (lift_reset(p, jax.random.key(k)) for k in (1, 1, 2))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    assert float(jnp.abs(a.obs["cube_pos"] - c.obs["cube_pos"]).max()) > 1e-4
+    keys = jax.random.split(jax.random.key(0), 64)
+    eps = jax.vmap(lambda k: lift_wa.reset(p, k).episode)(keys)
+    assert float(eps.cube_half.min()) >= 0.020 and float(eps.cube_half.max()) <= 0.022
+    assert float(jnp.abs(eps.cube_pos[:, :2]).max()) <= 0.03
+    np.testing.assert_allclose(eps.cube_pos[:, 2], lift.TABLE_TOP + eps.cube_half[:, 2], atol=1e-6)
+
+
+def test_observation_layout_and_no_nan(lift_wa, lift_reset, lift_step):
+    p = lift_wa.default_params()
+    s = lift_step(p, lift_reset(p, jax.random.key(0)), jnp.zeros(7))
+    shapes = {k: v.shape for k, v in s.obs.items()}
+    assert shapes == {"ee_pos": (3,), "ee_quat": (4,), "prev_u": (6,), "prev_v": (6,), "prev_xd_r": (6,),
+                      "force": (6,), "gripper_qpos": (2,), "cube_pos": (3,), "cube_quat": (4,),
+                      "gripper_to_cube": (3,)}
+    assert all(bool(jnp.all(jnp.isfinite(v))) for v in s.obs.values())
+    assert int(s.t) == 1 and not bool(s.done)
+
+
+def test_nan_is_flagged_and_ends_the_episode(lift_wa, lift_reset, lift_step):
+    p = lift_wa.default_params()
+    s = lift_reset(p, jax.random.key(0))
+    s = s._replace(data=s.data.replace(qvel=s.data.qvel.at[0].set(jnp.nan)))
+    s = lift_step(p, s, jnp.zeros(7))
+    assert bool(s.nan) and bool(s.done) and not bool(s.success)
+    # Frozen afterwards: the step count no longer moves.
+    assert int(lift_step(p, s, jnp.zeros(7)).t) == int(s.t)
+
+
+def test_registry_errors_name_the_field():
+    with pytest.raises(ValueError, match="task = 'pour'"):
+        tasks.make("pour")
+    with pytest.raises(ValueError, match="architecture = 'XX'"):
+        tasks.make("lift", arch="XX")
+    with pytest.raises(ValueError, match="loop"):
+        tasks.make("lift", loop="fast")

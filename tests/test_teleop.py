@@ -1,0 +1,106 @@
+"""Wave teleoperation: the scripted operator, exact replay of recorded waves, and the dataset files."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import data, operators, rollout, tasks, teleop
+
+BATCH, CHUNK = 50, 25
+
+
+@pytest.fixture(scope="module")
+def collected(lift_wa):
+    """100 seeds of teleoperated Lift, in two batches of 50 through one compiled function."""
+    p = lift_wa.default_params()
+    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), CHUNK)
+    out = []
+    for start in (0, BATCH):
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + BATCH))
+        ts, recs = fn(keys)
+        out.append((keys, ts, recs))
+    return out
+
+
+def test_operator_succeeds_on_95_percent_of_100_seeds(collected):
+    success = np.concatenate([np.asarray(ts.success) for _, ts, _ in collected])
+    nan = np.concatenate([np.asarray(ts.nan) for _, ts, _ in collected])
+    assert success.shape == (100,) and not nan.any()
+    assert success.mean() >= 0.95, success.mean()
+
+
+def test_replay_reproduces_the_demo_in_the_same_layout(lift_wa, collected):
+    # Not bitwise yet: the first ~30 steps match bit for bit, then float32 rounding differs between the
+    # teleoperation and replay programs and grows through contact (seen: up to 3 mm). Open in issue 2.
+    keys, ts, recs = collected[0]
+    p = lift_wa.default_params()
+
+    def replay(key, u_ticks, grip):
+        return rollout.run_episode(lift_wa, p, rollout.replay_actor(lift_wa, p, u_ticks, grip), key)
+
+    fn = jax.jit(lambda k, u, g: rollout.batched(lambda a: replay(*a), (k, u, g), CHUNK))
+    ts_r, recs_r = fn(keys, recs["u_ticks"], recs["gripper"])
+    np.testing.assert_array_equal(ts_r.success, ts.success)
+    np.testing.assert_array_equal(recs_r["obs"]["ee_pos"][:, :20], recs["obs"]["ee_pos"][:, :20])
+    valid = np.asarray(recs["valid"])
+    err = np.abs(np.asarray(recs_r["obs"]["ee_pos"]) - np.asarray(recs["obs"]["ee_pos"])).max(-1)
+    assert err[valid].max() < 1e-2, err[valid].max()
+
+    # Alone (another batch layout) the replay need not be bitwise, but it still succeeds.
+    i = int(np.flatnonzero(np.asarray(ts.success))[0])
+    ts_1, _ = jax.jit(replay)(keys[i], recs["u_ticks"][i], recs["gripper"][i])
+    assert bool(ts_1.success)
+
+
+def test_master_tracks_operator_velocity_in_free_space(lift_wa, lift_reset):
+    # Through the matched channel the slave settles at the device velocity.
+    p = lift_wa.default_params()
+    s = lift_reset(p, jax.random.key(0))
+    vel = jnp.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    source = teleop.master_source(teleop.MasterConfig().arrays(), p.gains.b, vel)
+    adv = jax.jit(lambda s, ms: lift_wa.advance(p, s, -1.0, source, ms)[:2])
+    ms = teleop.init_master()
+    for _ in range(140):
+        s, ms = adv(s, ms)
+    x0 = s.obs["ee_pos"][0]
+    for _ in range(20):
+        s, ms = adv(s, ms)
+    # Joint friction (about 1.3 N at the TCP) holds the slave behind while the springs wind up.
+    assert 0.7 * 0.05 < float(s.obs["ee_pos"][0] - x0) < 1.05 * 0.05
+
+
+def test_dataset_round_trip_and_bad_input(tmp_path, collected):
+    keys, ts, recs = collected[0]
+    keep = np.flatnonzero(np.asarray(ts.success))[:5]
+    arrays = data.demo_arrays(recs, keep)
+    arrays["key"] = np.asarray(jax.random.key_data(keys))[keep]
+    assert (arrays["length"] >= 1).all() and arrays["u_ticks"].shape[2:] == (25, 6)
+    out = data.save(tmp_path / "ds", arrays, {"task": "lift"})
+    loaded, manifest = data.load(out)
+    assert manifest["task"] == "lift" and manifest["schema_version"] == data.SCHEMA_VERSION
+    assert set(loaded) == set(arrays)
+    for k in arrays:
+        np.testing.assert_array_equal(loaded[k], arrays[k])
+    # Each demo ends at its first success.
+    last = arrays["obs/cube_pos"][np.arange(len(keep)), arrays["length"] - 1]
+    assert (last[:, 2] < 0.84 + 0.01).all()
+
+    with pytest.raises(data.DatasetError, match="missing file manifest.json"):
+        data.load(tmp_path / "nowhere")
+    npz = out / "demos.npz"
+    blob = npz.read_bytes()
+    npz.write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(data.DatasetError, match="truncated"):
+        data.load(out)
+    npz.write_bytes(blob)
+    m = json.loads((out / "manifest.json").read_text())
+    (out / "manifest.json").write_text(json.dumps(dict(m, schema_version=99)))
+    with pytest.raises(data.DatasetError, match="schema_version = 99"):
+        data.load(out)
+    (out / "manifest.json").write_text("{not json")
+    with pytest.raises(data.DatasetError, match="not valid JSON"):
+        data.load(out)
+    assert not list(out.glob("*.tmp"))
