@@ -20,37 +20,35 @@ def collected(lift_wa):
     out = []
     for start in (0, BATCH):
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + BATCH))
-        ts, recs = fn(keys)
+        ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
         out.append((keys, ts, recs))
-    return out
+    return fn, out
 
 
 def test_operator_succeeds_on_95_percent_of_100_seeds(collected):
+    _, collected = collected
     success = np.concatenate([np.asarray(ts.success) for _, ts, _ in collected])
     nan = np.concatenate([np.asarray(ts.nan) for _, ts, _ in collected])
     assert success.shape == (100,) and not nan.any()
     assert success.mean() >= 0.95, success.mean()
 
 
-def test_replay_reproduces_the_demo_in_the_same_layout(lift_wa, collected):
-    # Not bitwise yet: float32 rounding differs between the teleoperation and replay programs after a
-    # few steps (1 ulp first, seen from step 8) and grows through contact (seen: up to 3 mm). Open in issue 2.
-    keys, ts, recs = collected[0]
-    p = lift_wa.default_params()
-
-    def replay(key, u_ticks, grip):
-        return rollout.run_episode(lift_wa, p, rollout.replay_actor(lift_wa, p, u_ticks, grip), key)
-
-    fn = jax.jit(lambda k, u, g: rollout.batched(lambda a: replay(*a), (k, u, g), CHUNK))
-    ts_r, recs_r = fn(keys, recs["u_ticks"], recs["gripper"])
+def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collected):
+    fn, batches = collected
+    keys, ts, recs = batches[0]
+    scripts = data.replay_scripts(recs["u_ticks"], recs["gripper"], lift_wa.horizon)
+    ts_r, recs_r = fn(keys, scripts)
     np.testing.assert_array_equal(ts_r.success, ts.success)
-    valid = np.asarray(recs["valid"])
-    err = np.abs(np.asarray(recs_r["obs"]["ee_pos"]) - np.asarray(recs["obs"]["ee_pos"])).max(-1)
-    assert err[valid].max() < 1e-2, err[valid].max()
+    for k in recs["obs"]:
+        np.testing.assert_array_equal(recs_r["obs"][k], recs["obs"][k])
+    np.testing.assert_array_equal(ts_r.data.qpos, ts.data.qpos)
 
     # Alone (another batch layout) the replay need not be bitwise, but it still succeeds.
+    p = lift_wa.default_params()
+    actor = rollout.teleop_actor(lift_wa, p, operators.make("lift"))
     i = int(np.flatnonzero(np.asarray(ts.success))[0])
-    ts_1, _ = jax.jit(replay)(keys[i], recs["u_ticks"][i], recs["gripper"][i])
+    one = jax.tree.map(lambda x: x[i], scripts)
+    ts_1, _ = jax.jit(lambda k, s: rollout.run_episode(lift_wa, p, actor, k, s))(keys[i], one)
     assert bool(ts_1.success)
 
 
@@ -72,7 +70,7 @@ def test_master_tracks_operator_velocity_in_free_space(lift_wa, lift_reset):
 
 
 def test_dataset_round_trip_and_bad_input(tmp_path, collected):
-    keys, ts, recs = collected[0]
+    keys, ts, recs = collected[1][0]
     keep = np.flatnonzero(np.asarray(ts.success))[:5]
     arrays = data.demo_arrays(recs, keep)
     arrays["key"] = np.asarray(jax.random.key_data(keys))[keep]

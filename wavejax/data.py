@@ -29,7 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wavejax import rollout
+
 SCHEMA_VERSION = 1
+PER_DEMO = ("length", "key", "episode")  # arrays without a time axis
 
 
 class DatasetError(ValueError):
@@ -116,12 +119,30 @@ def load(directory) -> tuple[dict, dict]:
 
 
 def collect_batch_fn(task, params, operator, chunk: int):
-    """Jitted ``keys (B,) -> (final states, records)`` of teleoperated episodes, chunked over the batch."""
-    from wavejax import rollout
+    """Jitted ``(keys (B,), scripts) -> (final states, records)`` of teleoperated episodes, chunked.
 
+    Pass ``live_scripts(B, task.horizon)`` to collect; pass recorded scripts (``active`` true) to replay
+    demonstrations through the same compiled program, which reproduces them bitwise in the same layout.
+    """
     actor = rollout.teleop_actor(task, params, operator)
-    episode = lambda key: rollout.run_episode(task, params, actor, key)
-    return jax.jit(lambda keys: rollout.batched(episode, keys, chunk))
+    episode = lambda args: rollout.run_episode(task, params, actor, *args)
+    return jax.jit(lambda keys, scripts: rollout.batched(episode, (keys, scripts), chunk))
+
+
+def live_scripts(batch: int, horizon: int) -> "rollout.Script":
+    """A batch of inactive scripts: the operators act live."""
+    return jax.vmap(lambda _: rollout.empty_script(horizon))(jnp.arange(batch))
+
+
+def replay_scripts(u_ticks, gripper, horizon: int) -> "rollout.Script":
+    """Active scripts from recorded (B, T, 25, 6) waves and (B, T) gripper commands, padded to ``horizon``."""
+    u_ticks, gripper = np.asarray(u_ticks, np.float32), np.asarray(gripper, np.float32)
+    pad = horizon - u_ticks.shape[1]
+    if pad < 0:
+        raise ValueError(f"recording of {u_ticks.shape[1]} steps is longer than horizon = {horizon}")
+    u_ticks = np.pad(u_ticks, [(0, 0), (0, pad), (0, 0), (0, 0)])
+    gripper = np.pad(gripper, [(0, 0), (0, pad)], mode="edge")
+    return rollout.Script(jnp.asarray(u_ticks), jnp.asarray(gripper), jnp.ones(u_ticks.shape[0], bool))
 
 
 def demo_arrays(recs: dict, keep: np.ndarray) -> dict:
@@ -153,13 +174,14 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
     params = params or task.default_params()
     max_attempts = max_attempts or 4 * n_demos + batch
     fn = collect_batch_fn(task, params, operator, min(chunk, batch))
+    scripts = live_scripts(batch, task.horizon)
     root = jax.random.key(seed)
     parts, attempted, nan, kept, succeeded = [], 0, 0, 0, 0
     t0 = time.perf_counter()
     while kept < n_demos and attempted < max_attempts:
         idx = np.arange(attempted, attempted + batch)
         keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(idx))
-        ts, recs = fn(keys)
+        ts, recs = fn(keys, scripts)
         success = np.asarray(ts.success)
         nan += int(np.asarray(ts.nan).sum())
         succeeded += int(success.sum())
@@ -186,7 +208,7 @@ def _concat_padded(parts: list[dict]) -> dict:
         vals = []
         for p in parts:
             v = p[name]
-            if v.ndim >= 2 and name not in ("key",):
+            if name not in PER_DEMO:
                 pad = [(0, 0), (0, T - v.shape[1])] + [(0, 0)] * (v.ndim - 2)
                 v = np.pad(v, pad)
             vals.append(v)

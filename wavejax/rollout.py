@@ -3,7 +3,7 @@
 An *actor* decides each policy step and runs it through ``Task.advance`` (or ``Task.step``):
 
 * :func:`teleop_actor`: a scripted operator moving the wave-teleoperation master (demonstrations);
-* :func:`replay_actor`: the per-tick waves of a recorded demonstration, open loop;
+  or, with an active :class:`Script`, replaying a recorded demonstration's per-tick waves open loop;
 * a learned policy (see ``wavejax.policy``) through the same interface.
 
 :func:`run_episode` is the one loop that collection, replay, training-time rollouts and final evaluation
@@ -22,53 +22,63 @@ from wavejax.tasks.base import Task, TaskParams, TaskState
 
 
 class Actor(NamedTuple):
-    init: Callable      # (key) -> actor state
+    init: Callable      # (key, actor input) -> actor state
     step: Callable      # (actor state, task state, key) -> (task state, actor state, gripper cmd, ticks)
+
+
+class Script(NamedTuple):
+    """Recorded commands that override a teleoperation actor's own, for exact replay.
+
+    Replaying through the very program that collected (only this data differs, ``active`` included)
+    reproduces an episode bitwise on CPU in the same batch layout.
+    """
+
+    u_ticks: jax.Array   # (T, 25, 6) per-tick waves
+    gripper: jax.Array   # (T,) gripper commands
+    active: jax.Array    # () bool: use the recording instead of the operator
+
+
+def empty_script(horizon: int) -> Script:
+    """The script of a live (not replayed) episode."""
+    return Script(jnp.zeros((horizon, 25, 6), jnp.float32), jnp.zeros((horizon,), jnp.float32),
+                  jnp.bool_(False))
 
 
 def teleop_actor(task: Task, params: TaskParams, operator,
                  master: teleop.MasterConfig | None = None) -> Actor:
-    """A scripted operator drives the master device; the waves that reach the robot are the labels."""
+    """A scripted operator drives the master device; the waves that reach the robot are the labels.
+
+    The actor input is a :class:`Script`; when active, its recorded waves and gripper commands reach the
+    robot instead of the master's (the operator and master still run, unseen), which is how a
+    demonstration is replayed open loop.
+    """
     mp = (master or teleop.MasterConfig()).arrays()
 
-    def init(key):
-        return operator.init(key), teleop.init_master()
+    def init(key, script: Script):
+        return operator.init(key), teleop.init_master(), script
 
     def step(astate, ts: TaskState, key):
-        op_state, ms = astate
+        op_state, ms, script = astate
         vel, grip, op_state = operator.step(op_state, ts.obs, key)
-        source = teleop.master_source(mp, params.gains.b, vel)
+        i = jnp.minimum(ts.t, script.gripper.shape[0] - 1)
+        grip = jnp.where(script.active, script.gripper[i], grip)
+        master = teleop.master_source(mp, params.gains.b, vel)
+
+        def source(ms, cs, k):
+            u_m, ms = master(ms, cs, k)
+            return jnp.where(script.active, script.u_ticks[i, k.astype(jnp.int32)], u_m), ms
+
         ts, ms, ticks = task.advance(params, ts, grip, source, ms)
-        return ts, (op_state, ms), grip, ticks
+        return ts, (op_state, ms, script), grip, ticks
 
     return Actor(init, step)
 
 
-def replay_actor(task: Task, params: TaskParams, u_ticks: jax.Array, gripper: jax.Array) -> Actor:
-    """Replay recorded per-tick commands ``u_ticks`` (T, 25, 6) and gripper commands (T,) open loop.
-
-    Steps past the end of the recording repeat a zero command with the last gripper command.
-    """
-    T = u_ticks.shape[0]
-
-    def init(key):
-        del key
-        return ()
-
-    def step(astate, ts: TaskState, key):
-        del key
-        i = jnp.minimum(ts.t, T - 1)
-        live = ts.t < T
-        commands = jnp.where(live, u_ticks[i], 0.0)
-        source = lambda ss, cs, k: (ss[k.astype(jnp.int32)], ss)
-        ts, _, ticks = task.advance(params, ts, gripper[i], source, commands)
-        return ts, astate, gripper[i], ticks
-
-    return Actor(init, step)
-
-
-def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, horizon: int | None = None):
+def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,
+                horizon: int | None = None):
     """Reset and run one episode for ``horizon`` policy steps (the task's by default).
+
+    ``actor_input`` is handed to ``actor.init`` (a :class:`Script` for teleoperation).
 
     Returns:
       (final task state, records) where records are stacked over steps (T, ...):
@@ -79,7 +89,7 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ho
     horizon = horizon or task.horizon
     k_reset, k_actor, k_steps = jax.random.split(key, 3)
     ts = task.reset(params, k_reset)
-    astate = actor.init(k_actor)
+    astate = actor.init(k_actor, actor_input)
 
     def body(carry, k):
         ts, astate = carry

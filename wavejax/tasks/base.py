@@ -195,9 +195,6 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         def tick(carry, k):
             d, cs, ss = carry
             command, ss = source(ss, cs, k)
-            # Materialise the command so the physics compiles the same whatever produced it: replaying
-            # recorded waves then reproduces a teleoperated episode bitwise.
-            command = jax.lax.optimization_barrier(command)
 
             def control(d):
                 kin = robot_lib.kinematics(m_ep, rb, d)
