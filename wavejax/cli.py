@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -65,6 +66,144 @@ def cmd_collect(args) -> int:
     return 0 if stats.kept >= args.demos else 2
 
 
+def _override(cls, base, pairs):
+    """Apply ``--set field=value`` overrides to a frozen config, parsing values by the field's type."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    changes = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise ValueError(f"--set {pair!r}: expected field=value")
+        name, text = pair.split("=", 1)
+        if name not in fields:
+            raise ValueError(f"--set {name}: unknown field of {cls.__name__}; fields: {sorted(fields)}")
+        current = getattr(base, name)
+        try:
+            if isinstance(current, bool):
+                value = {"true": True, "false": False, "1": True, "0": False}[text.lower()]
+            elif isinstance(current, int):
+                value = int(text)
+            elif isinstance(current, float):
+                value = float(text)
+            else:
+                value = text
+        except (KeyError, ValueError):
+            raise ValueError(f"--set {name}={text!r}: not a valid {type(current).__name__}") from None
+        changes[name] = value
+    return dataclasses.replace(base, **changes)
+
+
+#: model sizes: the paper's per task, and a small one that trains on a laptop CPU in minutes.
+MODEL_SIZES = {
+    "cpu": dict(layers=2, heads=4, embed=64, hidden=128, context=10),
+    "lift": dict(layers=4, heads=8, embed=256, hidden=256, context=60),
+    "door": dict(layers=6, heads=8, embed=512, hidden=512, context=60),
+    "wipe": dict(layers=8, heads=12, embed=768, hidden=768, context=60),
+}
+
+
+def _print_row(row):
+    parts = [f"epoch {row['epoch']:5d}", f"loss {row['loss']:.4f}"]
+    if "val_loss" in row:
+        parts.append(f"val {row['val_loss']:.4f}")
+    parts += [f"lr {row['lr']:.2e}", f"{row['seconds']:.2f} s"]
+    if "rollout_success" in row:
+        parts.append(f"rollout success {row['rollout_success']:.2f} (NaN {row['rollout_nan']})")
+    print("  ".join(parts), flush=True)
+
+
+def _train_configs(args):
+    from wavejax.policy import PolicyConfig
+    from wavejax.train import TrainConfig
+
+    if args.size not in MODEL_SIZES:
+        raise ValueError(f"--size = {args.size!r}; allowed: {sorted(MODEL_SIZES)}")
+    tcfg = TrainConfig(task=args.task, arch=args.arch, dataset=args.dataset, out=args.out)
+    tcfg = _override(TrainConfig, tcfg, args.set)
+    pcfg = _override(PolicyConfig, PolicyConfig(**MODEL_SIZES[args.size]), args.policy)
+    return tcfg, pcfg
+
+
+def cmd_train(args) -> int:
+    _setup_jax(not args.no_cache)
+    from wavejax import architectures, tasks, train
+
+    architectures.get(args.arch)
+    if args.task not in tasks.REGISTRY:
+        raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
+    tcfg, pcfg = _train_configs(args)
+    print(f"training {tcfg.arch} on {tcfg.task} from {tcfg.dataset} -> {tcfg.out}")
+    summary = train.train(tcfg, pcfg, resume=not args.fresh, progress=_print_row)
+    print(f"done after {summary['epochs']} epochs ({summary['steps_per_epoch']} steps each); "
+          f"checkpoint {summary['checkpoint']}")
+    return 0
+
+
+def _evaluate(ckpt, seeds, envs, chunk, out_json=None):
+    from wavejax import evaluate, tasks, train
+
+    tcfg, pcfg, params = train.load_policy(ckpt)
+    task = tasks.make(tcfg.task, arch=tcfg.arch)
+    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)
+    result = evaluate.evaluate(task, pcfg, params, cfg)
+    result["checkpoint"] = str(ckpt)
+    if out_json:
+        evaluate.save_json(Path(out_json), result)
+    return result
+
+
+def cmd_evaluate(args) -> int:
+    _setup_jax(not args.no_cache)
+    from wavejax import evaluate
+
+    result = _evaluate(args.checkpoint, args.seeds, args.envs, args.chunk, args.json)
+    print(evaluate.format_table([result]))
+    return 0
+
+
+def cmd_quickstart(args) -> int:
+    """Collect a small Lift dataset, train a small policy, evaluate it with the paper's protocol."""
+    _setup_jax(not args.no_cache)
+    import jax
+
+    from wavejax import data, evaluate, operators, tasks, train
+    from wavejax.policy import PolicyConfig
+    from wavejax.train import TrainConfig
+
+    root = Path(args.out)
+    t_start = time.perf_counter()
+    ds = root / "data"
+    if not (ds / "manifest.json").is_file():
+        task = tasks.make("lift", arch="WA")
+        print(f"[1/3] collecting {args.demos} Lift demonstrations")
+        arrays, stats = data.collect(task, operators.make("lift"), args.demos, seed=args.seed, batch=args.demos_batch,
+                                     chunk=args.demos_batch,
+                                     progress=lambda k, a, s: _progress(k, a, s, args.demos))
+        print()
+        data.save(ds, arrays, {"task": "lift", "seed": args.seed, "horizon": task.horizon, "kept": stats.kept,
+                               "succeeded": stats.succeeded, "attempted": stats.attempted,
+                               "seconds": round(stats.seconds, 2), "loop": task.loop})
+    else:
+        print(f"[1/3] reusing the dataset in {ds}")
+    rows = []
+    for arch in args.arch:
+        tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / arch), epochs=args.epochs,
+                           eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
+                           period_epochs=max(args.epochs, 1), batch=args.batch, passes=args.passes, seed=args.seed)
+        pcfg = PolicyConfig(**MODEL_SIZES["cpu"])
+        print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {MODEL_SIZES['cpu']}")
+        summary = train.train(tcfg, pcfg, resume=True,
+                              progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
+        print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments")
+        result = _evaluate(summary["checkpoint"], args.seeds, args.envs, args.chunk,
+                           root / f"eval_{arch}.json")
+        rows.append(result)
+        print(evaluate.format_table([result]))
+    print()
+    print(evaluate.format_table(rows))
+    print(f"total {time.perf_counter() - t_start:.0f} s on {jax.devices()[0]}")
+    return 0
+
+
 def _positive(name):
     def parse(text):
         try:
@@ -90,6 +229,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=_positive("--horizon"), default=None, help="policy steps per episode")
     p.add_argument("--no-cache", action="store_true", help="disable JAX's persistent compilation cache")
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("train", help="behaviour cloning from a dataset")
+    p.add_argument("--task", default="lift")
+    p.add_argument("--arch", default="WA", help="MA, WA, WA_OSC, WA_INT or WA_FORCE")
+    p.add_argument("--dataset", default="data/lift")
+    p.add_argument("--out", default="runs/lift")
+    p.add_argument("--size", default="cpu", help=f"model size preset: {sorted(MODEL_SIZES)}")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
+    p.add_argument("--policy", action="append", metavar="FIELD=VALUE", help="override a PolicyConfig field")
+    p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint instead of resuming")
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="the paper's protocol: seeds x fixed environments")
+    p.add_argument("checkpoint")
+    p.add_argument("--seeds", type=_positive("--seeds"), default=10)
+    p.add_argument("--envs", type=_positive("--envs"), default=50)
+    p.add_argument("--chunk", type=_positive("--chunk"), default=50)
+    p.add_argument("--json", default=None, help="write the result here")
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("quickstart", help="collect, train and evaluate on Lift, small enough for a CPU")
+    p.add_argument("--out", default="runs/quickstart")
+    p.add_argument("--arch", nargs="+", default=["MA"])
+    p.add_argument("--demos", type=_positive("--demos"), default=64)
+    p.add_argument("--demos-batch", type=_positive("--demos-batch"), default=32)
+    p.add_argument("--epochs", type=_positive("--epochs"), default=30)
+    p.add_argument("--batch", type=_positive("--batch"), default=128)
+    p.add_argument("--passes", type=float, default=1.0)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seeds", type=_positive("--seeds"), default=10)
+    p.add_argument("--envs", type=_positive("--envs"), default=50)
+    p.add_argument("--chunk", type=_positive("--chunk"), default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_quickstart)
     return parser
 
 
@@ -99,7 +275,7 @@ def main(argv=None) -> int:
         build_parser().error(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
     try:
         return args.func(args)
-    except ValueError as e:
+    except ValueError as e:  # configuration, dataset and checkpoint errors name the bad field
         print(f"wavejax: error: {e}", file=sys.stderr)
         return 2
 

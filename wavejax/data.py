@@ -23,7 +23,7 @@ import tempfile
 import time
 import zipfile
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -214,3 +214,66 @@ def _concat_padded(parts: list[dict]) -> dict:
             vals.append(v)
         out[name] = np.concatenate(vals, axis=0)
     return out
+
+
+# --- training windows -------------------------------------------------------------------------------
+
+class Sequences(NamedTuple):
+    """Demonstrations flattened for learning, on device."""
+
+    obs: jax.Array      # (N, T, obs_dim) observations in the policy's key order
+    act: jax.Array      # (N, T, action_dim) labels: the architecture's channel, then the gripper
+    length: jax.Array   # (N,)
+    index: jax.Array    # (W, 2) int32 (demo, step) of every real step: one window ends at each
+
+
+def label_channels(arch: str, has_gripper: bool) -> tuple:
+    from wavejax import architectures
+
+    return (architectures.get(arch).label,) + (("gripper",) if has_gripper else ())
+
+
+def sequences(arrays: dict, obs_keys: tuple, arch: str, has_gripper: bool, demos=None) -> Sequences:
+    """Build :class:`Sequences` for the demos ``demos`` (all if None)."""
+    demos = np.arange(len(arrays["length"])) if demos is None else np.asarray(demos)
+    for k in obs_keys:
+        if f"obs/{k}" not in arrays:
+            raise DatasetError(f"dataset has no observation {k!r}; it has "
+                               f"{sorted(n[4:] for n in arrays if n.startswith('obs/'))}")
+    obs = np.concatenate([arrays[f"obs/{k}"][demos] for k in obs_keys], axis=-1)
+    labels = []
+    for ch in label_channels(arch, has_gripper):
+        v = arrays[ch][demos]
+        labels.append(v[..., None] if v.ndim == 2 else v)
+    length = arrays["length"][demos]
+    index = np.concatenate([np.stack([np.full(L, i), np.arange(L)], 1) for i, L in enumerate(length)])
+    return Sequences(jnp.asarray(obs, jnp.float32), jnp.asarray(np.concatenate(labels, -1), jnp.float32),
+                     jnp.asarray(length, jnp.int32), jnp.asarray(index, jnp.int32))
+
+
+def window(seq: Sequences, demo, end, context: int):
+    """The window of ``context`` steps ending at step ``end`` of ``demo``, padded before the start.
+
+    Returns (obs (C, obs_dim), act (C, action_dim), mask (C,)): positions before the episode's start are
+    zeros with mask False; every masked-in position is supervised. Jittable and vmappable.
+    """
+    t = end - context + 1 + jnp.arange(context)
+    mask = t >= 0
+    tc = jnp.clip(t, 0, seq.obs.shape[1] - 1)
+    obs = jnp.where(mask[:, None], seq.obs[demo, tc], 0.0)
+    act = jnp.where(mask[:, None], seq.act[demo, tc], 0.0)
+    return obs, act, mask
+
+
+def split_demos(n: int, seed: int, val_fraction: float = 0.1):
+    """A 90/10 split by demonstration (never by step); at least one validation demo when n > 1."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction = {val_fraction}; allowed [0, 1)")
+    perm = np.random.default_rng(seed).permutation(n)
+    n_val = min(max(1, int(round(val_fraction * n))), n - 1) if n > 1 and val_fraction > 0 else 0
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def fingerprint(directory) -> str:
+    """The dataset's identity: the sha256 recorded in its manifest."""
+    return json.loads((Path(directory) / "manifest.json").read_text())["sha256"]

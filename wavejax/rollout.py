@@ -119,3 +119,57 @@ def batched(fn: Callable, xs, chunk: int):
     xs = jax.tree.map(lambda x: x.reshape((n // chunk, chunk) + x.shape[1:]), xs)
     out = jax.lax.map(jax.vmap(fn), xs)
     return jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
+
+
+def policy_actor(task: Task, params: TaskParams, config) -> Actor:
+    """A learned policy (``wavejax.policy``) acting at 20 Hz through ``Task.step``.
+
+    The actor input is the policy's params (so checkpoints can be batched). The actor state is a rolling
+    window of the last ``config.context`` observations, oldest first, with a mask for steps before the
+    episode's start: the same layout as the training windows.
+    """
+    from wavejax import policy
+
+    def init(key, pparams):
+        del key
+        obs_dim = pparams["norm"]["obs_mean"].shape[0]
+        return jnp.zeros((config.context, obs_dim)), jnp.zeros((config.context,), bool), pparams
+
+    def step(astate, ts: TaskState, key):
+        del key
+        buf, mask, pparams = astate
+        obs = policy.flatten_obs(ts.obs, config.obs_keys)
+        buf = jnp.concatenate([buf[1:], obs[None]], axis=0)
+        mask = jnp.concatenate([mask[1:], jnp.ones((1,), bool)])
+        action = policy.act(config, pparams, buf, mask)
+        if action.shape[0] == 6:
+            action = jnp.concatenate([action, jnp.zeros(1)])
+        new = task.step(params, ts, action)
+        return new, (buf, mask, pparams), action[6], None
+
+    return Actor(init, step)
+
+
+def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,
+                   horizon: int | None = None) -> TaskState:
+    """Reset and run one episode until it is done (or ``horizon``), recording nothing.
+
+    A ``while_loop``: under vmap a batch stops once every episode in it is done, which is what makes
+    evaluation cheaper than running every episode to the horizon.
+    """
+    horizon = horizon or task.horizon
+    k_reset, k_actor, k_steps = jax.random.split(key, 3)
+    ts = task.reset(params, k_reset)
+    astate = actor.init(k_actor, actor_input)
+
+    def cond(carry):
+        ts, _, i = carry
+        return (i < horizon) & ~ts.done
+
+    def body(carry):
+        ts, astate, i = carry
+        ts, astate, _, _ = actor.step(astate, ts, jax.random.fold_in(k_steps, i))
+        return ts, astate, i + 1
+
+    ts, _, _ = jax.lax.while_loop(cond, body, (ts, astate, jnp.int32(0)))
+    return ts

@@ -1,0 +1,102 @@
+"""msgpack checkpoints: the only module that writes model files.
+
+A checkpoint is one msgpack map::
+
+    {"format": "wavejax-checkpoint", "schema_version": 1, "config": {...}, "params": tree,
+     "opt_state": tree, "dataset": fingerprint, "metadata": {...}}
+
+Arrays are stored as {"__nd__": true, "dtype", "shape", "data": bytes}. Written to a temporary file and
+renamed, so a crash leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+FORMAT = "wavejax-checkpoint"
+SCHEMA_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: the message names the file and the problem."""
+
+
+def _pack(x):
+    if isinstance(x, dict):
+        return {str(k): _pack(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_pack(v) for v in x]
+    if hasattr(x, "shape") and hasattr(x, "dtype"):
+        a = np.asarray(x)
+        return {"__nd__": True, "dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    return x
+
+
+def _unpack(x):
+    if isinstance(x, dict):
+        if x.get("__nd__"):
+            return np.frombuffer(x["data"], dtype=np.dtype(x["dtype"])).reshape(x["shape"]).copy()
+        return {k: _unpack(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_unpack(v) for v in x]
+    return x
+
+
+def save(path, *, config: dict, params, opt_state: dict | None = None, dataset: str = "",
+         metadata: dict | None = None) -> Path:
+    """Write a checkpoint atomically. ``params`` and ``opt_state`` are nested dicts of arrays."""
+    from wavejax.data import _atomic_write
+
+    path = Path(path)
+    blob = msgpack.packb(_pack({"format": FORMAT, "schema_version": SCHEMA_VERSION, "config": config,
+                                "params": params, "opt_state": opt_state or {}, "dataset": dataset,
+                                "metadata": metadata or {}}), use_bin_type=True)
+    _atomic_write(path, lambda f: f.write(blob))
+    return path
+
+
+def load(path, expect_config: dict | None = None) -> dict:
+    """Read a checkpoint. ``expect_config``, if given, must equal the stored config.
+
+    Raises:
+      CheckpointError: missing, truncated or corrupted file, another format or schema version, or a
+        config mismatch (the differing fields are named).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        raw = msgpack.unpackb(path.read_bytes(), raw=False, strict_map_key=False)
+    except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: truncated or corrupted ({type(e).__name__}: {e})") from None
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint {path}: not a wavejax checkpoint")
+    if raw.get("schema_version") != SCHEMA_VERSION:
+        raise CheckpointError(f"checkpoint {path}: schema_version = {raw.get('schema_version')!r}; this "
+                              f"wavejax reads version {SCHEMA_VERSION}")
+    try:
+        ckpt = _unpack(raw)
+    except (KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"checkpoint {path}: corrupted array ({e})") from None
+    if expect_config is not None:
+        diff = config_diff(expect_config, ckpt["config"])
+        if diff:
+            raise CheckpointError(f"checkpoint {path}: config mismatch: {'; '.join(diff)}")
+    return ckpt
+
+
+def config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Human-readable differences between two config dicts (lists and tuples compare equal)."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += config_diff(va, vb, f"{prefix}{k}.")
+        elif (list(va) if isinstance(va, (list, tuple)) else va) != (list(vb) if isinstance(vb, (list, tuple)) else vb):
+            out.append(f"{prefix}{k}: expected {va!r}, checkpoint has {vb!r}")
+    return out

@@ -1,0 +1,98 @@
+"""The paper's evaluation protocol (SPEC §7): 10 seeds, each fixing a set of 50 environments.
+
+All rollouts run as one jitted, vmapped (chunked) computation. The result keeps NaN episodes apart from
+failures: a NaN episode is neither a success nor a failure, it is reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wavejax import rollout
+
+EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> environment
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    seeds: int = 10
+    envs: int = 50
+    chunk: int = 50
+    horizon: int | None = None
+
+    def __post_init__(self):
+        for name in ("seeds", "envs", "chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"EvalConfig.{name} = {getattr(self, name)}; must be >= 1")
+
+    @property
+    def rollouts(self) -> int:
+        return self.seeds * self.envs
+
+
+def env_keys(seeds: int, envs: int):
+    """(seeds * envs,) keys: environment e of seed s is ``fold_in(fold_in(key(EVAL_ROOT), s), e)``."""
+    root = jax.random.key(EVAL_ROOT)
+    per_seed = lambda s: jax.vmap(lambda e: jax.random.fold_in(jax.random.fold_in(root, s), e))(jnp.arange(envs))
+    return jax.vmap(per_seed)(jnp.arange(seeds)).reshape(-1)
+
+
+def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None):
+    """Jitted ``(keys, policy params) -> (success, nan, steps)`` over a batch of environments."""
+    actor = rollout.policy_actor(task, params, policy_config)
+
+    def one(key, pparams):
+        ts = rollout.run_until_done(task, params, actor, key, pparams, horizon)
+        return ts.success, ts.nan, ts.t
+
+    return jax.jit(lambda keys, pparams: rollout.batched(lambda k: one(k, pparams), keys, chunk))
+
+
+def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int) -> dict:
+    per_seed = success.reshape(seeds, envs).mean(1)
+    return {
+        "mean": float(per_seed.mean()),
+        "sd": float(per_seed.std(ddof=1)) if seeds > 1 else float("nan"),
+        "per_seed": per_seed.round(4).tolist(),
+        "nan_episodes": int(nan.sum()),
+        "failures": int((~success & ~nan).sum()),
+        "successes": int(success.sum()),
+        "per_env_success": success.reshape(seeds, envs).astype(int).tolist(),
+    }
+
+
+def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None) -> dict:
+    """Run the protocol; returns the summary with timing (compile time reported apart)."""
+    params = params or task.default_params()
+    chunk = min(cfg.chunk, cfg.rollouts)
+    if cfg.rollouts % chunk:
+        raise ValueError(f"seeds x envs = {cfg.rollouts} is not a multiple of chunk = {chunk}")
+    fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon)
+    keys = jax.device_put(env_keys(cfg.seeds, cfg.envs))
+    t0 = time.perf_counter()
+    success, nan, steps = jax.block_until_ready(fn(keys, pparams))
+    seconds = time.perf_counter() - t0
+    out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs)
+    out.update(seconds=round(seconds, 2), mean_steps=float(np.asarray(steps).mean()), rollouts=cfg.rollouts,
+               task=task.name, arch=task.arch.name)
+    return out
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'task':6} {'arch':8} {'success mean':>12} {'sd':>7} {'NaN':>4} {'rollouts':>8} {'seconds':>8}"]
+    for r in rows:
+        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {r['nan_episodes']:>4} "
+                     f"{r['rollouts']:>8} {r['seconds']:>8.1f}")
+    return "\n".join(lines)
+
+
+def save_json(path, result: dict) -> None:
+    from wavejax.data import _atomic_write
+
+    _atomic_write(path, lambda f: f.write(json.dumps(result, indent=2).encode()))

@@ -1,0 +1,140 @@
+"""The policy: observation -> MLP encoder -> causal transformer -> MLP head -> action (SPEC §6).
+
+Params are a plain dict::
+
+    {"encoder": mlp, "pos": (context, D), "transformer": stacked blocks, "ln_f": ..., "head": mlp,
+     "norm": {"obs_mean", "obs_std", "act_mean", "act_std"}}
+
+The normalisation statistics live with the params (and are not trained). Written for one sequence;
+vmap at the call site.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wavejax import architectures, nn
+
+ROBOT_OBS = ("ee_pos", "ee_quat")
+MAX_CONTEXT = 60
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Architecture of the policy network (sizes are static: they fix the shapes).
+
+    Attributes:
+      arch: control architecture name; fixes the label and the action observations.
+      obs_keys: observation keys, in the order they are concatenated.
+      action_dim: 7 with a gripper channel, 6 without.
+      layers, heads, embed: transformer depth, heads and width.
+      context: steps of history the transformer sees (at most 60, i.e. 3 s at 20 Hz).
+      hidden: width of the encoder and head MLPs' hidden layer.
+      dropout: dropout rate inside the transformer.
+      activation: name of the activation function.
+    """
+
+    arch: str = "WA"
+    obs_keys: tuple = ()
+    action_dim: int = 7
+    layers: int = 4
+    heads: int = 8
+    embed: int = 256
+    context: int = 60
+    hidden: int = 256
+    dropout: float = 0.1
+    activation: str = "gelu"
+
+    def __post_init__(self):
+        architectures.get(self.arch)
+        nn.activation(self.activation)
+        if not 1 <= self.context <= MAX_CONTEXT:
+            raise ValueError(f"PolicyConfig.context = {self.context}; allowed 1..{MAX_CONTEXT}")
+        for name in ("layers", "heads", "embed", "hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PolicyConfig.{name} = {getattr(self, name)}; must be >= 1")
+        if self.embed % self.heads:
+            raise ValueError(f"PolicyConfig.embed = {self.embed} must be a multiple of heads = {self.heads}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"PolicyConfig.dropout = {self.dropout}; allowed [0, 1)")
+        if self.action_dim not in (6, 7):
+            raise ValueError(f"PolicyConfig.action_dim = {self.action_dim}; allowed 6 or 7")
+
+
+def obs_keys_for(task, arch: str, observe_force: bool = False) -> tuple:
+    """What a policy of ``arch`` observes on ``task``: robot pose, gripper, task state, previous action
+    (and reaction), and for the ablation the interaction force."""
+    a = architectures.get(arch)
+    sample = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
+    robot = ROBOT_OBS + (("gripper_qpos",) if "gripper_qpos" in sample else ())
+    common = set(robot) | {"prev_u", "prev_v", "prev_xd_r", "force"}
+    task_keys = tuple(sorted(k for k in sample if k not in common))
+    return robot + task_keys + a.action_obs + (("force",) if observe_force else ())
+
+
+def flatten_obs(obs: dict, keys: tuple):
+    """Concatenate the chosen observation entries on the last axis."""
+    return jnp.concatenate([jnp.asarray(obs[k]) for k in keys], axis=-1)
+
+
+def init(config: PolicyConfig, key, obs_dim: int, norm: dict | None = None) -> dict:
+    """Fresh params; ``norm`` holds training-set statistics (identity if None)."""
+    ke, kp, kt, kh = jax.random.split(key, 4)
+    D = config.embed
+    params = {
+        "encoder": nn.mlp_init(ke, [obs_dim, config.hidden, D]),
+        "pos": jax.random.normal(kp, (config.context, D)) * 0.02,
+        "transformer": nn.transformer_init(kt, config.layers, config.heads, D),
+        "ln_f": nn.layer_norm_init(D),
+        "head": nn.mlp_init(kh, [D, config.hidden, config.action_dim]),
+        "norm": norm or identity_norm(obs_dim, config.action_dim),
+    }
+    return params
+
+
+def identity_norm(obs_dim: int, action_dim: int) -> dict:
+    return {"obs_mean": jnp.zeros(obs_dim), "obs_std": jnp.ones(obs_dim),
+            "act_mean": jnp.zeros(action_dim), "act_std": jnp.ones(action_dim)}
+
+
+def fit_norm(obs: np.ndarray, actions: np.ndarray, eps: float = 1e-3) -> dict:
+    """Normalisation statistics from (N, obs_dim) observations and (N, action_dim) labels."""
+    return {"obs_mean": jnp.asarray(obs.mean(0), jnp.float32),
+            "obs_std": jnp.asarray(np.maximum(obs.std(0), eps), jnp.float32),
+            "act_mean": jnp.asarray(actions.mean(0), jnp.float32),
+            "act_std": jnp.asarray(np.maximum(actions.std(0), eps), jnp.float32)}
+
+
+def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: bool = False):
+    """Normalised actions (T, action_dim) for one sequence of raw observations.
+
+    Args:
+      obs_TxO: (T, obs_dim) raw observations, T <= context, oldest first.
+      mask_T: (T,) bool, which positions hold real steps (False before an episode's start).
+      key: dropout key (needed when ``train``).
+    """
+    T = obs_TxO.shape[0]
+    n = params["norm"]
+    x = (obs_TxO - n["obs_mean"]) / n["obs_std"]
+    act = nn.activation(config.activation)
+    h = nn.mlp(params["encoder"], x, act) + params["pos"][:T]
+    key = jax.random.key(0) if key is None else key
+    h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout, key=key, train=train)
+    return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
+
+
+def denormalize(params: dict, act_norm):
+    return act_norm * params["norm"]["act_std"] + params["norm"]["act_mean"]
+
+
+def normalize_actions(params: dict, act):
+    return (act - params["norm"]["act_mean"]) / params["norm"]["act_std"]
+
+
+def act(config: PolicyConfig, params: dict, obs_TxO, mask_T):
+    """The action to take now: the de-normalised output at the last position of the window."""
+    return denormalize(params, apply(config, params, obs_TxO, mask_T)[-1])

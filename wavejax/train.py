@@ -1,0 +1,243 @@
+"""Behaviour cloning (SPEC §6): a jitted epoch of AdamW steps over shuffled windows, validation loss,
+periodic in-graph rollouts, early stopping, checkpoints, and exact resume.
+
+Randomness is a pure function of (seed, epoch), and the optimiser state carries its step count, so a run
+resumed from a checkpoint continues to the same result as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wavejax import checkpoint, data, evaluate, optim, policy, tasks
+from wavejax.policy import PolicyConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Attributes:
+      task, arch: what to learn.
+      dataset: folder written by ``wavejax collect``.
+      out: run folder for checkpoints.
+      epochs: the most epochs to run; batch: windows per step; passes: passes over the training windows
+        per epoch (SPEC: about 3).
+      lr_max, lr_min, period_epochs: cosine annealing with warm restarts.
+      weight_decay, clip_norm: AdamW.
+      eval_every: epochs between checkpoints and rollouts; eval_envs: fresh environments per rollout
+        evaluation (0: checkpoint only); success_threshold: stop once rollouts reach it.
+      val_fraction: demonstrations held out; seed: everything random derives from it.
+      observe_force: the ablation that adds the interaction force to the observation.
+    """
+
+    task: str = "lift"
+    arch: str = "WA"
+    dataset: str = "data/lift"
+    out: str = "runs/lift"
+    epochs: int = 1000
+    batch: int = 300
+    passes: float = 3.0
+    lr_max: float = 1e-4
+    lr_min: float = 1e-5
+    period_epochs: int = 100
+    weight_decay: float = 0.01
+    clip_norm: float = 1.0
+    eval_every: int = 50
+    eval_envs: int = 10
+    success_threshold: float = 0.9
+    val_fraction: float = 0.1
+    seed: int = 0
+    observe_force: bool = False
+
+    def __post_init__(self):
+        for name in ("epochs", "batch", "eval_every", "period_epochs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} = {getattr(self, name)}; must be >= 1")
+        if not self.passes > 0:
+            raise ValueError(f"TrainConfig.passes = {self.passes}; must be > 0")
+        if not 0 < self.lr_min <= self.lr_max:
+            raise ValueError(f"TrainConfig.lr_min = {self.lr_min}, lr_max = {self.lr_max}; need 0 < min <= max")
+        if self.eval_envs < 0:
+            raise ValueError(f"TrainConfig.eval_envs = {self.eval_envs}; must be >= 0")
+
+
+def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
+    return {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg)}
+
+
+def masked_mse(pred, target, mask):
+    """Mean squared error over masked-in positions: pred/target (B, C, A), mask (B, C)."""
+    err = jnp.sum(jnp.square(pred - target), -1) * mask
+    return jnp.sum(err) / (jnp.maximum(jnp.sum(mask), 1.0) * pred.shape[-1])
+
+
+def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool):
+    """Loss of a batch of windows ``idx`` (B, 2) = (demo, end step), in normalised action units."""
+    obs, act, mask = jax.vmap(lambda i: data.window(seq, i[0], i[1], pcfg.context))(idx)
+    keys = jax.random.split(key, idx.shape[0])
+    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train))(obs, mask, keys)
+    return masked_mse(pred, policy.normalize_actions(params, act), mask.astype(jnp.float32))
+
+
+def steps_per_epoch(tcfg: TrainConfig, n_windows: int) -> int:
+    return max(1, math.ceil(tcfg.passes * n_windows / tcfg.batch))
+
+
+def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
+                  adam: optim.AdamWConfig):
+    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch."""
+    W = seq.index.shape[0]
+    n_perm = math.ceil(steps * tcfg.batch / W)
+
+    def train_step(carry, args):
+        params, opt = carry
+        idx, key = args
+        loss, grads = jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True))(params)
+        # Normalisation statistics are data, not weights: never updated.
+        grads["norm"] = jax.tree.map(jnp.zeros_like, grads["norm"])
+        lr = optim.cosine_warm_restarts(opt.step, steps, tcfg.lr_max, tcfg.lr_min, tcfg.period_epochs)
+        norm = params["norm"]
+        params, opt, gnorm = optim.update(adam, opt, params, grads, lr)
+        params["norm"] = norm
+        return (params, opt), {"loss": loss, "lr": lr, "grad_norm": gnorm}
+
+    @jax.jit
+    def epoch(params, opt, key):
+        k_perm, k_drop = jax.random.split(key)
+        perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k_perm, n_perm))
+        order = perms.reshape(-1)[: steps * tcfg.batch].reshape(steps, tcfg.batch)
+        (params, opt), m = jax.lax.scan(
+            train_step, (params, opt), (seq.index[order], jax.random.split(k_drop, steps)))
+        return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
+
+    return epoch
+
+
+def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
+    """Jitted ``params -> validation loss`` over every window of ``seq`` (without dropout)."""
+    W = seq.index.shape[0]
+    n = math.ceil(W / batch)
+    idx = np.concatenate([np.asarray(seq.index), np.zeros((n * batch - W, 2), np.int32)]).reshape(n, batch, 2)
+    weight = (np.arange(n * batch) < W).reshape(n, batch).astype(np.float32)
+
+    @jax.jit
+    def val(params):
+        def one(args):
+            i, w = args
+            obs, act, mask = jax.vmap(lambda j: data.window(seq, j[0], j[1], pcfg.context))(i)
+            pred = jax.vmap(lambda o, m: policy.apply(pcfg, params, o, m))(obs, mask)
+            m = mask.astype(jnp.float32) * w[:, None]
+            err = jnp.sum(jnp.square(pred - policy.normalize_actions(params, act)), -1) * m
+            return jnp.sum(err), jnp.sum(m) * pred.shape[-1]
+
+        num, den = jax.lax.map(one, (jnp.asarray(idx), jnp.asarray(weight)))
+        return jnp.sum(num) / jnp.maximum(jnp.sum(den), 1.0)
+
+    return val
+
+
+def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
+    """Load the dataset, split it by demonstration, and complete the policy config for the task."""
+    arrays, manifest = data.load(tcfg.dataset)
+    if manifest.get("task") != tcfg.task:
+        raise ValueError(f"dataset {tcfg.dataset} holds task {manifest.get('task')!r}, not task = {tcfg.task!r}")
+    task = tasks.make(tcfg.task, arch=tcfg.arch)
+    pcfg = dataclasses.replace(pcfg, arch=tcfg.arch,
+                               obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force),
+                               action_dim=7 if task.has_gripper else 6)
+    train_ids, val_ids = data.split_demos(len(arrays["length"]), tcfg.seed, tcfg.val_fraction)
+    seq_train = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, train_ids)
+    seq_val = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, val_ids) if len(val_ids) else None
+    i = np.asarray(seq_train.index)
+    norm = policy.fit_norm(np.asarray(seq_train.obs)[i[:, 0], i[:, 1]], np.asarray(seq_train.act)[i[:, 0], i[:, 1]])
+    return task, pcfg, seq_train, seq_val, norm, manifest
+
+
+def _opt_to_dict(opt: optim.AdamState) -> dict:
+    return {"step": opt.step, "mu": opt.mu, "nu": opt.nu}
+
+
+def _opt_from_dict(d: dict) -> optim.AdamState:
+    return optim.AdamState(step=jnp.asarray(d["step"], jnp.int32), mu=jax.tree.map(jnp.asarray, d["mu"]),
+                           nu=jax.tree.map(jnp.asarray, d["nu"]))
+
+
+def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
+          progress: Callable[[dict], None] | None = None) -> dict:
+    """Train, checkpointing every ``eval_every`` epochs into ``tcfg.out``; returns a summary.
+
+    With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it.
+    """
+    task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg)
+    config = run_config(tcfg, pcfg)
+    out = Path(tcfg.out)
+    last = out / "last.ckpt"
+    steps = steps_per_epoch(tcfg, int(seq_train.index.shape[0]))
+    adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
+    root = jax.random.key(tcfg.seed)
+    obs_dim = int(seq_train.obs.shape[-1])
+
+    history, start = [], 0
+    if resume and last.is_file():
+        ckpt = checkpoint.load(last, expect_config=config)
+        params = jax.tree.map(jnp.asarray, ckpt["params"])
+        opt = _opt_from_dict(ckpt["opt_state"])
+        start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
+    else:
+        params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
+        opt = optim.init(params)
+
+    epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, steps, adam)
+    val_fn = make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)) if seq_val is not None else None
+    eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg, tcfg.eval_envs)
+               if tcfg.eval_envs else None)
+    fingerprint = manifest["sha256"]
+    stopped = False
+    for epoch in range(start, tcfg.epochs):
+        t0 = time.perf_counter()
+        params, opt, m = epoch_fn(params, opt, jax.random.fold_in(root, epoch))
+        row = {"epoch": epoch + 1, "loss": float(m["loss"]), "lr": float(m["lr_last"]),
+               "grad_norm": float(m["grad_norm"])}
+        if val_fn is not None:
+            row["val_loss"] = float(val_fn(params))
+        row["seconds"] = round(time.perf_counter() - t0, 3)
+        if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs:
+            if eval_fn is not None:
+                keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
+                success, nan, _ = eval_fn(keys, params)
+                row["rollout_success"] = float(np.mean(np.asarray(success)))
+                row["rollout_nan"] = int(np.sum(np.asarray(nan)))
+                stopped = row["rollout_success"] >= tcfg.success_threshold
+            history.append(row)
+            meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
+                    "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0])}
+            for path in (last, out / f"epoch_{epoch + 1:05d}.ckpt"):
+                checkpoint.save(path, config=config, params=params, opt_state=_opt_to_dict(opt),
+                                dataset=fingerprint, metadata=meta)
+        else:
+            history.append(row)
+        if progress:
+            progress(row)
+        if stopped:
+            break
+    return {"epochs": history[-1]["epoch"] if history else start, "history": history,
+            "checkpoint": str(last), "policy_config": pcfg, "params": params, "task": task,
+            "steps_per_epoch": steps, "stopped_early": stopped}
+
+
+def load_policy(path):
+    """(TrainConfig, PolicyConfig, params) of a checkpoint; rebuilds the model from the checkpoint alone."""
+    ckpt = checkpoint.load(path)
+    cfg = ckpt["config"]
+    tcfg = TrainConfig(**cfg["train"])
+    p = dict(cfg["policy"])
+    p["obs_keys"] = tuple(p["obs_keys"])
+    pcfg = PolicyConfig(**p)
+    return tcfg, pcfg, jax.tree.map(jnp.asarray, ckpt["params"])
