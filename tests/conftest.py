@@ -41,3 +41,24 @@ def lift_step(lift_wa):
 @pytest.fixture(scope="session")
 def lift_reset(lift_wa):
     return jax.jit(lift_wa.reset)
+
+
+BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training tests
+
+
+@pytest.fixture(scope="session")
+def collected(lift_wa):
+    """100 seeds of teleoperated Lift, in two batches of 50 through one compiled function:
+    (the function, [(keys, final states, records)] * 2)."""
+    import jax.numpy as jnp
+
+    from wavejax import data, operators
+
+    p = lift_wa.default_params()
+    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), CHUNK)
+    out = []
+    for start in (0, BATCH):
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + BATCH))
+        ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
+        out.append((keys, ts, recs))
+    return fn, out

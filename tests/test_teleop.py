@@ -9,20 +9,7 @@ import pytest
 
 from wavejax import data, operators, rollout, tasks, teleop
 
-BATCH, CHUNK = 50, 25
-
-
-@pytest.fixture(scope="module")
-def collected(lift_wa):
-    """100 seeds of teleoperated Lift, in two batches of 50 through one compiled function."""
-    p = lift_wa.default_params()
-    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), CHUNK)
-    out = []
-    for start in (0, BATCH):
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + BATCH))
-        ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
-        out.append((keys, ts, recs))
-    return fn, out
+CHUNK = 25  # as the session fixture `collected` in conftest.py
 
 
 def test_operator_succeeds_on_95_percent_of_100_seeds(collected):

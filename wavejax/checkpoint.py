@@ -60,8 +60,9 @@ def save(path, *, config: dict, params, opt_state: dict | None = None, dataset: 
     return path
 
 
-def load(path, expect_config: dict | None = None) -> dict:
-    """Read a checkpoint. ``expect_config``, if given, must equal the stored config.
+def load(path, expect_config: dict | None = None, ignore: tuple = ()) -> dict:
+    """Read a checkpoint. ``expect_config``, if given, must equal the stored config, except for the
+    dotted field names in ``ignore`` (e.g. ``"train.epochs"``, which a resumed run may extend).
 
     Raises:
       CheckpointError: missing, truncated or corrupted file, another format or schema version, or a
@@ -84,7 +85,7 @@ def load(path, expect_config: dict | None = None) -> dict:
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"checkpoint {path}: corrupted array ({e})") from None
     if expect_config is not None:
-        diff = config_diff(expect_config, ckpt["config"])
+        diff = [d for d in config_diff(expect_config, ckpt["config"]) if d.split(":")[0] not in ignore]
         if diff:
             raise CheckpointError(f"checkpoint {path}: config mismatch: {'; '.join(diff)}")
     return ckpt

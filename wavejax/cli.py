@@ -34,6 +34,8 @@ def _progress(kept, attempted, seconds, target):
 
 
 def cmd_collect(args) -> int:
+    if args.batch % args.chunk and args.chunk < args.batch:
+        raise ValueError(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
     _setup_jax(not args.no_cache)
     import jax
 
@@ -271,8 +273,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "batch", 1) % getattr(args, "chunk", 1) and args.chunk < args.batch:
-        build_parser().error(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
     try:
         return args.func(args)
     except ValueError as e:  # configuration, dataset and checkpoint errors name the bad field

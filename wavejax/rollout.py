@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from wavejax import teleop
-from wavejax.tasks.base import Task, TaskParams, TaskState
+from wavejax.tasks.base import Task, TaskParams, TaskState, hold_or_ramp
 
 
 class Actor(NamedTuple):
@@ -122,7 +122,7 @@ def batched(fn: Callable, xs, chunk: int):
 
 
 def policy_actor(task: Task, params: TaskParams, config) -> Actor:
-    """A learned policy (``wavejax.policy``) acting at 20 Hz through ``Task.step``.
+    """A learned policy (``wavejax.policy``) acting at 20 Hz, held or ramped as its architecture says.
 
     The actor input is the policy's params (so checkpoints can be batched). The actor state is a rolling
     window of the last ``config.context`` observations, oldest first, with a mask for steps before the
@@ -144,8 +144,9 @@ def policy_actor(task: Task, params: TaskParams, config) -> Actor:
         action = policy.act(config, pparams, buf, mask)
         if action.shape[0] == 6:
             action = jnp.concatenate([action, jnp.zeros(1)])
-        new = task.step(params, ts, action)
-        return new, (buf, mask, pparams), action[6], None
+        source = hold_or_ramp(task.arch.interpolate)
+        new, _, ticks = task.advance(params, ts, action[6], source, (ts.command, action[:6]))
+        return new, (buf, mask, pparams), action[6], ticks
 
     return Actor(init, step)
 

@@ -186,7 +186,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
 
     history, start = [], 0
     if resume and last.is_file():
-        ckpt = checkpoint.load(last, expect_config=config)
+        # A resumed run may be given more epochs; anything else that differs is an error.
+        ckpt = checkpoint.load(last, expect_config=config, ignore=("train.epochs",))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
         opt = _opt_from_dict(ckpt["opt_state"])
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])

@@ -1,0 +1,108 @@
+"""Reproduce Table I (Lift) of the paper: collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
+
+    python experiments/lift_table.py --out runs/lift_table [--demos 200] [--size lift] [--epochs 500]
+        [--archs MA WA WA_OSC WA_INT] [--set FIELD=VALUE ...]
+
+Writes ``<out>/results.json`` and ``<out>/results.md`` (the table beside the paper's numbers, with the
+command, configs, device and date). The defaults are the paper's sizes (SPEC §5-§7); on a CPU use
+``--size cpu`` and fewer epochs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+
+import jax  # noqa: E402
+
+from wavejax import data, evaluate, operators, tasks, train  # noqa: E402
+from wavejax.cli import MODEL_SIZES, _override  # noqa: E402
+from wavejax.policy import PolicyConfig  # noqa: E402
+from wavejax.train import TrainConfig  # noqa: E402
+
+PAPER = {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)}
+
+
+def write_results(out: Path, rows, runs, collect_manifest, t0):
+    meta = {"command": " ".join(["python"] + sys.argv), "device": str(jax.devices()[0]),
+            "date": time.strftime("%Y-%m-%d"), "total_seconds": round(time.perf_counter() - t0, 1),
+            "dataset": {k: collect_manifest.get(k) for k in ("kept", "attempted", "seconds", "loop", "sha256")}}
+    (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "runs": runs}, indent=2))
+    lines = [f"# Lift (Table I) — {meta['date']} on {meta['device']}", "", f"Command: `{meta['command']}`", "",
+             "| arch | ours mean ± sd | paper mean ± sd | NaN | epochs | median s/epoch | eval s (500 rollouts) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        pm, ps = PAPER.get(r["arch"], (float("nan"), float("nan")))
+        lines.append(f"| {r['arch']} | {r['mean']:.3f} ± {r['sd']:.3f} | {pm:.3f} ± {ps:.3f} | {r['nan_episodes']} | "
+                     f"{r['epochs']} | {r['median_epoch_seconds']:.2f} | {r['seconds']:.1f} |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/lift_table")
+    ap.add_argument("--demos", type=int, default=200)
+    ap.add_argument("--demo-batch", type=int, default=128)
+    ap.add_argument("--size", default="lift", choices=sorted(MODEL_SIZES))
+    ap.add_argument("--epochs", type=int, default=500)
+    ap.add_argument("--archs", nargs="+", default=list(PAPER))
+    ap.add_argument("--chunk", type=int, default=500, help="evaluation chunk (500: all rollouts at once)")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--envs", type=int, default=50)
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
+    args = ap.parse_args()
+
+    out = Path(args.out)
+    ds = out / "data"
+    t0 = time.perf_counter()
+    if not (ds / "manifest.json").is_file():
+        task = tasks.make("lift", arch="WA")
+        arrays, stats = data.collect(task, operators.make("lift"), args.demos, batch=args.demo_batch,
+                                     chunk=args.demo_batch)
+        data.save(ds, arrays, {"task": "lift", "horizon": task.horizon, "kept": stats.kept,
+                               "succeeded": stats.succeeded, "attempted": stats.attempted,
+                               "seconds": round(stats.seconds, 2), "loop": task.loop})
+        print(f"collected {stats.kept}/{stats.attempted} in {stats.seconds:.1f} s", flush=True)
+    collect_manifest = json.loads((ds / "manifest.json").read_text())
+
+    rows, runs = [], {}
+    for arch in args.archs:
+        tcfg = _override(TrainConfig, TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(out / arch),
+                                                  epochs=args.epochs), args.set)
+        pcfg = PolicyConfig(**MODEL_SIZES[args.size])
+        t_train = time.perf_counter()
+        summary = train.train(tcfg, pcfg, progress=lambda r: print(arch, r, flush=True))
+        train_s = time.perf_counter() - t_train
+        _, pcfg, params = train.load_policy(summary["checkpoint"])
+        task = tasks.make("lift", arch=arch)
+        cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=min(args.chunk, args.seeds * args.envs))
+        fn = evaluate.make_eval_fn(task, task.default_params(), pcfg, cfg.chunk)
+        t_c = time.perf_counter()
+        first = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)  # includes compilation
+        compile_and_run = time.perf_counter() - t_c
+        result = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
+        assert result["per_env_success"] == first["per_env_success"]
+        epoch_s = [r["seconds"] for r in summary["history"]]
+        result.update(epochs=summary["epochs"], stopped_early=summary["stopped_early"],
+                      train_seconds=round(train_s, 1), median_epoch_seconds=float(sorted(epoch_s)[len(epoch_s) // 2]),
+                      eval_compile_seconds=round(compile_and_run - result["seconds"], 1))
+        rows.append(result)
+        runs[arch] = {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg),
+                      "history": summary["history"]}
+        print(evaluate.format_table([result]), flush=True)
+        write_results(out, rows, runs, collect_manifest, t0)
+
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""The transformer policy: causality, gradients, masking, and jit/vmap equivalence."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from wavejax import policy
+from wavejax.policy import PolicyConfig
+
+CFG = PolicyConfig(arch="WA", obs_keys=("a",), action_dim=7, layers=2, heads=2, embed=16, hidden=32,
+                   context=8, dropout=0.1)
+OBS = 5
+
+
+@pytest.fixture(scope="module")
+def params():
+    return policy.init(CFG, jax.random.key(0), OBS)
+
+
+def test_causal_by_gradient(params):
+    obs = jax.random.normal(jax.random.key(1), (CFG.context, OBS))
+    mask = jnp.ones(CFG.context, bool)
+    jac = jax.jacrev(lambda o: policy.apply(CFG, params, o, mask))(obs)  # (T, A, T, O)
+    influence = jnp.abs(jac).sum(axis=(1, 3))                              # (T out, T in)
+    later = jnp.triu(jnp.ones_like(influence), k=1).astype(bool)
+    assert float(influence[later].max()) == 0.0
+    assert float(influence[~later].min()) > 0.0
+
+
+def test_masked_positions_do_not_matter(params):
+    obs = jax.random.normal(jax.random.key(2), (CFG.context, OBS))
+    mask = jnp.arange(CFG.context) >= 3
+    a = policy.apply(CFG, params, obs, mask)
+    b = policy.apply(CFG, params, obs.at[:3].set(100.0), mask)
+    np.testing.assert_allclose(a[3:], b[3:], atol=1e-5)
+
+
+def test_check_grads(params):
+    obs = jax.random.normal(jax.random.key(3), (4, OBS))
+    mask = jnp.ones(4, bool)
+    check_grads(lambda o: policy.apply(CFG, params, o, mask), (obs,), order=1, modes=["rev"],
+                atol=5e-2, rtol=5e-2, eps=1e-2)
+    check_grads(lambda w: policy.apply(CFG, dict(params, pos=w), obs, mask), (params["pos"],), order=1,
+                modes=["rev"], atol=5e-2, rtol=5e-2, eps=1e-2)
+
+
+def test_jit_and_vmap_agree_with_unbatched(params):
+    obs = jax.random.normal(jax.random.key(4), (3, CFG.context, OBS))
+    mask = jnp.ones((3, CFG.context), bool)
+    f = lambda o, m: policy.apply(CFG, params, o, m)
+    ref = np.stack([np.asarray(f(obs[i], mask[i])) for i in range(3)])
+    np.testing.assert_allclose(jax.jit(jax.vmap(f))(obs, mask), ref, atol=1e-5)
+    np.testing.assert_allclose(jax.jit(f)(obs[0], mask[0]), ref[0], atol=1e-5)
+
+
+def test_dropout_only_when_training(params):
+    obs = jax.random.normal(jax.random.key(5), (CFG.context, OBS))
+    mask = jnp.ones(CFG.context, bool)
+    a = policy.apply(CFG, params, obs, mask, jax.random.key(0), train=True)
+    b = policy.apply(CFG, params, obs, mask, jax.random.key(1), train=True)
+    c = policy.apply(CFG, params, obs, mask, jax.random.key(0), train=False)
+    d = policy.apply(CFG, params, obs, mask, jax.random.key(1), train=False)
+    assert float(jnp.abs(a - b).max()) > 1e-4
+    np.testing.assert_array_equal(c, d)
+
+
+def test_params_are_stacked_per_layer(params):
+    assert params["transformer"]["wq"].shape == (CFG.layers, CFG.embed, CFG.heads, CFG.embed // CFG.heads)
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="context = 61"):
+        PolicyConfig(context=61)
+    with pytest.raises(ValueError, match="architecture = 'XX'"):
+        PolicyConfig(arch="XX")
+    with pytest.raises(ValueError, match="embed = 30 must be a multiple of heads = 8"):
+        PolicyConfig(embed=30, heads=8)

@@ -1,0 +1,104 @@
+"""Training on a small synthetic dataset: windows, split, overfitting, exact resume; then an end-to-end
+smoke run on teleoperated Lift demos through the evaluation protocol."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import data, evaluate, train
+from wavejax.policy import PolicyConfig
+from wavejax.train import TrainConfig
+
+SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
+LIFT_OBS = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4,
+            "gripper_to_cube": 3, "prev_u": 6, "prev_v": 6, "prev_xd_r": 6, "force": 6}
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """12 demos whose labels are a fixed function of the current observation."""
+    rng = np.random.default_rng(0)
+    N, T = 12, 16
+    arrays = {f"obs/{k}": rng.normal(size=(N, T, d)).astype(np.float32) for k, d in LIFT_OBS.items()}
+    length = rng.integers(8, T + 1, size=N).astype(np.int32)
+    arrays["u"] = np.tanh(arrays["obs/ee_pos"] @ rng.normal(size=(3, 6))).astype(np.float32)
+    arrays["xd_r"] = 0.1 * arrays["u"]
+    arrays["gripper"] = np.sign(arrays["obs/cube_pos"][..., 0]).astype(np.float32)
+    for k in ("v", "xd_e"):
+        arrays[k] = np.zeros((N, T, 6), np.float32)
+    arrays["u_ticks"] = np.zeros((N, T, 25, 6), np.float32)
+    arrays["length"] = length
+    return data.save(tmp_path_factory.mktemp("syn") / "ds", arrays, {"task": "lift"})
+
+
+def test_windows_pad_before_the_start(synthetic):
+    arrays, _ = data.load(synthetic)
+    keys = ("ee_pos",)
+    seq = data.sequences(arrays, keys, "WA", True)
+    obs, act, mask = data.window(seq, 2, 1, 5)
+    np.testing.assert_array_equal(mask, [False, False, False, True, True])
+    np.testing.assert_array_equal(obs[3:], arrays["obs/ee_pos"][2, :2])
+    np.testing.assert_array_equal(obs[:3], 0.0)
+    np.testing.assert_array_equal(act[3:, :6], arrays["u"][2, :2])
+    np.testing.assert_array_equal(act[3:, 6], arrays["gripper"][2, :2])
+    assert seq.index.shape[0] == arrays["length"].sum()
+    ma = data.sequences(arrays, keys, "MA", True)
+    np.testing.assert_array_equal(ma.act[..., :6], arrays["xd_r"])
+
+
+def test_split_is_by_demonstration():
+    tr, va = data.split_demos(20, seed=0)
+    assert len(va) == 2 and len(tr) == 18 and not set(tr) & set(va)
+    np.testing.assert_array_equal(data.split_demos(20, seed=0)[1], va)
+
+
+def _cfg(synthetic, tmp_path, **kw):
+    base = TrainConfig(task="lift", arch="WA", dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4,
+                       batch=32, passes=1.0, lr_max=3e-3, lr_min=3e-4, period_epochs=4, eval_every=2,
+                       eval_envs=0, seed=0)
+    return dataclasses.replace(base, **kw)
+
+
+def test_tiny_overfit(synthetic, tmp_path):
+    s = train.train(_cfg(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0), SMALL)
+    losses = [r["loss"] for r in s["history"]]
+    assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
+
+
+def test_resume_continues_to_the_same_result(synthetic, tmp_path):
+    full = train.train(_cfg(synthetic, tmp_path / "a"), SMALL)
+    half = train.train(_cfg(synthetic, tmp_path / "b", epochs=2), SMALL)
+    assert half["epochs"] == 2
+    resumed = train.train(_cfg(synthetic, tmp_path / "b"), SMALL)
+    assert resumed["epochs"] == 4
+    for a, b in zip(jax.tree.leaves(full["params"]), jax.tree.leaves(resumed["params"])):
+        np.testing.assert_array_equal(a, b)
+    assert [r["loss"] for r in full["history"]] == [r["loss"] for r in resumed["history"]]
+
+
+def test_resume_refuses_another_config(synthetic, tmp_path):
+    train.train(_cfg(synthetic, tmp_path, epochs=2), SMALL)
+    with pytest.raises(ValueError, match="config mismatch"):
+        train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
+
+
+def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
+    _, batches = collected
+    keys, ts, recs = batches[0]
+    arrays = data.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
+    ds = data.save(tmp_path / "ds", arrays, {"task": "lift"})
+    tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(tmp_path / "run"), epochs=2, batch=16,
+                       passes=0.2, eval_every=2, eval_envs=2, seed=0)
+    s = train.train(tcfg, SMALL)
+    assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
+    _, pcfg, params = train.load_policy(s["checkpoint"])
+    cfg = evaluate.EvalConfig(seeds=2, envs=2, chunk=4, horizon=10)
+    fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)
+    a = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
+    b = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
+    assert a["rollouts"] == 4 and a["successes"] + a["failures"] + a["nan_episodes"] == 4
+    assert a["per_env_success"] == b["per_env_success"] and a["mean"] == b["mean"]
+    assert fn._cache_size() == 1  # no recompilation on repeated calls
