@@ -46,8 +46,6 @@ def write_results(out: Path, rows, runs, collect_manifest, t0):
     print("\n".join(lines))
 
 
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="runs/lift_table")
@@ -101,7 +99,6 @@ def main():
                       "history": summary["history"]}
         print(evaluate.format_table([result]), flush=True)
         write_results(out, rows, runs, collect_manifest, t0)
-
 
 
 if __name__ == "__main__":
