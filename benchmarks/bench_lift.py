@@ -14,7 +14,9 @@ import os
 import platform
 import time
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from wavejax.cli import set_xla_flags  # noqa: E402
+
+set_xla_flags()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

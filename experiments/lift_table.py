@@ -13,12 +13,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from wavejax.cli import set_xla_flags  # noqa: E402
+
+set_xla_flags()
 
 import jax  # noqa: E402
 

@@ -2,9 +2,9 @@
 
 import os
 
-flags = os.environ.get("XLA_FLAGS", "")
-if "xla_cpu_use_fusion_emitters" not in flags:
-    os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+from wavejax.cli import set_xla_flags
+
+set_xla_flags()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

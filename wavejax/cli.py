@@ -14,11 +14,25 @@ from pathlib import Path
 CPU_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 
 
+def set_xla_flags() -> None:
+    """Add the CPU flag MJX needs to XLA_FLAGS; call at an entry point, before jax is imported.
+
+    Skipped where a CUDA plugin is installed: there the flag is not needed, and the XLA of a GPU machine
+    we ran on (jaxlib 0.11.2) rejects it as unknown, fatally.
+    """
+    import importlib.util
+
+    if "jax" in sys.modules:
+        return
+    if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + CPU_XLA_FLAGS).strip()
+
+
 def _setup_jax(cache: bool) -> None:
-    if "jax" not in sys.modules:
-        flags = os.environ.get("XLA_FLAGS", "")
-        if "xla_cpu_use_fusion_emitters" not in flags:
-            os.environ["XLA_FLAGS"] = (flags + " " + CPU_XLA_FLAGS).strip()
+    set_xla_flags()
     import jax
 
     if cache:
