@@ -1,7 +1,11 @@
 """Reproduce Table I (Lift) of the paper: collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
 
     python experiments/lift_table.py --out runs/lift_table [--demos 200] [--size lift] [--epochs 500]
-        [--archs MA WA WA_OSC WA_INT] [--set FIELD=VALUE ...]
+        [--archs MA WA WA_OSC WA_INT] [--dataset DIR] [--max-train-seconds S] [--set FIELD=VALUE ...]
+    python experiments/lift_table.py --combine runs/a runs/b ... --out runs/lift_table
+
+Architectures may run in separate processes (one ``--archs`` each, sharing one ``--dataset``), which on a GPU
+machine lets their compilations use the host's cores in parallel; ``--combine`` then joins their results.
 
 Writes ``<out>/results.json`` and ``<out>/results.md`` (the table beside the paper's numbers, with the
 command, configs, device and date). The defaults are the paper's sizes (SPEC §5-§7); on a CPU use
@@ -35,16 +39,36 @@ def write_results(out: Path, rows, runs, collect_manifest, t0):
     meta = {"command": " ".join(["python"] + sys.argv), "device": str(jax.devices()[0]),
             "date": time.strftime("%Y-%m-%d"), "total_seconds": round(time.perf_counter() - t0, 1),
             "dataset": {k: collect_manifest.get(k) for k in ("kept", "attempted", "seconds", "loop", "sha256")}}
+    _write(out, meta, rows, runs)
+
+
+def _write(out: Path, meta, rows, runs):
+    out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "runs": runs}, indent=2))
     lines = [f"# Lift (Table I) — {meta['date']} on {meta['device']}", "", f"Command: `{meta['command']}`", "",
-             "| arch | ours mean ± sd | paper mean ± sd | NaN | epochs | median s/epoch | eval s (500 rollouts) |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "| arch | ours mean ± sd | paper mean ± sd | NaN | epochs | stop | median s/epoch | eval s (500) "
+             "| eval compile s |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         pm, ps = PAPER.get(r["arch"], (float("nan"), float("nan")))
+        stop = "threshold" if r.get("stopped_early") else "time" if r.get("stopped_on_time") else "epochs"
         lines.append(f"| {r['arch']} | {r['mean']:.3f} ± {r['sd']:.3f} | {pm:.3f} ± {ps:.3f} | {r['nan_episodes']} | "
-                     f"{r['epochs']} | {r['median_epoch_seconds']:.2f} | {r['seconds']:.1f} |")
+                     f"{r['epochs']} | {stop} | {r['median_epoch_seconds']:.2f} | {r['seconds']:.1f} | "
+                     f"{r.get('eval_compile_seconds', float('nan')):.1f} |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def combine(parts, out: Path):
+    """Join the results of runs made in separate processes into one table."""
+    rows, runs, metas = [], {}, []
+    for part in parts:
+        r = json.loads((Path(part) / "results.json").read_text())
+        rows += r["rows"]
+        runs.update(r["runs"])
+        metas.append(r["meta"])
+    meta = dict(metas[0], command=" ; ".join(m["command"] for m in metas),
+                total_seconds=max(m["total_seconds"] for m in metas))
+    _write(out, meta, rows, runs)
 
 
 def main():
@@ -58,11 +82,17 @@ def main():
     ap.add_argument("--chunk", type=int, default=500, help="evaluation chunk (500: all rollouts at once)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--envs", type=int, default=50)
+    ap.add_argument("--dataset", help="dataset folder to use or create (default: <out>/data)")
+    ap.add_argument("--max-train-seconds", type=float, default=0.0, help="wall-clock budget per training (0: none)")
+    ap.add_argument("--combine", nargs="+", metavar="DIR", help="join results.json of these runs into --out")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
     args = ap.parse_args()
 
     out = Path(args.out)
-    ds = out / "data"
+    if args.combine:
+        combine(args.combine, out)
+        return
+    ds = Path(args.dataset) if args.dataset else out / "data"
     t0 = time.perf_counter()
     if not (ds / "manifest.json").is_file():
         task = tasks.make("lift", arch="WA")
@@ -77,7 +107,8 @@ def main():
     rows, runs = [], {}
     for arch in args.archs:
         tcfg = _override(TrainConfig, TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(out / arch),
-                                                  epochs=args.epochs), args.set)
+                                                  epochs=args.epochs, max_seconds=args.max_train_seconds),
+                         args.set)
         pcfg = PolicyConfig(**MODEL_SIZES[args.size])
         t_train = time.perf_counter()
         summary = train.train(tcfg, pcfg, progress=lambda r: print(arch, r, flush=True))
@@ -93,6 +124,7 @@ def main():
         assert result["per_env_success"] == first["per_env_success"]
         epoch_s = [r["seconds"] for r in summary["history"]]
         result.update(epochs=summary["epochs"], stopped_early=summary["stopped_early"],
+                      stopped_on_time=summary["stopped_on_time"],
                       train_seconds=round(train_s, 1), median_epoch_seconds=float(sorted(epoch_s)[len(epoch_s) // 2]),
                       eval_compile_seconds=round(compile_and_run - result["seconds"], 1))
         rows.append(result)

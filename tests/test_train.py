@@ -70,8 +70,9 @@ def test_tiny_overfit(synthetic, tmp_path):
 
 def test_resume_continues_to_the_same_result(synthetic, tmp_path):
     full = train.train(_cfg(synthetic, tmp_path / "a"), SMALL)
-    half = train.train(_cfg(synthetic, tmp_path / "b", epochs=2), SMALL)
-    assert half["epochs"] == 2
+    # Interrupted by the wall-clock budget after one epoch, off the evaluation schedule: it still checkpoints.
+    half = train.train(_cfg(synthetic, tmp_path / "b", max_seconds=1e-9), SMALL)
+    assert half["epochs"] == 1 and half["stopped_on_time"] and not half["stopped_early"]
     resumed = train.train(_cfg(synthetic, tmp_path / "b"), SMALL)
     assert resumed["epochs"] == 4
     for a, b in zip(jax.tree.leaves(full["params"]), jax.tree.leaves(resumed["params"])):

@@ -79,7 +79,7 @@ def save(directory, arrays: dict, manifest: dict) -> Path:
     """Write a dataset atomically. ``arrays`` maps names (``obs/<key>`` for observations) to numpy arrays."""
     directory = Path(directory)
     npz = directory / "demos.npz"
-    _atomic_write(npz, lambda f: np.savez(f, **arrays))
+    _atomic_write(npz, lambda f: np.savez_compressed(f, **arrays))  # zero-padded episodes compress well
     manifest = dict(manifest, schema_version=SCHEMA_VERSION, sha256=_sha256(npz),
                     arrays={k: [list(v.shape), str(v.dtype)] for k, v in arrays.items()})
     _atomic_write(directory / "manifest.json",

@@ -35,6 +35,9 @@ class TrainConfig:
         evaluation (0: checkpoint only); success_threshold: stop once rollouts reach it.
       val_fraction: demonstrations held out; seed: everything random derives from it.
       observe_force: the ablation that adds the interaction force to the observation.
+      max_seconds: wall-clock budget for this call of :func:`train` (0: none). The epoch that runs past it
+        is treated as the last one: it evaluates, checkpoints and stops (``stopped_on_time`` in the summary).
+        A time-limited run is not reproducible epoch for epoch; resume it to continue.
     """
 
     task: str = "lift"
@@ -55,11 +58,14 @@ class TrainConfig:
     val_fraction: float = 0.1
     seed: int = 0
     observe_force: bool = False
+    max_seconds: float = 0.0
 
     def __post_init__(self):
         for name in ("epochs", "batch", "eval_every", "period_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} = {getattr(self, name)}; must be >= 1")
+        if not self.max_seconds >= 0:
+            raise ValueError(f"TrainConfig.max_seconds = {self.max_seconds}; must be >= 0 (0: no limit)")
         if not self.passes > 0:
             raise ValueError(f"TrainConfig.passes = {self.passes}; must be > 0")
         if not 0 < self.lr_min <= self.lr_max:
@@ -187,7 +193,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     history, start = [], 0
     if resume and last.is_file():
         # A resumed run may be given more epochs; anything else that differs is an error.
-        ckpt = checkpoint.load(last, expect_config=config, ignore=("train.epochs",))
+        ckpt = checkpoint.load(last, expect_config=config, ignore=("train.epochs", "train.max_seconds"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
         opt = _opt_from_dict(ckpt["opt_state"])
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
@@ -200,7 +206,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg, tcfg.eval_envs)
                if tcfg.eval_envs else None)
     fingerprint = manifest["sha256"]
-    stopped = False
+    stopped = out_of_time = False
+    t_start = time.perf_counter()
     for epoch in range(start, tcfg.epochs):
         t0 = time.perf_counter()
         params, opt, m = epoch_fn(params, opt, jax.random.fold_in(root, epoch))
@@ -209,7 +216,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if val_fn is not None:
             row["val_loss"] = float(val_fn(params))
         row["seconds"] = round(time.perf_counter() - t0, 3)
-        if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs:
+        out_of_time = bool(tcfg.max_seconds) and time.perf_counter() - t_start > tcfg.max_seconds
+        if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs or out_of_time:
             if eval_fn is not None:
                 keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
                 success, nan, _ = eval_fn(keys, params)
@@ -226,11 +234,11 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             history.append(row)
         if progress:
             progress(row)
-        if stopped:
+        if stopped or out_of_time:
             break
     return {"epochs": history[-1]["epoch"] if history else start, "history": history,
             "checkpoint": str(last), "policy_config": pcfg, "params": params, "task": task,
-            "steps_per_epoch": steps, "stopped_early": stopped}
+            "steps_per_epoch": steps, "stopped_early": stopped, "stopped_on_time": out_of_time}
 
 
 def load_policy(path):
