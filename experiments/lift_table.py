@@ -26,6 +26,7 @@ from wavejax.cli import set_xla_flags  # noqa: E402
 set_xla_flags()
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from wavejax import data, evaluate, operators, tasks, train  # noqa: E402
 from wavejax.cli import MODEL_SIZES, _override  # noqa: E402
@@ -47,13 +48,13 @@ def _write(out: Path, meta, rows, runs):
     (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "runs": runs}, indent=2))
     lines = [f"# Lift (Table I) — {meta['date']} on {meta['device']}", "", f"Command: `{meta['command']}`", "",
              "| arch | ours mean ± sd | paper mean ± sd | NaN | epochs | stop | median s/epoch | eval s (500) "
-             "| eval compile s |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| eval compile s | repeat agrees |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         pm, ps = PAPER.get(r["arch"], (float("nan"), float("nan")))
         stop = "threshold" if r.get("stopped_early") else "time" if r.get("stopped_on_time") else "epochs"
         lines.append(f"| {r['arch']} | {r['mean']:.3f} ± {r['sd']:.3f} | {pm:.3f} ± {ps:.3f} | {r['nan_episodes']} | "
                      f"{r['epochs']} | {stop} | {r['median_epoch_seconds']:.2f} | {r['seconds']:.1f} | "
-                     f"{r.get('eval_compile_seconds', float('nan')):.1f} |")
+                     f"{r.get('eval_compile_seconds', float('nan')):.1f} | {r.get('repeat_agreement', float('nan')):.3f} |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -121,7 +122,11 @@ def main():
         first = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)  # includes compilation
         compile_and_run = time.perf_counter() - t_c
         result = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
-        assert result["per_env_success"] == first["per_env_success"]
+        # On CPU the two calls agree bitwise. On a GPU they need not: MJX's scatter-adds run as atomics in
+        # no fixed order, and contact dynamics amplify the rounding (seen on an H100, 2026-12-12). Report it.
+        result["repeat_agreement"] = float(np.mean(np.asarray(result["per_env_success"])
+                                                   == np.asarray(first["per_env_success"])))
+        result["repeat_mean"] = first["mean"]
         epoch_s = [r["seconds"] for r in summary["history"]]
         result.update(epochs=summary["epochs"], stopped_early=summary["stopped_early"],
                       stopped_on_time=summary["stopped_on_time"],
