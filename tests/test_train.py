@@ -95,6 +95,7 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
                        passes=0.2, eval_every=2, eval_envs=2, seed=0)
     s = train.train(tcfg, SMALL)
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
+    assert s["best_checkpoint"].endswith("best.ckpt")
     _, pcfg, params = train.load_policy(s["checkpoint"])
     cfg = evaluate.EvalConfig(seeds=2, envs=2, chunk=4, horizon=10)
     fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)

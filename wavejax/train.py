@@ -179,6 +179,9 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
           progress: Callable[[dict], None] | None = None) -> dict:
     """Train, checkpointing every ``eval_every`` epochs into ``tcfg.out``; returns a summary.
 
+    ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts succeeded most often
+    (rollouts need ``eval_envs`` > 0); ``epoch_XXXXX.ckpt`` keeps each of them.
+
     With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it.
     """
     task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg)
@@ -207,6 +210,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                if tcfg.eval_envs else None)
     fingerprint = manifest["sha256"]
     stopped = out_of_time = False
+    # The checkpoint with the highest rollout success so far (the earliest on ties) is also best.ckpt.
+    best_success = max((r["rollout_success"] for r in history if "rollout_success" in r), default=-1.0)
     t_start = time.perf_counter()
     for epoch in range(start, tcfg.epochs):
         t0 = time.perf_counter()
@@ -227,7 +232,11 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             history.append(row)
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0])}
-            for path in (last, out / f"epoch_{epoch + 1:05d}.ckpt"):
+            paths = [last, out / f"epoch_{epoch + 1:05d}.ckpt"]
+            if "rollout_success" in row and row["rollout_success"] > best_success:
+                best_success = row["rollout_success"]
+                paths.append(out / "best.ckpt")
+            for path in paths:
                 checkpoint.save(path, config=config, params=params, opt_state=_opt_to_dict(opt),
                                 dataset=fingerprint, metadata=meta)
         else:
@@ -237,7 +246,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if stopped or out_of_time:
             break
     return {"epochs": history[-1]["epoch"] if history else start, "history": history,
-            "checkpoint": str(last), "policy_config": pcfg, "params": params, "task": task,
+            "checkpoint": str(last), "best_checkpoint": str(out / "best.ckpt" if (out / "best.ckpt").is_file() else last),
+            "policy_config": pcfg, "params": params, "task": task,
             "steps_per_epoch": steps, "stopped_early": stopped, "stopped_on_time": out_of_time}
 
 
