@@ -28,9 +28,47 @@ def asset_path(name: str) -> str:
     return str(resources.files("wavejax") / "assets" / name)
 
 
-def load_model(scene: str) -> mujoco.MjModel:
-    """Compile a shipped scene, e.g. ``"lift.xml"``."""
-    return mujoco.MjModel.from_xml_path(asset_path(scene))
+#: what the Panda's gripper consists of inside the hand body (panda.xml)
+GRIPPER_BODIES = ("left_finger", "right_finger")
+GRIPPER_ACTUATORS = ("finger1", "finger2")
+
+
+def load_model(scene: str, tool: str | None = None) -> mujoco.MjModel:
+    """Compile a shipped scene, e.g. ``"lift.xml"``.
+
+    Args:
+      scene: the scene file in ``wavejax/assets``.
+      tool: a tool file in ``wavejax/assets`` (e.g. ``"wiping_tool.xml"``) that replaces the gripper; the
+        scene's panda.xml as it is if None (see :func:`tool_spec`).
+    """
+    if tool is None:
+        return mujoco.MjModel.from_xml_path(asset_path(scene))
+    return tool_spec(scene, tool).compile()
+
+
+def tool_spec(scene: str, tool: str) -> mujoco.MjSpec:
+    """The scene with the Panda's gripper swapped for a fixed tool, as an editable ``MjSpec``.
+
+    Removes from the hand body the fingers, their actuators, the hand's own geoms and its fingertip TCP
+    site, gives the hand no mass of its own (the gripper housing goes with the gripper), and attaches the
+    tool file's body ``"tool"`` to the hand flange. The tool file supplies the new ``"tcp"`` site.
+    One arm file serves both kinds of scene, and a gripper scene compiles exactly as before.
+    """
+    spec = mujoco.MjSpec.from_file(asset_path(scene))
+    hand = spec.body("hand")
+    for name in GRIPPER_ACTUATORS:
+        spec.delete(spec.actuator(name))
+    for name in GRIPPER_BODIES:
+        spec.delete(spec.body(name))
+    for geom in list(hand.geoms):
+        spec.delete(geom)
+    for site in list(hand.sites):
+        spec.delete(site)
+    hand.mass, hand.inertia, hand.ipos = 0.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+    tool_file = mujoco.MjSpec.from_file(asset_path(tool))
+    hand.add_frame().attach_body(tool_file.body("body"), "tool_", "")
+    spec.site("tool_tcp").name = "tcp"
+    return spec
 
 
 class Robot(NamedTuple):
@@ -41,22 +79,26 @@ class Robot(NamedTuple):
     root_body: int
     arm_qpos: np.ndarray     # (7,) qpos addresses of the arm joints
     arm_dof: np.ndarray      # (7,) dof addresses
-    finger_qpos: np.ndarray  # (2,)
-    finger_dof: np.ndarray   # (2,)
+    finger_qpos: np.ndarray  # (2,), or (0,) in a tool scene
+    finger_dof: np.ndarray   # (2,), or (0,)
     arm_ctrl: np.ndarray     # (7,) actuator ids of the joint motors
-    finger_ctrl: np.ndarray  # (2,) actuator ids of the finger position servos
+    finger_ctrl: np.ndarray  # (2,) actuator ids of the finger position servos, or (0,)
     tau_limit: np.ndarray    # (7,) [N·m]
-    robot_geoms: np.ndarray  # (ngeom,) bool: geoms that belong to the hand
+    robot_geoms: np.ndarray  # (ngeom,) bool: geoms that belong to the hand (and its fingers or tool)
 
 
 def make_robot(mj_model: mujoco.MjModel) -> Robot:
     """Resolve the Panda's ids in a compiled scene."""
     joint = lambda n: mj_model.joint(n)
     arm = [joint(f"joint{i}") for i in range(1, 8)]
-    fingers = [joint("finger_joint1"), joint("finger_joint2")]
+    # A tool scene (see tool_spec) has no fingers: their id arrays are empty.
+    has_gripper = all(mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0
+                      for n in ("finger_joint1", "finger_joint2"))
+    fingers = [joint("finger_joint1"), joint("finger_joint2")] if has_gripper else []
+    finger_ctrl = ([mj_model.actuator(n).id for n in GRIPPER_ACTUATORS] if has_gripper else [])
     arm_ctrl = np.array([mj_model.actuator(f"motor{i}").id for i in range(1, 8)])
     hand = mj_model.body("hand").id
-    # Every body in the hand's subtree (hand and fingers) counts as the end effector for contact wrenches.
+    # Every body in the hand's subtree (hand and fingers, or the tool) counts as the end effector for contact wrenches.
     in_hand = np.zeros(mj_model.nbody, bool)
     for b in range(mj_model.nbody):
         p = b
@@ -69,10 +111,10 @@ def make_robot(mj_model: mujoco.MjModel) -> Robot:
         root_body=int(mj_model.body_rootid[hand]),
         arm_qpos=np.array([j.qposadr[0] for j in arm]),
         arm_dof=np.array([j.dofadr[0] for j in arm]),
-        finger_qpos=np.array([j.qposadr[0] for j in fingers]),
-        finger_dof=np.array([j.dofadr[0] for j in fingers]),
+        finger_qpos=np.array([j.qposadr[0] for j in fingers], int),
+        finger_dof=np.array([j.dofadr[0] for j in fingers], int),
         arm_ctrl=arm_ctrl,
-        finger_ctrl=np.array([mj_model.actuator("finger1").id, mj_model.actuator("finger2").id]),
+        finger_ctrl=np.array(finger_ctrl, int),
         tau_limit=mj_model.actuator_ctrlrange[arm_ctrl, 1].copy(),
         robot_geoms=in_hand[mj_model.geom_bodyid],
     )
@@ -129,7 +171,10 @@ def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
     contact = d._impl.contact
     if contact.geom.shape[0] == 0:
         return jnp.zeros(6)
-    forces, ids = mjx._src.support.contact_force_dim(m, d, 3)  # contact frame, (n, 6)
+    # One group per contact dimension in the model (static): condim 3 pairs (Lift) and 4 (Wipe's tool).
+    groups = [mjx._src.support.contact_force_dim(m, d, int(dim)) for dim in np.unique(contact.dim)]
+    forces = jnp.concatenate([f for f, _ in groups])     # contact frame, (n, 6)
+    ids = np.concatenate([i for _, i in groups])
     geom = contact.geom[ids]
     frame = contact.frame[ids].reshape(-1, 3, 3)
     # The contact force acts on geom[1] along +normal; the hand gets +f if it is geom[1], -f if geom[0].
@@ -137,6 +182,7 @@ def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
                - jnp.asarray(robot.robot_geoms)[geom[:, 0]].astype(forces.dtype))
     f_world = jnp.einsum("ni,nij->nj", forces[:, :3], frame) * on_hand[:, None]
     arm = contact.pos[ids] - d.site_xpos[robot.tcp_site]
-    torque = jnp.cross(arm, f_world)
+    # condim 4 adds a torsional moment about the normal (zero for condim 3)
+    torque = jnp.cross(arm, f_world) + jnp.einsum("ni,nij->nj", forces[:, 3:], frame) * on_hand[:, None]
     valid = (contact.dist[ids] <= 0)[:, None]
     return jnp.concatenate([jnp.sum(f_world * valid, 0), jnp.sum(torque * valid, 0)])

@@ -6,11 +6,11 @@ import dataclasses
 
 from wavejax import controllers
 from wavejax.robot import load_model
-from wavejax.tasks import lift
+from wavejax.tasks import lift, wipe
 from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 
-#: name -> (module with SCENE and make_spec)
-REGISTRY = {"lift": lift}
+#: name -> module with SCENE, make_spec and optionally TOOL (a tool file that replaces the gripper)
+REGISTRY = {"lift": lift, "wipe": wipe}
 
 
 def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,
@@ -28,7 +28,7 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
         module = REGISTRY[name]
     except KeyError:
         raise ValueError(f"task = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
-    mj_model = load_model(module.SCENE)
+    mj_model = load_model(module.SCENE, tool=getattr(module, "TOOL", None))
     kwargs = {} if horizon is None else {"horizon": int(horizon)}
     if horizon is not None and horizon < 1:
         raise ValueError(f"horizon = {horizon}; must be >= 1")

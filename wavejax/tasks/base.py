@@ -39,6 +39,7 @@ class TaskState(NamedTuple):
     data: mjx.Data
     ctrl: ControllerState
     episode: Any           # the task's sampled episode constants (a NamedTuple of arrays)
+    task: Any              # the task's own state, updated every tick (e.g. Wipe's wiped blobs); () if none
     command: jax.Array     # (6,) the 20 Hz command now in force; an interpolation starts from it
     gripper: jax.Array     # () normalised finger state in [-1, 1]; +1 is closed
     obs: dict
@@ -49,8 +50,26 @@ class TaskState(NamedTuple):
     t: jax.Array           # () int32 policy steps taken
 
 
+def no_task_state(m: mjx.Model, d: mjx.Data, episode) -> tuple:
+    """``init_task`` of a task without state of its own."""
+    del m, d, episode
+    return ()
+
+
+def keep_task_state(m: mjx.Model, d: mjx.Data, episode, task):
+    """``update_task`` of a task without state of its own."""
+    del m, d, episode
+    return task
+
+
 class TaskSpec(NamedTuple):
-    """The hooks a task module provides; ids are captured in the closures."""
+    """The hooks a task module provides; ids are captured in the closures.
+
+    A task with state of its own beyond the physics (Wipe's wiped mask) supplies ``init_task`` and
+    ``update_task``; ``update_task`` runs after every 500 Hz tick on the data of that tick (positions and
+    contacts of its start, the constraint forces of its solve), so nothing that happens inside a policy
+    step is missed. ``observe`` and ``evaluate`` see the task state at the end of the step.
+    """
 
     name: str
     horizon: int                                  # policy steps per episode
@@ -59,8 +78,10 @@ class TaskSpec(NamedTuple):
     sample_episode: Callable[[Any, jax.Array], Any]          # (ranges, key) -> episode
     episode_model: Callable[[mjx.Model, Any], mjx.Model]     # (m, episode) -> m for this episode
     initial_qpos: Callable[[jax.Array, Any, jax.Array], jax.Array]  # (qpos0, episode, q_arm) -> qpos
-    observe: Callable[[mjx.Model, mjx.Data, Any], dict]      # task part of the observation
-    evaluate: Callable[[mjx.Model, mjx.Data, Any], tuple]    # -> (success, reward, failed)
+    observe: Callable[[mjx.Model, mjx.Data, Any, Any], dict]    # (m, d, episode, task) -> task observation
+    evaluate: Callable[[mjx.Model, mjx.Data, Any, Any], tuple]  # (m, d, episode, task) -> (success, reward, failed)
+    init_task: Callable[[mjx.Model, mjx.Data, Any], Any] = no_task_state         # (m, d, episode) -> task
+    update_task: Callable[[mjx.Model, mjx.Data, Any, Any], Any] = keep_task_state  # after each tick
 
 
 class Task(NamedTuple):
@@ -141,7 +162,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
     def finger_target(gripper):
         return robot_lib.FINGER_OPEN * 0.5 * (1.0 - gripper)
 
-    def observe(m_ep, d, episode, ctrl_mean):
+    def observe(m_ep, d, episode, task, ctrl_mean):
         kin_pos = d.site_xpos[rb.tcp_site]
         obs = {
             "ee_pos": kin_pos,
@@ -153,7 +174,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         }
         if spec.has_gripper:
             obs["gripper_qpos"] = d.qpos[rb.finger_qpos]
-        obs.update(spec.observe(m_ep, d, episode))
+        obs.update(spec.observe(m_ep, d, episode, task))
         return obs
 
     def reset(params: TaskParams, key: jax.Array) -> TaskState:
@@ -171,10 +192,11 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         d = mjx.fwd_position(m_ep, d)
         d = mjx.fwd_velocity(m_ep, d)
         cs = controllers.init_state(robot_lib.kinematics(m_ep, rb, d))
+        task = spec.init_task(m_ep, d, episode)
         zero = jnp.zeros(6, jnp.float32)
-        obs = observe(m_ep, d, episode, {"u": zero, "v": zero, "xd_r": zero})
-        success, reward, _ = spec.evaluate(m_ep, d, episode)
-        return TaskState(data=d, ctrl=cs, episode=episode, command=zero, gripper=gripper, obs=obs,
+        obs = observe(m_ep, d, episode, task, {"u": zero, "v": zero, "xd_r": zero})
+        success, reward, _ = spec.evaluate(m_ep, d, episode, task)
+        return TaskState(data=d, ctrl=cs, episode=episode, task=task, command=zero, gripper=gripper, obs=obs,
                          reward=reward, success=success, done=jnp.bool_(False), nan=jnp.bool_(False),
                          t=jnp.int32(0))
 
@@ -193,7 +215,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         target = finger_target(gripper)
 
         def tick(carry, k):
-            d, cs, ss = carry
+            d, cs, ss, task = carry
             command, ss = source(ss, cs, k)
 
             def control(d):
@@ -205,18 +227,19 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
                 return ctrl, (cs_new, kin.twist)
 
             d, (cs, xd_e) = physics_tick(m_ep, d, control)
-            return (d, cs, ss), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r, "xd_e": xd_e}
+            task = spec.update_task(m_ep, d, state.episode, task)
+            return (d, cs, ss, task), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r, "xd_e": xd_e}
 
-        (d, cs, source_state), ticks = jax.lax.scan(
-            tick, (state.data, state.ctrl, source_state), jnp.arange(TICKS, dtype=jnp.float32))
+        (d, cs, source_state, task), ticks = jax.lax.scan(
+            tick, (state.data, state.ctrl, source_state, state.task), jnp.arange(TICKS, dtype=jnp.float32))
         d = mjx.kinematics(m_ep, d)  # observe the pose after the last update
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         mean = {k: jnp.mean(ticks[k], axis=0) for k in ("u", "v", "xd_r")}
-        obs = observe(m_ep, d, state.episode, mean)
-        success, reward, failed = spec.evaluate(m_ep, d, state.episode)
+        obs = observe(m_ep, d, state.episode, task, mean)
+        success, reward, failed = spec.evaluate(m_ep, d, state.episode, task)
         success = success & finite
         t = state.t + 1
-        new = TaskState(data=d, ctrl=cs, episode=state.episode, command=ticks["command"][-1], gripper=gripper,
+        new = TaskState(data=d, ctrl=cs, episode=state.episode, task=task, command=ticks["command"][-1], gripper=gripper,
                         obs=obs, reward=jnp.where(finite, reward, 0.0), success=success,
                         done=success | failed | ~finite | (t >= spec.horizon), nan=~finite, t=t)
         new = jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)

@@ -73,7 +73,7 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 250) -> TaskSpec:
         qpos = qpos0.at[:7].set(q_arm)
         return qpos.at[cube_qpos:cube_qpos + 3].set(ep.cube_pos).at[cube_qpos + 3:cube_qpos + 7].set(ep.cube_quat)
 
-    def observe(m, d, ep: Episode):
+    def observe(m, d, ep: Episode, task):
         quat = d.xquat[cube_body]
         return {
             "cube_pos": d.xpos[cube_body],
@@ -81,7 +81,7 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 250) -> TaskSpec:
             "gripper_to_cube": d.xpos[cube_body] - d.site_xpos[tcp],
         }
 
-    def evaluate(m, d, ep: Episode):
+    def evaluate(m, d, ep: Episode, task):
         success = d.xpos[cube_body, 2] > TABLE_TOP + LIFT_HEIGHT
         return success, success.astype(jnp.float32), jnp.bool_(False)
 
