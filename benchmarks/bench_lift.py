@@ -1,4 +1,4 @@
-"""Lift throughput: wavejax's full tick (physics + wave controller) at several batch sizes, next to native
+"""Task throughput (Lift by default, --task wipe): wavejax's full tick (physics + wave controller) at several batch sizes, next to native
 mujoco C stepping the same model open loop (physics only) on the same machine, in the same run.
 
     python benchmarks/bench_lift.py [--batches 1 64 500] [--steps 4] [--json out.json]
@@ -80,18 +80,19 @@ def main():
     ap.add_argument("--steps", type=int, default=4, help="policy steps per timed call (x25 ticks)")
     ap.add_argument("--chunk", type=int, default=250)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--task", default="lift", help="registered task name")
     args = ap.parse_args()
 
-    task = tasks.make("lift", arch="WA")
+    task = tasks.make(args.task, arch="WA")
     nthread = os.cpu_count() or 1
     c_rate = bench_mujoco_c(task.mj_model, 64, 500, nthread)
     rows = []
     for batch in args.batches:
         rate, compile_s = bench_wavejax(task, batch, args.steps, args.chunk)
-        rows.append({"task": "lift", "backend": "mjx", "device": str(jax.devices()[0]), "batch": batch,
+        rows.append({"task": args.task, "backend": "mjx", "device": str(jax.devices()[0]), "batch": batch,
                      "physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS,
                      "ratio_to_mujoco_c": rate / c_rate, "compile_s": compile_s})
-    rows.append({"task": "lift", "backend": f"mujoco C rollout, {nthread} threads, physics only",
+    rows.append({"task": args.task, "backend": f"mujoco C rollout, {nthread} threads, physics only",
                  "device": "cpu", "batch": 64, "physics_steps_per_s": c_rate, "env_steps_per_s": c_rate / TICKS,
                  "ratio_to_mujoco_c": 1.0, "compile_s": 0.0})
     machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "jax": jax.__version__, "mujoco": mujoco.__version__,

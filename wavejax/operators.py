@@ -124,8 +124,122 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     return Operator(init=init, step=step)
 
 
+Q_TOOL_DOWN = jnp.array([0.0, 0.70710678, 0.70710678, 0.0])  # tool face down, long side along world y
+
+
+class WipeOperatorState(NamedTuple):
+    phase: jax.Array       # 0 move at hover height, 1 press down, 2 drag along the path, 3 lift
+    timer: jax.Array       # steps spent in the phase
+    hop: jax.Array         # bool: stuck once; from then on press, lift, move and press again
+    anchor: jax.Array      # (2,) where the tool was when it last moved ``stuck_dist`` while dragging [m]
+    pushed: jax.Array      # how far the device was moved sideways since then [m]
+    speed: jax.Array       # free-space speed limit [m/s]
+    drag_speed: jax.Array  # speed limit while dragging [m/s]
+    press: jax.Array       # normal force aimed at [N]
+    hover: jax.Array       # height over the table when moving between presses [m]
+    dwell: jax.Array       # steps a press is held in hop mode
+    tremor: jax.Array      # sd of the hand tremor [m/s]
+    lead: jax.Array        # how far ahead the operator anticipates the arm's motion [s]
+    prev_ee: jax.Array     # (3,) tool position seen last step [m]
+
+
+def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6, force_gain: float = 0.02,
+                  approach: float = 0.05, stamp_blobs: int = 8, stuck_push: float = 0.1,
+                  stuck_dist: float = 0.01) -> Operator:
+    """Follow the path of blobs pressing the tool down; if it sticks, stamp: press, lift, move, press.
+
+    The operator sees the blobs left on the table (``obs["_episode"]``, ``obs["_task"]``), as a person
+    would. It presses by moving the device down until the contact force it sees reaches its aim, as a
+    person would by feel (``force_gain`` [m/s per N] of device speed per newton of force error), and meets
+    the table slowly (``approach`` [m/s]) so that the impact stays well under the 60 N limit. Dragging, it
+    heads for a blob a little ahead of the first one left on the path. When the tool has not moved
+    ``stuck_dist`` while the device moved ``stuck_push`` sideways (high friction: the tool does not follow
+    the commanded motion; the wave channel's own lag is well under that), it
+    switches for the rest of the episode to stamping: it lifts, moves over the centre of the next
+    ``stamp_blobs`` blobs, presses for a moment (which wipes what lies under the face) and lifts again.
+
+    Written against the Wipe task's observation; gains in the units of :func:`lift_operator`'s.
+    """
+    from wavejax.tasks import wipe
+
+    top = wipe.TABLE_TOP
+
+    def init(key) -> WipeOperatorState:
+        ks = jax.random.split(key, 7)
+        return WipeOperatorState(
+            phase=jnp.int32(0), timer=jnp.int32(0), hop=jnp.bool_(False), anchor=jnp.zeros(2),
+            pushed=jnp.float32(0.0),
+            speed=jax.random.uniform(ks[0], (), minval=0.15, maxval=0.25),
+            drag_speed=jax.random.uniform(ks[1], (), minval=0.04, maxval=0.07),
+            press=jax.random.uniform(ks[2], (), minval=10.0, maxval=20.0),
+            hover=jax.random.uniform(ks[3], (), minval=0.02, maxval=0.035),
+            dwell=jax.random.randint(ks[4], (), 3, 7),
+            tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.005),
+            lead=jax.random.uniform(ks[6], (), minval=0.9, maxval=1.2),
+            prev_ee=jnp.full((3,), jnp.nan),
+        )
+
+    def step(s: WipeOperatorState, obs: dict, key):
+        ep, ts = obs["_episode"], obs["_task"]
+        n = ep.blobs.shape[0]
+        remaining = ~ts.wiped
+        first = jnp.argmax(remaining)
+        ahead = jnp.clip(first + jnp.arange(stamp_blobs), 0, n - 1)
+        w = remaining[ahead].astype(jnp.float32)
+        stamp = jnp.sum(ep.blobs[ahead] * w[:, None], 0) / jnp.maximum(jnp.sum(w), 1.0)
+        drag_to = ep.blobs[jnp.minimum(first + 3, n - 1)]
+        ee = obs["ee_pos"]
+        ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
+        fz = obs["force"][2]
+        touching = obs["contact"][0] > 0.5
+
+        goal_xy = jnp.where(s.hop, stamp, ep.blobs[first])
+        goal_xy = jnp.where(s.phase == 2, drag_to, goal_xy)
+        err_xy = goal_xy - ee[:2]
+        # Starting to drag, the operator heads straight for the table, not for the hover height.
+        err_z = top + jnp.where(s.hop, s.hover, 0.3 * s.hover) - ee[2]
+        moved = jnp.linalg.norm(ee[:2] - s.anchor) > stuck_dist
+        restart = moved | (s.phase != 2)
+        anchor = jnp.where(restart, ee[:2], s.anchor)
+        pressed = fz > 0.8 * s.press
+        stuck = (s.phase == 2) & ~restart & (s.pushed >= stuck_push)
+
+        phase = jnp.select(
+            [(s.phase == 0) & (jnp.linalg.norm(err_xy) < 0.015) & (jnp.abs(err_z) < 0.015)
+             & (jnp.linalg.norm(ee_vel) < 0.05),
+             (s.phase == 1) & pressed & s.hop & (s.timer >= s.dwell),
+             (s.phase == 1) & pressed & ~s.hop,
+             stuck,
+             (s.phase == 3) & (ee[2] > top + 0.7 * s.hover)],
+            [1, 3, 2, 3, 0], s.phase).astype(jnp.int32)
+        hop = s.hop | stuck
+        changed = phase != s.phase
+        # In hop mode the press is timed from the moment the aimed force is reached.
+        timer = jnp.where(changed, 0, jnp.where((s.phase == 1) & ~pressed, 0, s.timer + 1))
+
+        limit = jnp.where(phase == 2, s.drag_speed, s.speed)
+        lat = _clip_norm(gain * (err_xy - s.lead * ee_vel[:2]), limit)
+        lat = jnp.where(phase == 3, jnp.zeros(2), lat)
+        lat = jnp.where((phase == 1) & s.hop, 0.3 * lat, lat)
+        # Vertical: move to the hover height, or press by force: slowly until contact, then on the force error.
+        vz_free = jnp.clip(gain * (err_z - s.lead * ee_vel[2]), -s.speed, s.speed)
+        vz_press = jnp.where(touching, jnp.clip(-force_gain * (s.press - fz), -0.15, 0.15), -approach)
+        vz = jnp.where((phase == 1) | (phase == 2), vz_press, vz_free)
+        # Lifting off, the device is pulled straight up (it was pressed well below the tool).
+        vz = jnp.where((phase == 3) & touching, s.speed, vz)
+        k_trem, = jax.random.split(key, 1)
+        lin = jnp.concatenate([lat, vz[None]]) + s.tremor * jax.random.normal(k_trem, (3,))
+        rot_err = spatial.quat_log(spatial.quat_mul(Q_TOOL_DOWN, spatial.quat_conj(obs["ee_quat"])))
+        ang = _clip_norm(turn_gain * rot_err, max_turn)
+        pushed = jnp.where(restart, 0.0, s.pushed + jnp.linalg.norm(lat) * 0.05)
+        new = s._replace(phase=phase, timer=timer, hop=hop, anchor=anchor, pushed=pushed, prev_ee=ee)
+        return jnp.concatenate([lin, ang]), jnp.float32(0.0), new
+
+    return Operator(init=init, step=step)
+
+
 #: task name -> operator factory
-OPERATORS: dict[str, Callable[[], Operator]] = {"lift": lift_operator}
+OPERATORS: dict[str, Callable[[], Operator]] = {"lift": lift_operator, "wipe": wipe_operator}
 
 
 def make(task_name: str) -> Operator:

@@ -59,7 +59,10 @@ def teleop_actor(task: Task, params: TaskParams, operator,
 
     def step(astate, ts: TaskState, key):
         op_state, ms, script = astate
-        vel, grip, op_state = operator.step(op_state, ts.obs, key)
+        # The operator sees the scene as a person does (the blobs left on the table, say): the observation
+        # plus the episode and the task state, under keys no policy or dataset reads.
+        view = dict(ts.obs, _episode=ts.episode, _task=ts.task)
+        vel, grip, op_state = operator.step(op_state, view, key)
         i = jnp.minimum(ts.t, script.gripper.shape[0] - 1)
         grip = jnp.where(script.active, script.gripper[i], grip)
         master = teleop.master_source(mp, params.gains.b, vel)

@@ -1,0 +1,165 @@
+"""Wipe: the tool scene, blobs as task state, per-environment friction, early termination, the operator."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from wavejax import data, operators, robot, tasks
+from wavejax.tasks import wipe
+
+
+@pytest.fixture(scope="module")
+def wipe_wa():
+    return tasks.make("wipe", arch="WA")
+
+
+@pytest.fixture(scope="module")
+def reset(wipe_wa):
+    return jax.jit(wipe_wa.reset)
+
+
+@pytest.fixture(scope="module")
+def step(wipe_wa):
+    return jax.jit(wipe_wa.step)
+
+
+def _tool_frame(state):
+    d = state.data
+    return np.asarray(d.site_xpos[0]), np.asarray(d.site_xmat[0]).reshape(3, 3)
+
+
+def test_tool_scene_replaces_the_gripper():
+    m = robot.load_model(wipe.SCENE, tool=wipe.TOOL)
+    rb = robot.make_robot(m)
+    assert m.nu == 7 and m.nq == 7 and rb.finger_qpos.size == 0 and rb.finger_ctrl.size == 0
+    assert m.npair == 1 and m.pair_dim[0] == 4
+    # The TCP is the centre of the tool's bottom face; the tool is the end effector's only geom.
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    g = m.geom("tool_box").id
+    face = d.geom_xpos[g] + d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 2]
+    np.testing.assert_allclose(d.site_xpos[rb.tcp_site], face, atol=1e-9)
+    assert np.flatnonzero(rb.robot_geoms).tolist() == [g]
+    # The gripper scene is untouched by the tool path.
+    lift = robot.load_model("lift.xml")
+    assert lift.nu == 9 and robot.make_robot(lift).finger_qpos.size == 2
+
+
+def test_path_and_friction_sampling():
+    r = wipe.default_ranges()
+    keys = jax.random.split(jax.random.key(0), 256)
+    eps = jax.jit(jax.vmap(lambda k: wipe.make_spec(robot.load_model(wipe.SCENE, tool=wipe.TOOL))
+                           .sample_episode(r, k)))(keys)
+    blobs = np.asarray(eps.blobs)
+    assert blobs.shape == (256, wipe.N_BLOBS, 2)
+    assert (np.abs(blobs) < np.asarray(wipe.path_limit(r))).all()
+    np.testing.assert_allclose(np.linalg.norm(np.diff(blobs, axis=1), axis=-1), 0.005, atol=1e-5)
+    f = np.asarray(eps.friction)
+    np.testing.assert_array_equal(f[:, 0], f[:, 1])
+    assert (f[:, 0] >= 0.03 - 1e-7).all() and (f[:, 2] >= 0.005 - 1e-7).all()
+    # max(0, N(0, sd)): about half the episodes sit exactly at the base value, the rest above it.
+    at_base = np.isclose(f[:, 0], 0.03)
+    assert 0.35 < at_base.mean() < 0.65 and f[:, 0].max() > 0.3
+
+
+def test_friction_differs_per_environment_and_reaches_the_contact(wipe_wa):
+    p = wipe_wa.default_params()
+    keys = jax.random.split(jax.random.key(3), 8)
+    ts = jax.jit(jax.vmap(lambda k: wipe_wa.reset(p, k)))(keys)
+    sampled = np.asarray(ts.episode.friction)
+    assert len(np.unique(sampled[:, 0])) > 2 and len(np.unique(sampled[:, 2])) > 2
+    # What the collision stage handed to the constraint solver: the pair's sampled friction, per env.
+    used = np.asarray(ts.data._impl.contact.friction)           # (8, ncon, 5)
+    assert used.shape[1] >= 1
+    np.testing.assert_allclose(used, np.broadcast_to(sampled[:, None, :], used.shape), rtol=1e-6)
+
+
+def test_hovering_wipes_nothing(wipe_wa, reset, step):
+    p = wipe_wa.default_params()
+    s = reset(p, jax.random.key(0))
+    pos, _ = _tool_frame(s)
+    # Every blob right under the hovering tool.
+    s = s._replace(episode=s.episode._replace(blobs=jnp.tile(jnp.asarray(pos[:2]), (wipe.N_BLOBS, 1))))
+    for _ in range(10):
+        s = step(p, s, jnp.zeros(6))
+    assert not bool(s.task.wiped.any()) and not bool(s.task.contact)
+    assert float(s.obs["proportion_wiped"][0]) == 0.0 and not bool(s.done)
+
+
+def test_pressing_wipes_exactly_the_blobs_under_the_face(wipe_wa, reset, step):
+    p = wipe_wa.default_params()
+    s = reset(p, jax.random.key(0))
+    pos, mat = _tool_frame(s)
+    # Blobs on the face's long axis (inside) and beyond its ends and sides (outside), in the tool's frame;
+    # the rest far away in a table corner.
+    inside = [(-0.05, 0.0), (-0.02, 0.0), (0.0, 0.0), (0.03, 0.0), (0.05, 0.0)]
+    outside = [(-0.08, 0.0), (0.08, 0.0), (0.0, 0.045), (0.0, -0.045), (0.08, 0.045)]
+    local = np.array(inside + outside)
+    xy = pos[:2] + local @ mat[:2, :2].T
+    blobs = np.tile(np.array([0.2, 0.35]), (wipe.N_BLOBS, 1))
+    blobs[: len(local)] = xy
+    s = s._replace(episode=s.episode._replace(blobs=jnp.asarray(blobs, jnp.float32)))
+    # Down at about 5 cm/s to just over the table, then a gentle push (a wave of -0.3: about 4 N).
+    for u, n in ((-1.0, 65), (-0.3, 40)):
+        for _ in range(n):
+            s = step(p, s, jnp.array([0.0, 0.0, u, 0.0, 0.0, 0.0]))
+    assert bool(s.task.contact), "the tool never reached the table"
+    assert not bool(s.task.arm_touch) and not bool(s.done), (bool(s.task.arm_touch), float(s.task.max_force))
+    wiped = np.asarray(s.task.wiped)
+    assert wiped[: len(inside)].all() and not wiped[len(inside):].any(), wiped[: len(local)]
+    np.testing.assert_allclose(s.obs["proportion_wiped"], len(inside) / wipe.N_BLOBS)
+    # Remaining blobs: the corner pile and the five outside ones; the centroid observation says so.
+    rest = np.concatenate([xy[len(inside):], blobs[len(local):]])
+    np.testing.assert_allclose(s.obs["wipe_centroid"][:2], rest.mean(0), atol=1e-5)
+
+
+def test_under_face_closed_form():
+    face_mat = np.diag([1.0, -1.0, -1.0])   # face down, long side along x
+    pos = np.array([0.0, 0.0, wipe.TABLE_TOP + 0.001])
+    half = np.array([0.06, 0.025])
+    blobs = np.array([[0.0, 0.0], [0.059, 0.024], [0.061, 0.0], [0.0, 0.026]])
+    got = wipe.under_face(jnp.asarray(blobs), jnp.asarray(pos), jnp.asarray(face_mat), jnp.asarray(half))
+    assert np.asarray(got).tolist() == [True, True, False, False]
+    # The same face 1 mm above the blob tops wipes nothing.
+    high = pos + np.array([0.0, 0.0, 0.002])
+    assert not np.asarray(wipe.under_face(jnp.asarray(blobs), jnp.asarray(high), jnp.asarray(face_mat),
+                                          jnp.asarray(half))).any()
+
+
+def test_arm_on_the_table_ends_the_episode(wipe_wa, reset, step):
+    p = wipe_wa.default_params()
+    s = reset(p, jax.random.key(0))
+    # Shoulder forward and elbow open: the forearm goes through the table top.
+    qpos = s.data.qpos.at[1].set(1.2).at[3].set(-0.4)
+    s = s._replace(data=s.data.replace(qpos=qpos))
+    s = step(p, s, jnp.zeros(6))
+    assert bool(s.task.arm_touch) and bool(s.done) and not bool(s.success)
+
+
+def test_render_helper_paints_the_mask(wipe_wa, reset):
+    s = reset(wipe_wa.default_params(), jax.random.key(1))
+    m, ids = wipe.render_model()
+    d = mujoco.MjData(m)
+    wiped = np.zeros(wipe.N_BLOBS, bool)
+    wiped[::3] = True
+    wipe.paint(m, d, ids, s.data.qpos, s.episode.blobs, wiped)
+    np.testing.assert_allclose(m.geom_pos[ids, :2], s.episode.blobs, atol=1e-6)
+    np.testing.assert_array_equal(m.geom_rgba[ids, 3] == 0, wiped)
+    np.testing.assert_allclose(d.site_xpos[m.site("tcp").id], s.data.site_xpos[0], atol=1e-4)
+
+
+def test_operator_wipes_the_table(wipe_wa):
+    # Seeds 0-3 of the collection keys: three low-friction tables and one at sliding friction 0.13.
+    p = wipe_wa.default_params()
+    fn = data.collect_batch_fn(wipe_wa, p, operators.make("wipe"), 4)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(4))
+    ts, recs = fn(keys, data.live_scripts(4, wipe_wa.horizon))
+    assert not np.asarray(ts.nan).any() and not np.asarray(ts.task.arm_touch).any()
+    assert np.asarray(ts.success).sum() >= 3, np.asarray(ts.task.wiped).mean(1)
+    # A demo is a dataset like Lift's, without a gripper channel.
+    keep = np.flatnonzero(np.asarray(ts.success))
+    arrays = data.demo_arrays(recs, keep)
+    assert arrays["obs/proportion_wiped"][0, arrays["length"][0] - 1, 0] == 1.0
+    assert "obs/_task" not in arrays and not any(k.startswith("obs/_") for k in arrays)
