@@ -63,11 +63,12 @@ def main() -> None:
     out = {"episodes": int(len(ok)), "success": float(ok.mean()), "seconds": round(seconds, 1),
            "horizon": task.horizon, "batch": args.batch, "device": str(jax.devices()[0]),
            "arm_touch": int(c["arm_touch"].sum()), "overforce": int(c["overforce"].sum()), "nan": int(c["nan"].sum()),
-           "mean_steps_success": float(c["steps"][ok].mean()) if ok.any() else None, "bins": rows}
+           "mean_steps_success": float(c["steps"][ok].mean()) if ok.any() else None, "bins": rows,
+           "per_episode": {k: np.round(v.astype(float), 4).tolist() for k, v in c.items()}}
     print(f"{'sliding friction':>18} {'episodes':>8} {'success':>8} {'wiped':>6}")
     for r in rows:
         print(f"{r['friction'][0]:8.2f} - {r['friction'][1]:<7.2f} {r['episodes']:8d} {r['success']:8.3f} {r['mean_wiped']:6.3f}")
-    print(json.dumps({k: v for k, v in out.items() if k != "bins"}))
+    print(json.dumps({k: v for k, v in out.items() if k not in ("bins", "per_episode")}))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)

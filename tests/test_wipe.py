@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from wavejax import data, operators, robot, tasks
+from wavejax import data, operators, robot, spatial, tasks
 from wavejax.tasks import wipe
 
 
@@ -101,10 +101,12 @@ def test_pressing_wipes_exactly_the_blobs_under_the_face(wipe_wa, reset, step):
     blobs = np.tile(np.array([0.2, 0.35]), (wipe.N_BLOBS, 1))
     blobs[: len(local)] = xy
     s = s._replace(episode=s.episode._replace(blobs=jnp.asarray(blobs, jnp.float32)))
-    # Down at about 5 cm/s to just over the table, then a gentle push (a wave of -0.3: about 4 N).
-    for u, n in ((-1.0, 65), (-0.3, 40)):
+    # Down at about 5 cm/s onto the table, then a gentle push (a wave of -0.3: about 4 N), turning the face
+    # level on the way (the initial pose tilts it by 8 degrees).
+    for u, n in ((-1.0, 88), (-0.3, 20)):
         for _ in range(n):
-            s = step(p, s, jnp.array([0.0, 0.0, u, 0.0, 0.0, 0.0]))
+            level = spatial.quat_log(spatial.quat_mul(operators.Q_TOOL_DOWN, spatial.quat_conj(s.obs["ee_quat"])))
+            s = step(p, s, jnp.concatenate([jnp.array([0.0, 0.0, u]), jnp.clip(20.0 * level, -3.0, 3.0)]))
     assert bool(s.task.contact), "the tool never reached the table"
     assert not bool(s.task.arm_touch) and not bool(s.done), (bool(s.task.arm_touch), float(s.task.max_force))
     wiped = np.asarray(s.task.wiped)
@@ -131,8 +133,9 @@ def test_under_face_closed_form():
 def test_arm_on_the_table_ends_the_episode(wipe_wa, reset, step):
     p = wipe_wa.default_params()
     s = reset(p, jax.random.key(0))
-    # Shoulder forward and elbow open: the forearm goes through the table top.
-    qpos = s.data.qpos.at[1].set(1.2).at[3].set(-0.4)
+    assert not bool(s.task.arm_touch)
+    # Shoulder forward, elbow folded: the wrist (link7) goes 3 cm into the table top.
+    qpos = s.data.qpos.at[1].set(1.3).at[3].set(-1.5)
     s = s._replace(data=s.data.replace(qpos=qpos))
     s = step(p, s, jnp.zeros(6))
     assert bool(s.task.arm_touch) and bool(s.done) and not bool(s.success)

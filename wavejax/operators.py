@@ -133,6 +133,9 @@ class WipeOperatorState(NamedTuple):
     hop: jax.Array         # bool: stuck once; from then on press, lift, move and press again
     anchor: jax.Array      # (2,) where the tool was when it last moved ``stuck_dist`` while dragging [m]
     pushed: jax.Array      # how far the device was moved sideways since then [m]
+    goal: jax.Array        # (2,) where the tool goes down in hop mode, fixed once the press starts [m]
+    goal_last: jax.Array   # path index of the last blob that press aims to wipe
+    goal_yaw: jax.Array    # yaw of the face for that press [rad]
     speed: jax.Array       # free-space speed limit [m/s]
     drag_speed: jax.Array  # speed limit while dragging [m/s]
     press: jax.Array       # normal force aimed at [N]
@@ -144,8 +147,8 @@ class WipeOperatorState(NamedTuple):
 
 
 def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6, force_gain: float = 0.02,
-                  approach: float = 0.05, stamp_blobs: int = 8, stuck_push: float = 0.1,
-                  stuck_dist: float = 0.01) -> Operator:
+                  approach: float = 0.05, stamp_blobs: int = 24, stamp_margin: float = 0.007,
+                  stuck_push: float = 0.1, stuck_dist: float = 0.01, press_steps: int = 20) -> Operator:
     """Follow the path of blobs pressing the tool down; if it sticks, stamp: press, lift, move, press.
 
     The operator sees the blobs left on the table (``obs["_episode"]``, ``obs["_task"]``), as a person
@@ -155,24 +158,26 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     heads for a blob a little ahead of the first one left on the path. When the tool has not moved
     ``stuck_dist`` while the device moved ``stuck_push`` sideways (high friction: the tool does not follow
     the commanded motion; the wave channel's own lag is well under that), it
-    switches for the rest of the episode to stamping: it lifts, moves over the centre of the next
-    ``stamp_blobs`` blobs, presses for a moment (which wipes what lies under the face) and lifts again.
+    switches for the rest of the episode to stamping: it lifts, moves over the centre of the longest run
+    of the next blobs (up to ``stamp_blobs``) that fits under the face with ``stamp_margin`` to spare,
+    presses until those blobs are gone (or ``press_steps`` steps in contact) and lifts again.
 
     Written against the Wipe task's observation; gains in the units of :func:`lift_operator`'s.
     """
     from wavejax.tasks import wipe
 
     top = wipe.TABLE_TOP
+    half_w, half_l = 0.025 - stamp_margin, 0.06 - stamp_margin   # the face's half-sizes [m]
 
     def init(key) -> WipeOperatorState:
         ks = jax.random.split(key, 7)
         return WipeOperatorState(
             phase=jnp.int32(0), timer=jnp.int32(0), hop=jnp.bool_(False), anchor=jnp.zeros(2),
-            pushed=jnp.float32(0.0),
+            pushed=jnp.float32(0.0), goal=jnp.zeros(2), goal_last=jnp.int32(0), goal_yaw=jnp.float32(0.0),
             speed=jax.random.uniform(ks[0], (), minval=0.15, maxval=0.25),
-            drag_speed=jax.random.uniform(ks[1], (), minval=0.04, maxval=0.07),
+            drag_speed=jax.random.uniform(ks[1], (), minval=0.05, maxval=0.09),
             press=jax.random.uniform(ks[2], (), minval=10.0, maxval=20.0),
-            hover=jax.random.uniform(ks[3], (), minval=0.02, maxval=0.035),
+            hover=jax.random.uniform(ks[3], (), minval=0.015, maxval=0.025),
             dwell=jax.random.randint(ks[4], (), 3, 7),
             tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.005),
             lead=jax.random.uniform(ks[6], (), minval=0.9, maxval=1.2),
@@ -184,16 +189,29 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         n = ep.blobs.shape[0]
         remaining = ~ts.wiped
         first = jnp.argmax(remaining)
+        # A stamp: the face's long side turned along the path ahead (yaw psi puts it along
+        # (-sin psi, cos psi); taken modulo pi, within +-pi/2 of the start), over the longest run of the next
+        # blobs whose centres fit under the face around their mean.
         ahead = jnp.clip(first + jnp.arange(stamp_blobs), 0, n - 1)
-        w = remaining[ahead].astype(jnp.float32)
-        stamp = jnp.sum(ep.blobs[ahead] * w[:, None], 0) / jnp.maximum(jnp.sum(w), 1.0)
+        pts, w = ep.blobs[ahead], remaining[ahead].astype(jnp.float32)
+        span = pts[-1] - pts[0]
+        psi = _wrap(jnp.arctan2(-span[0], span[1]), jnp.pi)
+        along = jnp.stack([-jnp.sin(psi), jnp.cos(psi)])
+        across = jnp.stack([jnp.cos(psi), jnp.sin(psi)])
+        centres = jnp.cumsum(pts * w[:, None], 0) / jnp.maximum(jnp.cumsum(w), 1.0)[:, None]   # (K, 2)
+        rel = pts[None, :, :] - centres[:, None, :]                                           # (K, K, 2)
+        fit = (jnp.abs(rel @ across) <= half_w) & (jnp.abs(rel @ along) <= half_l)
+        in_run = jnp.arange(stamp_blobs)[None, :] <= jnp.arange(stamp_blobs)[:, None]
+        fits = jnp.all(fit | ~in_run | (w[None, :] == 0), axis=1)
+        k = jnp.max(jnp.where(fits, jnp.arange(stamp_blobs), 0))
+        stamp, stamp_last = centres[k], first + k
         drag_to = ep.blobs[jnp.minimum(first + 3, n - 1)]
         ee = obs["ee_pos"]
         ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
         fz = obs["force"][2]
         touching = obs["contact"][0] > 0.5
 
-        goal_xy = jnp.where(s.hop, stamp, ep.blobs[first])
+        goal_xy = jnp.where(s.hop, jnp.where(s.phase == 1, s.goal, stamp), ep.blobs[first])
         goal_xy = jnp.where(s.phase == 2, drag_to, goal_xy)
         err_xy = goal_xy - ee[:2]
         # Starting to drag, the operator heads straight for the table, not for the hover height.
@@ -204,18 +222,28 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         pressed = fz > 0.8 * s.press
         stuck = (s.phase == 2) & ~restart & (s.pushed >= stuck_push)
 
+        yaw_goal = jnp.where(s.hop, jnp.where(s.phase == 1, s.goal_yaw, psi), 0.0)
+        q_goal = spatial.quat_mul(spatial.yaw_quat(yaw_goal), Q_TOOL_DOWN)
+        rot_err = spatial.quat_log(spatial.quat_mul(q_goal, spatial.quat_conj(obs["ee_quat"])))
+        # Stamping, the operator goes down as soon as the face is over the goal and turned to it.
+        arrived = jnp.where(s.hop, (jnp.linalg.norm(err_xy) < 0.006) & (jnp.linalg.norm(rot_err) < 0.08),
+                            (jnp.linalg.norm(err_xy) < 0.015) & (jnp.abs(err_z) < 0.015))
+        stamped = (first > s.goal_last) | (s.timer >= press_steps)
         phase = jnp.select(
-            [(s.phase == 0) & (jnp.linalg.norm(err_xy) < 0.015) & (jnp.abs(err_z) < 0.015)
-             & (jnp.linalg.norm(ee_vel) < 0.05),
-             (s.phase == 1) & pressed & s.hop & (s.timer >= s.dwell),
+            [(s.phase == 0) & arrived & (jnp.linalg.norm(ee_vel) < 0.05),
+             (s.phase == 1) & touching & s.hop & stamped & (s.timer >= s.dwell),
              (s.phase == 1) & pressed & ~s.hop,
              stuck,
-             (s.phase == 3) & (ee[2] > top + 0.7 * s.hover)],
+             (s.phase == 3) & ~touching & (ee[2] > top + 0.5 * s.hover)],
             [1, 3, 2, 3, 0], s.phase).astype(jnp.int32)
         hop = s.hop | stuck
         changed = phase != s.phase
-        # In hop mode the press is timed from the moment the aimed force is reached.
-        timer = jnp.where(changed, 0, jnp.where((s.phase == 1) & ~pressed, 0, s.timer + 1))
+        # A press is timed from the first contact.
+        timer = jnp.where(changed, 0, jnp.where((s.phase == 1) & ~touching, 0, s.timer + 1))
+        freeze = (phase == 1) & (s.phase != 1)
+        goal = jnp.where(freeze, stamp, s.goal)
+        goal_last = jnp.where(freeze, stamp_last, s.goal_last)
+        goal_yaw = jnp.where(freeze, psi, s.goal_yaw)
 
         limit = jnp.where(phase == 2, s.drag_speed, s.speed)
         lat = _clip_norm(gain * (err_xy - s.lead * ee_vel[:2]), limit)
@@ -229,10 +257,11 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         vz = jnp.where((phase == 3) & touching, s.speed, vz)
         k_trem, = jax.random.split(key, 1)
         lin = jnp.concatenate([lat, vz[None]]) + s.tremor * jax.random.normal(k_trem, (3,))
-        rot_err = spatial.quat_log(spatial.quat_mul(Q_TOOL_DOWN, spatial.quat_conj(obs["ee_quat"])))
         ang = _clip_norm(turn_gain * rot_err, max_turn)
-        pushed = jnp.where(restart, 0.0, s.pushed + jnp.linalg.norm(lat) * 0.05)
-        new = s._replace(phase=phase, timer=timer, hop=hop, anchor=anchor, pushed=pushed, prev_ee=ee)
+        # Only a push made while touching the table counts towards being stuck.
+        pushed = jnp.where(restart, 0.0, s.pushed + jnp.linalg.norm(lat) * 0.05 * touching)
+        new = s._replace(phase=phase, timer=timer, hop=hop, anchor=anchor, pushed=pushed, goal=goal,
+                         goal_last=goal_last, goal_yaw=goal_yaw, prev_ee=ee)
         return jnp.concatenate([lin, ang]), jnp.float32(0.0), new
 
     return Operator(init=init, step=step)
