@@ -153,12 +153,15 @@ def test_render_helper_paints_the_mask(wipe_wa, reset):
     np.testing.assert_allclose(d.site_xpos[m.site("tcp").id], s.data.site_xpos[0], atol=1e-4)
 
 
-def test_operator_wipes_the_table(wipe_wa):
-    # Seeds 0-3 of the collection keys: three low-friction tables and one at sliding friction 0.13.
-    p = wipe_wa.default_params()
-    fn = data.collect_batch_fn(wipe_wa, p, operators.make("wipe"), 4)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(4))
-    ts, recs = fn(keys, data.live_scripts(4, wipe_wa.horizon))
+def test_operator_wipes_the_table():
+    # Collection keys 0, 1, 2 and 6: sliding friction 0.03, 0.03, 0.13 and 0.59 (the last one sticks), on a
+    # 30 s horizon to keep CI short (the operator needs about 19 s on average).
+    task = tasks.make("wipe", arch="WA", horizon=600)
+    p = task.default_params()
+    fn = data.collect_batch_fn(task, p, operators.make("wipe"), 4)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.array([0, 1, 2, 6]))
+    ts, recs = fn(keys, data.live_scripts(4, task.horizon))
+    assert float(ts.episode.friction[3, 0]) > 0.5
     assert not np.asarray(ts.nan).any() and not np.asarray(ts.task.arm_touch).any()
     assert np.asarray(ts.success).sum() >= 3, np.asarray(ts.task.wiped).mean(1)
     # A demo is a dataset like Lift's, without a gripper channel.

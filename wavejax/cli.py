@@ -236,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wavejax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("collect", help="collect wave-teleoperated demonstrations with a scripted operator")
-    p.add_argument("task", help="task name (lift)")
+    p.add_argument("task", help="task name (lift, wipe)")
     p.add_argument("--demos", type=_positive("--demos"), default=200, help="successful demos to keep")
     p.add_argument("--out", required=True, help="dataset folder to write")
     p.add_argument("--seed", type=int, default=0)

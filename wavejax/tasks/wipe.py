@@ -165,7 +165,8 @@ def _arm_geoms(mj_model: mujoco.MjModel, rb: robot_lib.Robot):
     return ids, types
 
 
-def make_spec(mj_model: mujoco.MjModel, horizon: int = 600) -> TaskSpec:
+def make_spec(mj_model: mujoco.MjModel, horizon: int = 1000) -> TaskSpec:
+    """The Wipe hooks; ``horizon`` is robosuite's Wipe default (1000 policy steps, 50 s)."""
     rb = robot_lib.make_robot(mj_model)
     pair = mj_model.pair("tool_table").id
     tool_geom = mj_model.geom("tool_box").id
