@@ -153,6 +153,19 @@ def test_render_helper_paints_the_mask(wipe_wa, reset):
     np.testing.assert_allclose(d.site_xpos[m.site("tcp").id], s.data.site_xpos[0], atol=1e-4)
 
 
+def test_operator_starts_wiping():
+    # CI-sized: two tables (sliding friction 0.03 and 0.59) for 10 s; the operator reaches the table and
+    # wipes without touching it with the arm, pressing too hard or blowing up.
+    task = tasks.make("wipe", arch="WA", horizon=200)
+    fn = data.collect_batch_fn(task, task.default_params(), operators.make("wipe"), 2)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.array([0, 6]))
+    ts, recs = fn(keys, data.live_scripts(2, task.horizon))
+    assert not np.asarray(ts.nan).any() and not np.asarray(ts.task.arm_touch | ts.task.overforce).any()
+    assert (np.asarray(ts.task.wiped).mean(1) > 0.1).all(), np.asarray(ts.task.wiped).mean(1)
+    assert np.asarray(recs["obs"]["contact"]).any(axis=(1, 2)).all()
+
+
+@pytest.mark.slow
 def test_operator_wipes_the_table():
     # Collection keys 0, 1, 2 and 6: sliding friction 0.03, 0.03, 0.13 and 0.59 (the last one sticks), on a
     # 30 s horizon to keep CI short (the operator needs about 19 s on average).
@@ -167,5 +180,7 @@ def test_operator_wipes_the_table():
     # A demo is a dataset like Lift's, without a gripper channel.
     keep = np.flatnonzero(np.asarray(ts.success))
     arrays = data.demo_arrays(recs, keep)
-    assert arrays["obs/proportion_wiped"][0, arrays["length"][0] - 1, 0] == 1.0
+    np.testing.assert_array_equal(np.asarray(ts.obs["proportion_wiped"])[keep, 0], 1.0)
+    seen = arrays["obs/proportion_wiped"][0, : arrays["length"][0], 0]   # what the operator saw, step by step
+    assert (np.diff(seen) >= 0).all() and 0.0 == seen[0] < seen[-1] < 1.0
     assert "obs/_task" not in arrays and not any(k.startswith("obs/_") for k in arrays)
