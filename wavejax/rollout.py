@@ -121,8 +121,11 @@ def batched(fn: Callable, xs, chunk: int):
     return jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
 
 
-def policy_actor(task: Task, params: TaskParams, config) -> Actor:
+def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
     """A learned policy (``wavejax.policy``) acting at 20 Hz, held or ramped as its architecture says.
+
+    ``interpolate`` (hold or ramp; the architecture's if None) and ``latency`` [control ticks] may be
+    traced, so a sweep can vmap them (see :func:`wavejax.tasks.base.hold_or_ramp`).
 
     The actor input is the policy's params (so checkpoints can be batched). The actor state is a rolling
     window of the last ``config.context`` observations, oldest first, with a mask for steps before the
@@ -144,7 +147,7 @@ def policy_actor(task: Task, params: TaskParams, config) -> Actor:
         action = policy.act(config, pparams, buf, mask)
         if action.shape[0] == 6:
             action = jnp.concatenate([action, jnp.zeros(1)])
-        source = hold_or_ramp(task.arch.interpolate)
+        source = hold_or_ramp(task.arch.interpolate if interpolate is None else interpolate, latency)
         new, _, ticks = task.advance(params, ts, action[6], source, (ts.command, action[:6]))
         return new, (buf, mask, pparams), action[6], ticks
 

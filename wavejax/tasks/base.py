@@ -105,15 +105,35 @@ def physics_tick(m: mjx.Model, d: mjx.Data, control: Callable[[mjx.Data], tuple]
     return mjx.euler(m, d), aux
 
 
-def hold_or_ramp(interpolate: bool):
-    """Command source for a policy: hold the new command, or ramp to it from the previous one."""
+def hold_or_ramp(interpolate, latency=0):
+    """Command source for a policy: hold the new command, or ramp to it from the previous one.
+
+    Args:
+      interpolate: hold (False) or ramp (True); a Python bool, or a traced () bool so a sweep can vmap it.
+      latency: policy latency [control ticks], 0 <= latency < TICKS, Python or traced. For the first
+        ``latency`` ticks of the step the command in force before it (the previous step's last) stays;
+        the new command then holds, or ramps to it over the remaining ``TICKS - latency`` ticks. Latency 0
+        is the undelayed schedule exactly.
+
+    Returns:
+      ``source(source_state, controller_state, k) -> (command, source_state)`` over
+      ``source_state = (command in force, new command)``.
+    """
+    if isinstance(latency, (int, float)) and not 0 <= latency < TICKS:
+        raise ValueError(f"latency = {latency} ticks; allowed 0 <= latency < {TICKS}")
+    static = isinstance(interpolate, bool) and isinstance(latency, (int, float)) and latency == 0
 
     def source(ss, cs, k):
         del cs
         prev, new = ss
-        if interpolate:
-            return prev + (new - prev) * ((k + 1.0) / TICKS), ss
-        return new, ss
+        if static:  # the common case, without the where's
+            if interpolate:
+                return prev + (new - prev) * ((k + 1.0) / TICKS), ss
+            return new, ss
+        lat = jnp.asarray(latency, jnp.float32)
+        ramp = prev + (new - prev) * ((k - lat + 1.0) / (TICKS - lat))
+        command = jnp.where(jnp.asarray(interpolate), ramp, new)
+        return jnp.where(k < lat, prev, command), ss
 
     return source
 

@@ -1,0 +1,116 @@
+"""Evaluation sweeps: the latency/interpolation command source, grid construction, and one jitted sweep
+over checkpoints x gains x latency that agrees with rollouts run point by point."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import controllers, evaluate, policy, rollout, sweep
+from wavejax.policy import PolicyConfig
+from wavejax.tasks.base import TICKS, TaskParams, hold_or_ramp
+
+TINY = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.0)
+HORIZON = 3
+
+
+def _ticks(source, prev, new):
+    k = jnp.arange(TICKS, dtype=jnp.float32)
+    return jax.vmap(lambda k: source((prev, new), None, k)[0])(k)
+
+
+@pytest.mark.parametrize("interpolate", [False, True])
+def test_traced_source_matches_the_static_one_at_zero_latency(interpolate):
+    prev, new = jnp.arange(6.0), jnp.arange(6.0) * -2.0 + 1.0
+    static = _ticks(hold_or_ramp(interpolate), prev, new)
+    traced = jax.jit(lambda i, lat: _ticks(hold_or_ramp(i, lat), prev, new))(jnp.bool_(interpolate), 0.0)
+    np.testing.assert_allclose(static, traced, rtol=1e-6, atol=1e-6)
+
+
+def test_latency_keeps_the_old_command_then_holds_or_ramps():
+    prev, new, L = jnp.zeros(6), jnp.ones(6), 5
+    held = _ticks(hold_or_ramp(False, L), prev, new)
+    ramp = _ticks(hold_or_ramp(True, L), prev, new)
+    np.testing.assert_array_equal(held[:L], 0.0)
+    np.testing.assert_array_equal(held[L:], 1.0)
+    np.testing.assert_array_equal(ramp[:L], 0.0)
+    np.testing.assert_allclose(ramp[L:, 0], np.arange(1, TICKS - L + 1) / (TICKS - L), rtol=1e-6)
+    with pytest.raises(ValueError, match="latency = 25"):
+        hold_or_ramp(False, TICKS)
+
+
+def test_grid_is_the_product_and_gains_follow_the_config(lift_wa):
+    cfg = sweep.SweepConfig(axes=(("gains.b", (25.0, 75.0)), ("ranges.cube_half", (0.02, (0.021, 0.022))),
+                                  ("latency", (0, 3))), seeds=1, envs=1, chunk=1)
+    grid = sweep.make_grid(lift_wa, cfg)
+    assert len(cfg.points) == 8 and grid.latency.shape == (8,)
+    np.testing.assert_array_equal(grid.gains.b[0], [25.0] * 6)
+    np.testing.assert_array_equal(grid.gains.d[0], [25.0] * 6)  # d = d_over_b * b follows b
+    np.testing.assert_array_equal(grid.gains.k[0], [150.0] * 6)
+    np.testing.assert_allclose(grid.ranges.cube_half[0], [0.02, 0.02])
+    np.testing.assert_allclose(grid.ranges.cube_half[2], [0.021, 0.022])
+    np.testing.assert_array_equal(grid.latency[:2], [0, 3])
+    assert not bool(grid.interpolate.any())  # WA holds
+    with pytest.raises(ValueError, match="sweep axis 'gains.q' is unknown"):
+        sweep.make_grid(lift_wa, sweep.SweepConfig(axes=(("gains.q", (1.0,)),)))
+    with pytest.raises(ValueError, match="b_v = 0.0; must be > 0"):
+        sweep.make_grid(lift_wa, sweep.SweepConfig(axes=(("gains.b", (0.0,)),)))
+    with pytest.raises(ValueError, match="allowed integers 0..24"):
+        sweep.make_grid(lift_wa, sweep.SweepConfig(axes=(("latency", (25,)),)))
+
+
+@pytest.fixture(scope="module")
+def two_policies(lift_wa):
+    keys = policy.obs_keys_for(lift_wa, "WA")
+    pcfg = dataclasses.replace(TINY, obs_keys=keys)
+    obs_dim = sum(int(np.prod(np.shape(v))) for k, v in jax.eval_shape(
+        lift_wa.reset, lift_wa.default_params(), jax.random.key(0)).obs.items() if k in keys)
+    # Scaled outputs so the two random policies drive the arm measurably differently.
+    norm = policy.identity_norm(obs_dim, 7) | {"act_std": jnp.full(7, 3.0)}
+    return pcfg, [policy.init(pcfg, jax.random.key(s), obs_dim, norm) for s in (1, 2)]
+
+
+def test_one_jitted_sweep_equals_point_by_point_rollouts(lift_wa, two_policies, tmp_path):
+    pcfg, pols = two_policies
+    cfg = sweep.SweepConfig(axes=(("gains.b", (75.0, 150.0)), ("latency", (0, 7)), ("interpolate", (False, True))),
+                            seeds=2, envs=1, chunk=8, horizon=HORIZON)
+    res = sweep.run(lift_wa, pcfg, pols, cfg, labels=["p1", "p2"], record=lambda ts: ts.data.qpos)
+    points = [dict(checkpoint=c, **p) for c in (0, 1) for p in cfg.points]  # run() adds the checkpoint axis
+    G, N = len(points), cfg.seeds * cfg.envs
+    got = res["recorded"]
+    assert got.shape[:2] == (G, N) and res["points"] == G
+
+    # The same points, each with explicitly built params and its own (unstacked) policy.
+    def direct(pp, b, lat, interp, key):
+        six = jnp.full(6, b)
+        params = TaskParams(gains=controllers.ControllerConfig().gains()._replace(b=six, d=six),
+                            ranges=lift_wa.default_params().ranges)
+        actor = rollout.policy_actor(lift_wa, params, pcfg, interpolate=interp, latency=lat)
+        return rollout.run_until_done(lift_wa, params, actor, key, pp, HORIZON).data.qpos
+
+    ref = jax.jit(jax.vmap(direct, in_axes=(None, None, None, None, 0)))
+    keys = evaluate.env_keys(cfg.seeds, cfg.envs)
+    want = np.stack([np.asarray(ref(pols[p["checkpoint"]], jnp.float32(p["gains.b"]), jnp.float32(p["latency"]),
+                                    jnp.bool_(p["interpolate"]), keys)) for p in points])
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    # Every axis changes the outcome, so the per-rollout gather really picks each point's settings.
+    for a, b in ((0, 8), (0, 4), (0, 2), (0, 1)):
+        assert not np.allclose(got[a], got[b], atol=1e-4), (points[a], points[b])
+
+    rows = res["rows"]
+    assert [(r["checkpoint"], r["gains.b"], r["latency"], r["interpolate"]) for r in rows] == [
+        (["p1", "p2"][p["checkpoint"]], p["gains.b"], p["latency"], p["interpolate"]) for p in points]
+    for r in rows:
+        assert len(r["per_seed"]) == 2 and r["rollouts"] == N
+        assert r["successes"] + r["failures"] + r["nan_episodes"] == N
+        assert r["mean_steps"] == HORIZON  # a random policy lifts nothing in 3 steps
+    paths = sweep.save(tmp_path, res)
+    lines = paths["csv"].read_text().splitlines()
+    assert lines[0].split(",")[:6] == ["task", "arch", "checkpoint", "gains.b", "latency", "interpolate"]
+    assert len(lines) == G + 1 and lines[0].endswith("seed_0,seed_1")
+    pytest.importorskip("matplotlib")
+    two = [r for r in rows if r["checkpoint"] == "p1" and not r["interpolate"]]
+    assert sweep.plot(two, res["axes"], tmp_path / "p.png").stat().st_size > 1000
+    assert sweep.plot(rows, res["axes"], tmp_path / "q.png").stat().st_size > 1000

@@ -1,0 +1,391 @@
+"""Evaluation sweeps: a grid of settings evaluated under the seeds x environments protocol in one jitted call.
+
+A sweep is a list of axes, each a name and its values; the grid is their Cartesian product. Axis names:
+
+* ``gains.<field>``: a :class:`~wavejax.controllers.ControllerConfig` field (``b_v``, ``k_w``, ``damping``,
+  ``d_over_b``, ``osc_kp``, ...), or ``gains.b`` / ``gains.k`` for the linear and angular parts at once.
+  Each grid point's config is validated and turned into a :class:`~wavejax.controllers.Gains` pytree, so
+  the companion damping ``d = d_over_b * b`` follows ``b`` unless ``d_over_b`` is swept too.
+* ``ranges.<field>``: a field of the task's randomisation ``Ranges`` NamedTuple (Lift: ``cube_half``,
+  ``cube_xy``, ``cube_yaw``, ``joint_noise``); a value is broadcast to the field's shape, so a scalar
+  cube half-size fixes the size and a pair gives a range.
+* ``latency``: policy latency [control ticks], ``0 <= latency < 25`` (see ``tasks.base.hold_or_ramp``).
+* ``interpolate``: hold (False) or ramp (True) the 20 Hz command over the 25 ticks.
+* ``checkpoint``: which of the given policies (same architecture and network shape; their params are
+  stacked on a batch axis).
+
+Every grid point is a traced value: gains, ranges, latency, the interpolation flag and the checkpoint
+index are gathered per rollout inside one jitted ``vmap``. Only what changes shapes or the graph (task,
+architecture, wave loop, network size, horizon, chunk) is static; :func:`sweep_checkpoints` loops over
+those outside jit. Every grid point sees the same environments (the keys of ``evaluate.env_keys``), so
+differences between points are not sampling noise of the environments. Batching goes through
+``rollout.batched``, the function the evaluation protocol uses.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import itertools
+import json
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wavejax import controllers, evaluate, rollout, tasks as tasks_lib
+from wavejax.tasks.base import TICKS, TaskParams
+
+GAIN_ALIASES = {"b": ("b_v", "b_w"), "k": ("k_v", "k_w")}
+SPECIAL_AXES = ("latency", "interpolate", "checkpoint")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """Attributes:
+      axes: ``((name, (value, ...)), ...)``; the grid is their product, the first axis slowest.
+      seeds, envs: the protocol (``evaluate.EvalConfig``); every grid point runs seeds x envs rollouts.
+      chunk: rollouts vmapped at once (``rollout.batched``); must divide points x seeds x envs.
+      horizon: policy steps per episode; the task's if None.
+    """
+
+    axes: tuple = ()
+    seeds: int = 10
+    envs: int = 50
+    chunk: int = 50
+    horizon: int | None = None
+
+    def __post_init__(self):
+        evaluate.EvalConfig(seeds=self.seeds, envs=self.envs, chunk=self.chunk, horizon=self.horizon)
+        names = [a[0] for a in self.axes]
+        if len(set(names)) != len(names):
+            raise ValueError(f"SweepConfig.axes names {names} repeat an axis")
+        for name, values in self.axes:
+            if len(values) < 1:
+                raise ValueError(f"SweepConfig.axes {name!r} has no values")
+
+    @property
+    def names(self) -> tuple:
+        return tuple(a[0] for a in self.axes)
+
+    @property
+    def points(self) -> list[dict]:
+        """Grid points as ``{axis name: value}``, in row order."""
+        return [dict(zip(self.names, combo)) for combo in itertools.product(*(a[1] for a in self.axes))]
+
+
+class Grid(NamedTuple):
+    """Every grid point's traced settings, stacked on a leading (G,) axis."""
+
+    gains: controllers.Gains
+    ranges: Any
+    latency: jax.Array       # (G,) float32 [ticks]
+    interpolate: jax.Array   # (G,) bool
+    checkpoint: jax.Array    # (G,) int32 index into the stacked policy params
+
+
+def _check_axis(name: str, ranges_fields: tuple) -> None:
+    gain_fields = [f.name for f in dataclasses.fields(controllers.ControllerConfig) if f.name != "loop"]
+    if name in SPECIAL_AXES:
+        return
+    group, _, field = name.partition(".")
+    if group == "gains" and (field in gain_fields or field in GAIN_ALIASES):
+        return
+    if group == "ranges" and field in ranges_fields:
+        return
+    raise ValueError(
+        f"sweep axis {name!r} is unknown; allowed: {list(SPECIAL_AXES)}, "
+        f"gains.<{'|'.join(sorted(GAIN_ALIASES) + gain_fields)}>, ranges.<{'|'.join(ranges_fields)}>")
+
+
+def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerConfig | None = None,
+              checkpoints: int = 1, arch_interpolate: bool | None = None) -> Grid:
+    """The traced settings of every grid point of ``cfg`` for ``task``.
+
+    Args:
+      task: a built Task (its default ranges are the base of ``ranges.*`` axes).
+      cfg: the sweep.
+      controller_config: the base gains (the published ones if None); ``loop`` must match the task's.
+      checkpoints: how many policies a ``checkpoint`` axis may index.
+      arch_interpolate: the interpolation used where ``interpolate`` is not swept (the task's
+        architecture's if None).
+    """
+    base_cc = controller_config or controllers.ControllerConfig(loop=task.loop)
+    base_ranges = task.spec.default_ranges()
+    for name in cfg.names:
+        _check_axis(name, base_ranges._fields)
+    interp0 = task.arch.interpolate if arch_interpolate is None else arch_interpolate
+    gains, ranges, latency, interp, ckpt = [], [], [], [], []
+    for point in cfg.points:
+        cc_changes, r_changes = {}, {}
+        lat, itp, ck = 0, interp0, 0
+        for name, value in point.items():
+            group, _, field = name.partition(".")
+            if group == "gains":
+                for f in GAIN_ALIASES.get(field, (field,)):
+                    cc_changes[f] = float(value)
+            elif group == "ranges":
+                default = getattr(base_ranges, field)
+                try:
+                    r_changes[field] = jnp.broadcast_to(jnp.asarray(value, default.dtype), default.shape)
+                except ValueError:
+                    raise ValueError(f"sweep axis {name!r}: value {value!r} does not broadcast to the "
+                                     f"field's shape {tuple(default.shape)}") from None
+            elif name == "latency":
+                if int(value) != value or not 0 <= value < TICKS:
+                    raise ValueError(f"sweep axis 'latency': value {value!r}; allowed integers 0..{TICKS - 1}")
+                lat = int(value)
+            elif name == "interpolate":
+                if value not in (True, False, 0, 1):
+                    raise ValueError(f"sweep axis 'interpolate': value {value!r}; allowed True/False")
+                itp = bool(value)
+            elif name == "checkpoint":
+                if int(value) != value or not 0 <= value < checkpoints:
+                    raise ValueError(f"sweep axis 'checkpoint': value {value!r}; allowed 0..{checkpoints - 1}")
+                ck = int(value)
+        gains.append(dataclasses.replace(base_cc, **cc_changes).gains())
+        ranges.append(base_ranges._replace(**r_changes))
+        latency.append(lat)
+        interp.append(itp)
+        ckpt.append(ck)
+    stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+    return Grid(gains=stack(gains), ranges=stack(ranges), latency=jnp.asarray(latency, jnp.float32),
+                interpolate=jnp.asarray(interp, bool), checkpoint=jnp.asarray(ckpt, jnp.int32))
+
+
+def outcome(ts) -> tuple:
+    """What a sweep records of an episode's final state: (success, nan, policy steps taken)."""
+    return ts.success, ts.nan, ts.t
+
+
+def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
+                  measure=outcome):
+    """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
+
+    With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
+    otherwise one policy is shared by every rollout (cheaper: its weights are not batched).
+    ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default).
+    """
+
+    def one(g, key, grid: Grid, pparams):
+        pick = lambda tree: jax.tree.map(lambda a: a[g], tree)
+        params = TaskParams(gains=pick(grid.gains), ranges=pick(grid.ranges))
+        pp = jax.tree.map(lambda a: a[grid.checkpoint[g]], pparams) if stacked else pparams
+        actor = rollout.policy_actor(task, params, policy_config, interpolate=grid.interpolate[g],
+                                     latency=grid.latency[g])
+        return measure(rollout.run_until_done(task, params, actor, key, pp, horizon))
+
+    def fn(grid, idx, keys, pparams):
+        return rollout.batched(lambda x: one(x[0], x[1], grid, pparams), (idx, keys), chunk)
+
+    return jax.jit(fn)
+
+
+def stack_params(params_list: list):
+    """Stack policies of one network shape on a leading axis (a clear error if their shapes differ)."""
+    shapes = [jax.tree.map(jnp.shape, p) for p in params_list]
+    for i, s in enumerate(shapes[1:], 1):
+        if s != shapes[0]:
+            raise ValueError(f"checkpoint {i} has other parameter shapes than checkpoint 0; "
+                             "different sizes are looped, not stacked")
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *params_list)
+
+
+def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
+        controller_config: controllers.ControllerConfig | None = None, labels: list | None = None,
+        record=None) -> dict:
+    """Evaluate every grid point of ``cfg`` for policies of one architecture and shape.
+
+    Args:
+      task: the Task (its architecture fixes the controller).
+      policy_config: the policies' PolicyConfig (shared).
+      pparams_list: the policies' params; more than one needs a ``checkpoint`` axis (added if missing).
+      cfg: the sweep.
+      controller_config: base gains (published if None).
+      labels: names of the policies for the table (``0, 1, ...`` if None).
+      record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
+
+    Returns:
+      ``{"rows": [...], "axes": [...], "compile_seconds", "seconds", ...}``; one row per grid point with
+      the axis values, ``per_seed`` success rates, ``mean``, ``sd`` (ddof 1), ``nan_episodes``,
+      ``successes``, ``failures``, ``rollouts``.
+    """
+    n_ckpt = len(pparams_list)
+    if n_ckpt < 1:
+        raise ValueError("run: no policy given")
+    if n_ckpt > 1 and "checkpoint" not in cfg.names:
+        cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(n_ckpt))),) + tuple(cfg.axes))
+    grid = make_grid(task, cfg, controller_config, checkpoints=n_ckpt)
+    G, N = len(cfg.points), cfg.seeds * cfg.envs
+    chunk = min(cfg.chunk, G * N)
+    if (G * N) % chunk:
+        raise ValueError(f"points x seeds x envs = {G} x {cfg.seeds} x {cfg.envs} is not a multiple of "
+                         f"chunk = {chunk}")
+    stacked = n_ckpt > 1
+    pparams = stack_params(pparams_list) if stacked else pparams_list[0]
+    measure = (lambda ts: (outcome(ts), record(ts))) if record else (lambda ts: (outcome(ts), None))
+    fn = make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, measure)
+    idx = jnp.repeat(jnp.arange(G, dtype=jnp.int32), N)
+    keys = jnp.tile(evaluate.env_keys(cfg.seeds, cfg.envs), G)
+    t0 = time.perf_counter()
+    compiled = fn.lower(grid, idx, keys, pparams).compile()
+    t1 = time.perf_counter()
+    (success, nan, steps), recorded = jax.block_until_ready(compiled(grid, idx, keys, pparams))
+    t2 = time.perf_counter()
+    success, nan, steps = (np.asarray(x).reshape(G, N) for x in (success, nan, steps))
+    labels = labels or list(range(n_ckpt))
+    rows = []
+    for g, point in enumerate(cfg.points):
+        row = {"task": task.name, "arch": task.arch.name}
+        for name, value in point.items():
+            row[name] = labels[value] if name == "checkpoint" else _plain(value)
+        s = evaluate.summarize(success[g], nan[g], cfg.seeds, cfg.envs)
+        s.pop("per_env_success")
+        row.update(s, rollouts=N, mean_steps=float(steps[g].mean()))
+        rows.append(row)
+    out = {"rows": rows, "axes": list(cfg.names), "seeds": cfg.seeds, "envs": cfg.envs,
+           "horizon": cfg.horizon or task.horizon, "chunk": chunk, "points": G, "rollouts": G * N,
+           "compile_seconds": round(t1 - t0, 2), "seconds": round(t2 - t1, 2),
+           "per_env_success": success.astype(int).tolist()}
+    if record:
+        out["recorded"] = jax.tree.map(lambda x: np.asarray(x).reshape((G, N) + x.shape[1:]), recorded)
+    return out
+
+
+def _plain(value):
+    """A JSON/CSV-friendly version of an axis value."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [float(v) for v in np.ravel(value)]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    return float(value)
+
+
+def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None) -> dict:
+    """Sweep checkpoint files: those of one task, architecture and network shape are stacked on the
+    ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache)."""
+    from wavejax import train
+
+    groups: dict = {}
+    for path in paths:
+        tcfg, pcfg, params = train.load_policy(path)
+        groups.setdefault((tcfg.task, tcfg.arch, pcfg), []).append((str(path), params))
+    rows, runs = [], []
+    for (task_name, arch, pcfg), members in groups.items():
+        task = tasks_lib.make(task_name, arch=arch)
+        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members])
+        for r in res["rows"]:
+            r.setdefault("checkpoint", members[0][0])
+        rows += res["rows"]
+        runs.append({k: v for k, v in res.items() if k != "rows"} | {"task": task_name, "arch": arch,
+                                                                    "checkpoints": [n for n, _ in members]})
+        if progress:
+            progress(runs[-1])
+    axes = ["checkpoint"] + [a for a in cfg.names if a != "checkpoint"]
+    return {"rows": rows, "axes": axes, "runs": runs, "config": config_dict(cfg)}
+
+
+def config_dict(cfg: SweepConfig) -> dict:
+    d = dataclasses.asdict(cfg)
+    d["axes"] = [[name, [_plain(v) for v in values]] for name, values in cfg.axes]
+    return d
+
+
+# --- output ----------------------------------------------------------------------------------------
+
+TABLE_COLUMNS = ("mean", "sd", "nan_episodes", "successes", "failures", "rollouts", "mean_steps")
+
+
+def to_csv(rows: list[dict]) -> str:
+    """One row per grid point: task, arch, the axis values, the summary, then ``seed_<i>`` success rates."""
+    if not rows:
+        return ""
+    axis_cols = [k for k in rows[0] if k not in TABLE_COLUMNS and k != "per_seed"]
+    n_seeds = len(rows[0]["per_seed"])
+    header = axis_cols + list(TABLE_COLUMNS) + [f"seed_{i}" for i in range(n_seeds)]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for r in rows:
+        cells = [":".join(f"{x:g}" for x in r[c]) if isinstance(r[c], list) else r[c] for c in axis_cols]
+        w.writerow(cells + [r[c] for c in TABLE_COLUMNS] + list(r["per_seed"]))
+    return buf.getvalue()
+
+
+def save(out_dir, result: dict, meta: dict | None = None) -> dict:
+    """Write ``sweep.csv`` and ``sweep.json`` (result plus ``meta``) into ``out_dir``; returns the paths."""
+    from wavejax.data import _atomic_write
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"csv": out / "sweep.csv", "json": out / "sweep.json"}
+    kept = {k: v for k, v in result.items() if k != "recorded"}
+    _atomic_write(paths["csv"], lambda f: f.write(to_csv(result["rows"]).encode()))
+    _atomic_write(paths["json"], 
+                  lambda f: f.write(json.dumps(kept | {"meta": meta or {}}, indent=2).encode()))
+    return paths
+
+
+def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
+    """Success against the swept axes, with error bars of one sd over seeds.
+
+    One varying axis: a line. Two: a heatmap of the mean, each cell labelled mean ± sd. More: lines over
+    the first varying axis, one per combination of the others. Needs matplotlib (the ``plot`` extra).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("sweep plots need matplotlib: pip install 'wavejax[plot]'") from None
+    key = lambda v: tuple(v) if isinstance(v, list) else v
+    label = lambda v: ":".join(f"{x:g}" for x in v) if isinstance(v, (list, tuple)) else str(v)
+    varying = [a for a in axes if len({key(r[a]) for r in rows}) > 1] or axes[-1:]
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    if len(varying) == 2:
+        ya, xa = varying
+        xs = list(dict.fromkeys(key(r[xa]) for r in rows))
+        ys = list(dict.fromkeys(key(r[ya]) for r in rows))
+        mean = np.full((len(ys), len(xs)), np.nan)
+        sd = np.full_like(mean, np.nan)
+        for r in rows:
+            i, j = ys.index(key(r[ya])), xs.index(key(r[xa]))
+            mean[i, j], sd[i, j] = r["mean"], r["sd"]
+        im = ax.imshow(mean, origin="lower", vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                ax.text(j, i, f"{mean[i, j]:.2f}\n± {sd[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                        color="white" if mean[i, j] < 0.6 else "black")
+        ax.set_xticks(range(len(xs)), [label(x) for x in xs])
+        ax.set_yticks(range(len(ys)), [label(y) for y in ys])
+        ax.set_xlabel(xa)
+        ax.set_ylabel(ya)
+        fig.colorbar(im, ax=ax, label="success rate (mean over seeds)")
+    else:
+        xa, rest = varying[0], varying[1:]
+        series: dict = {}
+        for r in rows:
+            series.setdefault(tuple(key(r[a]) for a in rest), []).append(r)
+        for name, rs in series.items():
+            xs = [label(r[xa]) if isinstance(r[xa], (list, str, bool)) else r[xa] for r in rs]
+            ax.errorbar(xs, [r["mean"] for r in rs], yerr=[0 if np.isnan(r["sd"]) else r["sd"] for r in rs],
+                        marker="o", capsize=3,
+                        label=", ".join(f"{a}={label(v)}" for a, v in zip(rest, name)) or None)
+        if rest:
+            ax.legend(fontsize=8)
+        ax.set_xlabel(xa)
+        ax.set_ylabel("success rate (mean ± sd over seeds)")
+        ax.set_ylim(-0.05, 1.05)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
