@@ -102,3 +102,24 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert a["rollouts"] == 4 and a["successes"] + a["failures"] + a["nan_episodes"] == 4
     assert a["per_env_success"] == b["per_env_success"] and a["mean"] == b["mean"]
     assert fn._cache_size() == 1  # no recompilation on repeated calls
+
+
+def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
+    """Two members of different seed, learning rate, weight decay and dropout trained at once equal the
+    same two trained one by one with ``train``."""
+    base = _cfg(synthetic, tmp_path, epochs=2, eval_every=2, out=str(tmp_path / "scan"))
+    pcfg = dataclasses.replace(SMALL, dropout=0.1)
+    members = [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "lr_min": 1e-4, "weight_decay": 0.05, "dropout": 0.2}]
+    s = train.scan(base, pcfg, members)
+    assert len(s["members"]) == 2 and len(s["history"]) == 2
+    for i, (t, p) in enumerate(train.scan_members(base, pcfg, members)):
+        alone = train.train(dataclasses.replace(t, out=str(tmp_path / f"alone{i}")), p, resume=False)
+        for a, b in zip(jax.tree.leaves(alone["params"]), jax.tree.leaves(s["params"])):
+            np.testing.assert_allclose(b[i], a, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(s["members"][i]["val_loss"], alone["history"][-1]["val_loss"], rtol=1e-4)
+        # The member's own checkpoint rebuilds it alone.
+        tc, pc, params = train.load_policy(s["members"][i]["checkpoint"])
+        assert (tc.seed, tc.lr_max, tc.weight_decay, pc.dropout) == (t.seed, t.lr_max, t.weight_decay, p.dropout)
+    assert not np.allclose(s["members"][0]["val_loss"], s["members"][1]["val_loss"])
+    with pytest.raises(ValueError, match="cannot be scanned"):
+        train.scan_members(base, pcfg, [{"embed": 64}])

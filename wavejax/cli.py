@@ -220,6 +220,50 @@ def cmd_quickstart(args) -> int:
     return 0
 
 
+def _parse_axis(text: str):
+    """``NAME=V1,V2,...`` -> (name, values); a vector value is ``a:b``, a flag ``true``/``false``."""
+    if "=" not in text:
+        raise ValueError(f"--axis {text!r}: expected NAME=V1,V2,...")
+    name, values = text.split("=", 1)
+
+    def one(v):
+        if v.lower() in ("true", "false"):
+            return v.lower() == "true"
+        try:
+            parts = [float(x) for x in v.split(":")]
+        except ValueError:
+            raise ValueError(f"--axis {name}: value {v!r} is not a number, a:b vector or true/false") from None
+        if len(parts) > 1:
+            return tuple(parts)
+        return int(parts[0]) if name in ("latency", "checkpoint") and parts[0].is_integer() else parts[0]
+
+    return name, tuple(one(v) for v in values.split(",") if v)
+
+
+def cmd_sweep(args) -> int:
+    _setup_jax(not args.no_cache)
+    import jax
+
+    from wavejax import sweep
+
+    cfg = sweep.SweepConfig(axes=tuple(_parse_axis(a) for a in args.axis or []), seeds=args.seeds,
+                            envs=args.envs, chunk=args.chunk, horizon=args.horizon)
+    print(f"sweeping {len(cfg.points)} grid points x {cfg.seeds} seeds x {cfg.envs} environments "
+          f"over {len(args.checkpoints)} checkpoint(s) on {jax.devices()[0]}")
+    result = sweep.sweep_checkpoints(
+        args.checkpoints, cfg,
+        progress=lambda r: print(f"  {r['arch']}: {r['points']} points, {r['rollouts']} rollouts, compile "
+                                 f"{r['compile_seconds']} s, run {r['seconds']} s", flush=True))
+    meta = {"command": "wavejax " + " ".join(args.argv),
+            "device": str(jax.devices()[0]), "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    paths = sweep.save(args.out, result, meta)
+    print(sweep.to_csv(result["rows"]), end="")
+    if args.plot:
+        paths["plot"] = sweep.plot(result["rows"], result["axes"], Path(args.out) / "sweep.png", args.title)
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
 def _positive(name):
     def parse(text):
         try:
@@ -267,6 +311,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
+    p = sub.add_parser("sweep", help="evaluate checkpoints over a grid of gains, ranges, latency, interpolation")
+    p.add_argument("checkpoints", nargs="+", help="checkpoint files (same arch and size are stacked)")
+    p.add_argument("--axis", action="append", metavar="NAME=V1,V2",
+                   help="a grid axis: gains.<field>|gains.b|gains.k, ranges.<field>, latency, interpolate; "
+                        "vector values as a:b")
+    p.add_argument("--seeds", type=_positive("--seeds"), default=10)
+    p.add_argument("--envs", type=_positive("--envs"), default=50)
+    p.add_argument("--chunk", type=_positive("--chunk"), default=50)
+    p.add_argument("--horizon", type=_positive("--horizon"), default=None)
+    p.add_argument("--out", required=True, help="folder for sweep.csv, sweep.json (and sweep.png)")
+    p.add_argument("--plot", action="store_true", help="also plot (needs matplotlib)")
+    p.add_argument("--title", default=None, help="plot title")
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_sweep)
+
     p = sub.add_parser("quickstart", help="collect, train and evaluate on Lift, small enough for a CPU")
     p.add_argument("--out", default="runs/quickstart")
     p.add_argument("--arch", nargs="+", default=["MA"])
@@ -286,7 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return args.func(args)
     except ValueError as e:  # configuration, dataset and checkpoint errors name the bad field

@@ -109,13 +109,14 @@ def fit_norm(obs: np.ndarray, actions: np.ndarray, eps: float = 1e-3) -> dict:
             "act_std": jnp.asarray(np.maximum(actions.std(0), eps), jnp.float32)}
 
 
-def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: bool = False):
+def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: bool = False, dropout=None):
     """Normalised actions (T, action_dim) for one sequence of raw observations.
 
     Args:
       obs_TxO: (T, obs_dim) raw observations, T <= context, oldest first.
       mask_T: (T,) bool, which positions hold real steps (False before an episode's start).
       key: dropout key (needed when ``train``).
+      dropout: the dropout rate, overriding ``config.dropout`` (may be traced, for vmapped scans).
     """
     T = obs_TxO.shape[0]
     n = params["norm"]
@@ -123,7 +124,8 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
     act = nn.activation(config.activation)
     h = nn.mlp(params["encoder"], x, act) + params["pos"][:T]
     key = jax.random.key(0) if key is None else key
-    h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout, key=key, train=train)
+    h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout if dropout is None else dropout,
+                       key=key, train=train)
     return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
 
 

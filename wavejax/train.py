@@ -11,7 +11,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +34,8 @@ class TrainConfig:
       eval_every: epochs between checkpoints and rollouts; eval_envs: fresh environments per rollout
         evaluation (0: checkpoint only); success_threshold: stop once rollouts reach it.
       val_fraction: demonstrations held out; seed: everything random derives from it.
+      split_seed: seeds the train/validation split instead of ``seed`` (a hyperparameter scan shares
+        one split between members of different seeds); None: ``seed``.
       observe_force: the ablation that adds the interaction force to the observation.
     """
 
@@ -55,6 +57,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     seed: int = 0
     observe_force: bool = False
+    split_seed: int | None = None
 
     def __post_init__(self):
         for name in ("epochs", "batch", "eval_every", "period_epochs"):
@@ -69,7 +72,23 @@ class TrainConfig:
 
 
 def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
-    return {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg)}
+    train_cfg = dataclasses.asdict(tcfg)
+    if train_cfg["split_seed"] is None:  # as before the field existed, so older checkpoints still resume
+        del train_cfg["split_seed"]
+    return {"train": train_cfg, "policy": dataclasses.asdict(pcfg)}
+
+
+class Hyper(NamedTuple):
+    """The hyperparameters a scan vmaps over: traced values, not static config."""
+
+    lr_max: jax.Array
+    lr_min: jax.Array
+    weight_decay: jax.Array
+    dropout: jax.Array
+
+
+def hyper(tcfg: TrainConfig, pcfg: PolicyConfig) -> Hyper:
+    return Hyper(lr_max=tcfg.lr_max, lr_min=tcfg.lr_min, weight_decay=tcfg.weight_decay, dropout=pcfg.dropout)
 
 
 def masked_mse(pred, target, mask):
@@ -78,11 +97,11 @@ def masked_mse(pred, target, mask):
     return jnp.sum(err) / (jnp.maximum(jnp.sum(mask), 1.0) * pred.shape[-1])
 
 
-def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool):
+def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None):
     """Loss of a batch of windows ``idx`` (B, 2) = (demo, end step), in normalised action units."""
     obs, act, mask = jax.vmap(lambda i: data.window(seq, i[0], i[1], pcfg.context))(idx)
     keys = jax.random.split(key, idx.shape[0])
-    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train))(obs, mask, keys)
+    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
     return masked_mse(pred, policy.normalize_actions(params, act), mask.astype(jnp.float32))
 
 
@@ -90,34 +109,41 @@ def steps_per_epoch(tcfg: TrainConfig, n_windows: int) -> int:
     return max(1, math.ceil(tcfg.passes * n_windows / tcfg.batch))
 
 
-def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
-                  adam: optim.AdamWConfig):
-    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch."""
+def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
+               adam: optim.AdamWConfig, params, opt, key, hp: Hyper):
+    """One epoch of AdamW steps over shuffled windows: ``-> (params, opt_state, metrics)``.
+
+    Pure and written for one model; ``hp`` may be traced, so a scan vmaps this over models.
+    """
     W = seq.index.shape[0]
     n_perm = math.ceil(steps * tcfg.batch / W)
 
     def train_step(carry, args):
         params, opt = carry
         idx, key = args
-        loss, grads = jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True))(params)
+        loss, grads = jax.value_and_grad(
+            lambda p: batch_loss(pcfg, p, seq, idx, key, True, hp.dropout))(params)
         # Normalisation statistics are data, not weights: never updated.
         grads["norm"] = jax.tree.map(jnp.zeros_like, grads["norm"])
-        lr = optim.cosine_warm_restarts(opt.step, steps, tcfg.lr_max, tcfg.lr_min, tcfg.period_epochs)
+        lr = optim.cosine_warm_restarts(opt.step, steps, hp.lr_max, hp.lr_min, tcfg.period_epochs)
         norm = params["norm"]
-        params, opt, gnorm = optim.update(adam, opt, params, grads, lr)
+        params, opt, gnorm = optim.update(adam, opt, params, grads, lr, hp.weight_decay)
         params["norm"] = norm
         return (params, opt), {"loss": loss, "lr": lr, "grad_norm": gnorm}
 
-    @jax.jit
-    def epoch(params, opt, key):
-        k_perm, k_drop = jax.random.split(key)
-        perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k_perm, n_perm))
-        order = perms.reshape(-1)[: steps * tcfg.batch].reshape(steps, tcfg.batch)
-        (params, opt), m = jax.lax.scan(
-            train_step, (params, opt), (seq.index[order], jax.random.split(k_drop, steps)))
-        return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
+    k_perm, k_drop = jax.random.split(key)
+    perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k_perm, n_perm))
+    order = perms.reshape(-1)[: steps * tcfg.batch].reshape(steps, tcfg.batch)
+    (params, opt), m = jax.lax.scan(
+        train_step, (params, opt), (seq.index[order], jax.random.split(k_drop, steps)))
+    return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
 
-    return epoch
+
+def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
+                  adam: optim.AdamWConfig):
+    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch."""
+    hp = Hyper(tcfg.lr_max, tcfg.lr_min, adam.weight_decay, pcfg.dropout)
+    return jax.jit(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, steps, adam, params, opt, key, hp))
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
@@ -152,7 +178,8 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
     pcfg = dataclasses.replace(pcfg, arch=tcfg.arch,
                                obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force),
                                action_dim=7 if task.has_gripper else 6)
-    train_ids, val_ids = data.split_demos(len(arrays["length"]), tcfg.seed, tcfg.val_fraction)
+    split_seed = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
+    train_ids, val_ids = data.split_demos(len(arrays["length"]), split_seed, tcfg.val_fraction)
     seq_train = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, train_ids)
     seq_val = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, val_ids) if len(val_ids) else None
     i = np.asarray(seq_train.index)
@@ -242,3 +269,101 @@ def load_policy(path):
     p["obs_keys"] = tuple(p["obs_keys"])
     pcfg = PolicyConfig(**p)
     return tcfg, pcfg, jax.tree.map(jnp.asarray, ckpt["params"])
+
+
+# --- hyperparameter scans: several models trained at once ------------------------------------------
+
+SCAN_FIELDS = ("seed", "lr_max", "lr_min", "weight_decay", "dropout")
+
+
+def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> list[tuple]:
+    """Each member's own (TrainConfig, PolicyConfig): the base configs with its overrides.
+
+    A member is a dict over ``SCAN_FIELDS``; all share the base's train/validation split, recorded as
+    ``split_seed`` so that a member trained alone (``train``) sees the same split.
+    """
+    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
+    out = []
+    for i, m in enumerate(members):
+        bad = sorted(set(m) - set(SCAN_FIELDS))
+        if bad:
+            raise ValueError(f"scan member {i}: fields {bad} cannot be scanned; allowed: {list(SCAN_FIELDS)} "
+                             "(sizes change shapes: loop over PolicyConfigs instead)")
+        t = dataclasses.replace(tcfg, split_seed=split, **{k: v for k, v in m.items() if k != "dropout"})
+        p = dataclasses.replace(pcfg, dropout=m.get("dropout", pcfg.dropout))
+        out.append((t, p))
+    return out
+
+
+def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg=None,
+         progress: Callable[[dict], None] | None = None) -> dict:
+    """Train every member at once: one jitted epoch vmapped over the members' params, optimiser states,
+    keys and :class:`Hyper` (learning rates, weight decay, dropout as traced values).
+
+    Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
+    floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
+    Runs ``tcfg.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
+    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``tcfg.eval_envs`` fresh
+    environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
+    checkpoint to ``out/member_<i>/last.ckpt``.
+
+    Returns:
+      ``{"members": [{"hyper", "val_loss", "loss", "rollout_success", "checkpoint", ...}], "history",
+      "seconds"}``; ``history`` has per-epoch ``loss`` and ``val_loss`` lists over members.
+    """
+    from wavejax import sweep
+
+    if not members:
+        raise ValueError("scan: no members")
+    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
+    task, pcfg, seq_train, seq_val, norm, manifest = prepare(dataclasses.replace(tcfg, split_seed=split), pcfg)
+    cfgs = scan_members(tcfg, pcfg, members)
+    steps = steps_per_epoch(tcfg, int(seq_train.index.shape[0]))
+    adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
+    obs_dim = int(seq_train.obs.shape[-1])
+    roots = [jax.random.key(t.seed) for t, _ in cfgs]
+    stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+    params = stack([policy.init(pcfg, jax.random.fold_in(r, 1 << 30), obs_dim, norm) for r in roots])
+    opt = jax.vmap(optim.init)(params)
+    hp = Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[hyper(t, p) for t, p in cfgs])))
+    epoch_fn = jax.jit(jax.vmap(lambda p, o, k, h: epoch_step(pcfg, tcfg, seq_train, steps, adam, p, o, k, h)))
+    val_fn = jax.jit(jax.vmap(make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)))) if seq_val is not None else None
+    history = []
+    t0 = time.perf_counter()
+    for epoch in range(tcfg.epochs):
+        keys = jnp.stack([jax.random.fold_in(r, epoch) for r in roots])
+        params, opt, m = epoch_fn(params, opt, keys, hp)
+        row = {"epoch": epoch + 1, "loss": np.asarray(m["loss"]).tolist()}
+        if val_fn is not None:
+            row["val_loss"] = np.asarray(val_fn(params)).tolist()
+        history.append(row)
+        if progress:
+            progress(row)
+    seconds = time.perf_counter() - t0
+    unstack = lambda i: jax.tree.map(lambda x: x[i], params)
+    out = []
+    for i, (t, p) in enumerate(cfgs):
+        out.append({"hyper": {k: getattr(p if k == "dropout" else t, k) for k in SCAN_FIELDS},
+                    "loss": history[-1]["loss"][i], "val_loss": history[-1]["val_loss"][i] if val_fn else None})
+    if eval_cfg is None and tcfg.eval_envs:
+        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.eval_envs, chunk=tcfg.eval_envs)
+    if eval_cfg is not None:
+        res = sweep.run(task, pcfg, [unstack(i) for i in range(len(cfgs))], eval_cfg)
+        for i, o in enumerate(out):
+            rows = [r for r in res["rows"] if r.get("checkpoint", 0) == i]
+            o["rollout_success"] = rows[0]["mean"] if len(rows) == 1 else [r["mean"] for r in rows]
+            o["rollout_nan"] = sum(r["nan_episodes"] for r in rows)
+    if tcfg.out:
+        for i, (t, p) in enumerate(cfgs):
+            path = Path(tcfg.out) / f"member_{i}" / "last.ckpt"
+            opt_i = jax.tree.map(lambda x: x[i], opt)
+            meta = {"epoch": tcfg.epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
+                                                      ({"val_loss": h["val_loss"][i]} if val_fn else {})
+                                                      for h in history],
+                    "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                    "device": str(jax.devices()[0])}
+            checkpoint.save(path, config=run_config(t, p), params=unstack(i), opt_state=_opt_to_dict(opt_i),
+                            dataset=manifest["sha256"], metadata=meta)
+            out[i]["checkpoint"] = str(path)
+    return {"members": out, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
+            "params": params, "policy_config": pcfg, "task": task}
