@@ -114,3 +114,16 @@ def test_one_jitted_sweep_equals_point_by_point_rollouts(lift_wa, two_policies, 
     two = [r for r in rows if r["checkpoint"] == "p1" and not r["interpolate"]]
     assert sweep.plot(two, res["axes"], tmp_path / "p.png").stat().st_size > 1000
     assert sweep.plot(rows, res["axes"], tmp_path / "q.png").stat().st_size > 1000
+
+
+def test_cli_axis_parsing():
+    from wavejax.cli import _parse_axis
+
+    assert _parse_axis("gains.b=25,75") == ("gains.b", (25.0, 75.0))
+    assert _parse_axis("latency=0,5") == ("latency", (0, 5))
+    assert _parse_axis("interpolate=false,true") == ("interpolate", (False, True))
+    assert _parse_axis("ranges.cube_half=0.02:0.021,0.022") == ("ranges.cube_half", ((0.02, 0.021), 0.022))
+    with pytest.raises(ValueError, match="expected NAME=V1,V2"):
+        _parse_axis("gains.b")
+    with pytest.raises(ValueError, match="not a number"):
+        _parse_axis("gains.b=x")

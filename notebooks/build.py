@@ -1,0 +1,269 @@
+"""Writes the notebooks from the cells below (edit here, then ``python notebooks/build.py``)."""
+
+from pathlib import Path
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+HERE = Path(__file__).parent
+
+SETUP = '''import os
+from wavejax.cli import set_xla_flags
+
+set_xla_flags()  # MJX on CPU needs this XLA flag before jax is imported
+import jax
+import jax.numpy as jnp
+import numpy as np
+import matplotlib.pyplot as plt
+
+SMALL = os.environ.get("WAVEJAX_NOTEBOOK_SMALL", "0") == "1"  # CI runs the notebooks tiny
+print("small" if SMALL else "full", "run on", jax.devices()[0])'''
+
+WAVE = [
+    new_markdown_cell("""# Wave variables on one degree of freedom
+
+The WaveAction policy does not command a motion or a force: it emits a *wave* `u` into a port, and the
+robot sends a wave `v` back. This notebook shows, with wavejax's own functions (`wavejax.wave`), what the
+transform is, why its power identity makes a channel passive, what a reflection looks like, and why the
+robot-side impedance controller uses a companion damping `d = b`, which reflects nothing (SPEC §1–§2).
+
+For a port with velocity `xd`, force `f` and wave impedance `b > 0`:
+
+    u = (b·xd + f)/sqrt(2b),   v = (b·xd − f)/sqrt(2b),   f·xd = (u² − v²)/2"""),
+    new_code_cell(SETUP),
+    new_code_cell('''from wavejax import wave
+
+rng = np.random.default_rng(0)
+xd, f, b = rng.normal(size=(3, 1000)), 10 * rng.normal(size=(3, 1000)), 75.0
+u, v = wave.to_waves(xd, f, b)
+xd2, f2 = wave.from_waves(u, v, b)
+print("round trip error:", float(jnp.max(jnp.abs(xd2 - xd))), float(jnp.max(jnp.abs(f2 - f))))
+p_ports = np.sum(f * xd, axis=0)
+p_waves = wave.power(u.T, v.T)
+print("power identity, largest |f.xd - (u.u - v.v)/2| [W]:", float(jnp.max(jnp.abs(p_waves - p_ports))))'''),
+    new_markdown_cell("""## Reflection at a termination
+
+Terminate the port with a damper `f = d·xd`. An incoming wave `u` sets `xd = sqrt(2b)·u/(b + d)`, and the
+wave going back is `v = r·u` with the reflection coefficient `r = (b − d)/(b + d)`: zero exactly when the
+damper matches the impedance, `d = b`. Below, `xd` and `f` come from the termination and `v` from
+`wave.to_waves`."""),
+    new_code_cell('''ds = np.linspace(0.05, 10, 200) * b
+u_in = 1.0
+xd_t = np.sqrt(2 * b) * u_in / (b + ds)
+_, v_t = wave.to_waves(xd_t, ds * xd_t, b)
+plt.figure(figsize=(5, 3.2))
+plt.plot(ds / b, np.asarray(v_t) / u_in, label="v/u from wave.to_waves")
+plt.plot(ds / b, (b - ds) / (b + ds), "--", label="(b - d)/(b + d)")
+plt.axvline(1.0, color="k", lw=0.5)
+plt.xscale("log"); plt.xlabel("d / b"); plt.ylabel("reflection v / u"); plt.legend(); plt.tight_layout()'''),
+    new_markdown_cell("""## Echoes in a delayed channel
+
+A wave channel with a delay of `N` ticks each way, between a master port terminated by `d_m` and a slave
+port terminated by `d_s`. The master injects a short pulse. What the slave does not absorb comes back,
+is partly reflected at the master, returns again: an echo train that decays by `r_m·r_s` per round trip.
+With `d_s = b` the first arrival is absorbed and nothing comes back. The net energy put into the channel
+never goes negative: the channel stores and returns energy, it cannot make any (passivity)."""),
+    new_code_cell('''N, T, dt = 50, 600, 0.002   # 100 ms delay each way, 1.2 s
+
+
+def channel(d_m, d_s, b=b):
+    def step(carry, t):
+        to_slave, to_master, e_master = carry          # wave pipes (N,) each way, energy out of the master
+        pulse = jnp.where(t < 20, 1.0, 0.0)            # what the master's operator injects [sqrt(W)]
+        v_m = to_master[0]                               # wave arriving at the master
+        # master port: the pulse plus the damper's reflection of what arrives
+        u_m = pulse + (b - d_m) / (b + d_m) * v_m
+        u_s = to_slave[0]                                # wave arriving at the slave
+        xd_s = jnp.sqrt(2 * b) * u_s / (b + d_s)         # damper termination at the slave
+        _, v_s = wave.to_waves(xd_s, d_s * xd_s, b)
+        e_master = e_master + wave.power(jnp.atleast_1d(u_m), jnp.atleast_1d(v_m)) * dt
+        to_slave = jnp.concatenate([to_slave[1:], u_m[None]])
+        to_master = jnp.concatenate([to_master[1:], v_s[None]])
+        return (to_slave, to_master, e_master), (u_m, v_m, u_s, v_s, e_master)
+
+    z = jnp.zeros(N)
+    _, out = jax.lax.scan(step, (z, z, 0.0), jnp.arange(T))
+    return [np.asarray(o) for o in out]
+
+
+t_ms = np.arange(T) * dt * 1e3
+fig, axes = plt.subplots(1, 3, figsize=(12, 3.2), sharey=True)
+for ax, (d_m, d_s, name) in zip(axes, [(b / 4, b / 4, "d_m = d_s = b/4"), (b / 4, 4 * b, "d_m = b/4, d_s = 4b"),
+                                      (b / 4, b, "d_m = b/4, d_s = b (matched)")]):
+    u_m, v_m, u_s, v_s, e = channel(d_m, d_s)
+    ax.plot(t_ms, u_s, label="u arriving at the slave")
+    ax.plot(t_ms, v_m, label="v arriving at the master")
+    ax.set_title(name, fontsize=9); ax.set_xlabel("t [ms]")
+    print(f"{name:28s} energy into the channel at the end {float(e[-1]):.4f} J, "
+          f"least along the way {float(e.min()):.4f} J (>= 0: passive)")
+axes[0].set_ylabel("wave [sqrt(W)]"); axes[0].legend(fontsize=8); plt.tight_layout()'''),
+    new_markdown_cell("""## Why the robot's controller uses d = b
+
+On the robot (SPEC §2), the wave `u_r` sets the reference velocity through an impedance controller with
+companion damping `d`: in closed form `xd_r = (sqrt(2b)·u_r + c·xd_e − k·(x_r − x_e))/(b + c + d)`, and the
+reflected wave is `v_r = sqrt(2b)·xd_r − u_r`. Below, a 1-DoF mass [1 kg] under that controller (k = 150,
+damping D = 75 on its measured velocity, as published) receives a held wave of 1 sqrt(W), the way a WA
+policy holds its action over a 20 Hz step.
+
+Two parts of `v_r` are worth telling apart:
+
+* **the echo.** The instant a wave arrives, the spring `k·(x_r − x_e)` has not moved yet and the port looks
+  like the damper `d`: `v_r` jumps by `(b − d)/(b + d)·u_r`. With `d = b` none of a step in the policy's
+  wave is bounced straight back.
+* **the load.** Once the mass moves steadily, the spring holds the force the damping `D` demands, the port
+  is terminated by `d + D`, and `v_r → (b − d − D)/(b + d + D)·u_r` at a speed `sqrt(2b)·u/(b + d + D)`
+  (SPEC §8's `sqrt(2b)·u/(2b + D)` for `d = b`). That part is information, not an echo: the reaction the
+  policy observes (`prev_v`) reports what the robot is pushing against."""),
+    new_code_cell('''D = 75.0
+
+
+def slave(d, b=b, k=150.0, D=D, m=1.0, T=1500):
+    def step(carry, t):
+        x_r, x_e, xd_e = carry
+        u_r = 1.0
+        xd_r = (jnp.sqrt(2 * b) * u_r - k * (x_r - x_e)) / (b + d)       # closed form, c = 0
+        v_r = jnp.sqrt(2 * b) * xd_r - u_r
+        x_r = x_r + xd_r * dt
+        F = k * (x_r - x_e) - D * xd_e                                   # wrench applied to the mass
+        xd_e = xd_e + F / m * dt
+        x_e = x_e + xd_e * dt
+        return (x_r, x_e, xd_e), (xd_e, v_r)
+
+    _, (xd_e, v_r) = jax.lax.scan(step, (0.0, 0.0, 0.0), jnp.arange(T))
+    return np.asarray(xd_e), np.asarray(v_r)
+
+
+fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.2))
+tt = np.arange(1500) * dt
+for d in (0.25 * b, b, 4 * b):
+    xd_e, v_r = slave(d)
+    a1.plot(tt, xd_e, label=f"d = {d / b:g} b")
+    a2.plot(tt, v_r, label=f"d = {d / b:g} b")
+    print(f"d = {d / b:4g} b: echo v_r(0) {v_r[0]:+.4f} (predicted {(b - d) / (b + d):+.4f}); steady v_r "
+          f"{v_r[-1]:+.4f} (predicted {(b - d - D) / (b + d + D):+.4f}); steady speed {xd_e[-1]:.4f} m/s "
+          f"(predicted {np.sqrt(2 * b) / (b + d + D):.4f})")
+a1.set_xlabel("t [s]"); a1.set_ylabel("end-effector speed [m/s]"); a1.legend()
+a2.set_xlabel("t [s]"); a2.set_ylabel("reflected wave v_r [sqrt(W)]"); a2.legend(); plt.tight_layout()'''),
+]
+
+QUICK = [
+    new_markdown_cell("""# wavejax quickstart: Lift from wave teleoperation to a sweep
+
+1. make the Lift task and look at it; 2. collect wave-teleoperated demonstrations with the scripted
+operator and plot their wave action/reaction and force/motion traces (as in the paper's Figures 3–5);
+3. train a small WA policy; 4. evaluate it with a small sweep over the wave impedance b and stiffness k.
+
+Set `WAVEJAX_NOTEBOOK_SMALL=1` for a tiny run (CI); the default is still sized for a 2-core CPU."""),
+    new_code_cell(SETUP + '''
+import tempfile
+from pathlib import Path
+
+OUT = Path(os.environ.get("WAVEJAX_NOTEBOOK_OUT") or tempfile.mkdtemp(prefix="wavejax_quickstart_"))
+print("writing to", OUT)'''),
+    new_markdown_cell("## 1. The Lift task"),
+    new_code_cell('''import mujoco
+from wavejax import tasks
+
+task = tasks.make("lift", arch="WA")
+params = task.default_params()
+state = jax.jit(task.reset)(params, jax.random.key(0))
+print("observation:", {k: tuple(np.shape(v)) for k, v in state.obs.items()})
+
+# Show it: an offscreen frame if OpenGL (EGL/OSMesa) is available here, else a stick figure from the pose.
+d = mujoco.MjData(task.mj_model)
+d.qpos[:] = np.asarray(state.data.qpos)
+mujoco.mj_forward(task.mj_model, d)
+try:
+    with mujoco.Renderer(task.mj_model, 320, 480) as renderer:
+        renderer.update_scene(d)
+        frame = renderer.render()
+    plt.imshow(frame); plt.axis("off")
+except Exception as e:  # no GL context on this machine
+    print(f"offscreen rendering is unavailable here ({type(e).__name__}: {e}); drawing the body frames instead")
+    xpos = d.xpos[1:]
+    fig, (a, b_) = plt.subplots(1, 2, figsize=(8, 3.5))
+    for ax, (i, j), name in ((a, (0, 2), "side (x-z)"), (b_, (0, 1), "top (x-y)")):
+        ax.plot(xpos[:, i], xpos[:, j], "o-", ms=3)
+        cube = d.xpos[task.mj_model.body("cube").id]
+        ax.plot(cube[i], cube[j], "s", ms=8, label="cube")
+        ax.set_title(name); ax.set_aspect("equal"); ax.legend(fontsize=8)
+    plt.tight_layout()'''),
+    new_markdown_cell("""## 2. Wave-teleoperated demonstrations
+
+The scripted operator moves a virtual master device; the master sends waves `u` to the robot's wave
+impedance controller, which sends `v` back. Only successful episodes are kept."""),
+    new_code_cell('''import time
+from wavejax import data, operators
+
+N_DEMOS = 4 if SMALL else 32
+t0 = time.perf_counter()
+arrays, stats = data.collect(task, operators.make("lift"), N_DEMOS, seed=0, batch=N_DEMOS, chunk=N_DEMOS)
+ds = data.save(OUT / "data", arrays, {"task": "lift", "kept": stats.kept, "attempted": stats.attempted})
+print(f"kept {stats.kept} of {stats.attempted} episodes in {time.perf_counter() - t0:.0f} s; mean length "
+      f"{arrays['length'].mean():.0f} policy steps")'''),
+    new_code_cell('''i = 0
+L = int(arrays["length"][i])
+t = np.arange(L) * 0.05
+fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex=True)
+for ax, key, title, unit in ((axes[0, 0], "u", "wave action u (to the robot)", "sqrt(W)"),
+                             (axes[0, 1], "v", "wave reaction v (from the robot)", "sqrt(W)"),
+                             (axes[1, 0], "xd_e", "end-effector velocity (motion)", "m/s"),
+                             (axes[1, 1], "obs/force", "contact force on the hand", "N")):
+    x = arrays[key][i, :L, :3]
+    for j, c in enumerate("xyz"):
+        ax.plot(t, x[:, j], label=c)
+    ax.set_title(title, fontsize=9); ax.set_ylabel(unit)
+ax2 = axes[1, 1].twinx()
+ax2.plot(t, arrays["obs/gripper_qpos"][i, :L, 0], "k:", lw=1)
+ax2.set_ylabel("finger [m] (dotted)")
+axes[0, 0].legend(fontsize=8)
+for ax in axes[1]:
+    ax.set_xlabel("t [s]")
+plt.suptitle(f"demonstration {i}: reach, grasp, lift", fontsize=10); plt.tight_layout()'''),
+    new_markdown_cell("## 3. Train a small WA policy (behaviour cloning of the waves `u`)"),
+    new_code_cell('''from wavejax import train
+from wavejax.policy import PolicyConfig
+from wavejax.train import TrainConfig
+
+EPOCHS = 2 if SMALL else 20
+tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(OUT / "wa"), epochs=EPOCHS,
+                   eval_every=EPOCHS, eval_envs=0, lr_max=1e-3, lr_min=1e-4, period_epochs=EPOCHS,
+                   batch=32 if SMALL else 128, passes=1.0)
+pcfg = (PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4) if SMALL else
+        PolicyConfig(layers=2, heads=4, embed=64, hidden=128, context=10))
+summary = train.train(tcfg, pcfg, resume=False)
+h = summary["history"]
+plt.figure(figsize=(5, 3))
+plt.plot([r["epoch"] for r in h], [r["loss"] for r in h], label="train")
+if "val_loss" in h[0]:
+    plt.plot([r["epoch"] for r in h], [r["val_loss"] for r in h], label="validation")
+plt.xlabel("epoch"); plt.ylabel("MSE (normalised)"); plt.yscale("log"); plt.legend(); plt.tight_layout()
+print("checkpoint:", summary["checkpoint"])'''),
+    new_markdown_cell("""## 4. A small sweep: success against b and k
+
+Every grid point runs the same environments; the whole grid is one jitted, batched computation."""),
+    new_code_cell('''from wavejax import sweep
+
+if SMALL:
+    cfg = sweep.SweepConfig(axes=(("gains.b", (50.0, 75.0)),), seeds=2, envs=1, chunk=4, horizon=10)
+else:
+    cfg = sweep.SweepConfig(axes=(("gains.b", (25.0, 75.0, 150.0)), ("gains.k", (50.0, 150.0))),
+                            seeds=2, envs=5, chunk=30)
+_, pcfg_ck, pparams = train.load_policy(summary["checkpoint"])
+res = sweep.run(summary["task"], pcfg_ck, [pparams], cfg)
+print(f"{res['rollouts']} rollouts: compile {res['compile_seconds']} s, run {res['seconds']} s")
+print(sweep.to_csv(res["rows"]))
+sweep.plot(res["rows"], res["axes"], OUT / "sweep.png", "Lift WA (quickstart policy)")
+plt.imshow(plt.imread(OUT / "sweep.png")); plt.axis("off");'''),
+]
+
+
+def write(name, cells):
+    nb = new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
+                                                            "language": "python"}})
+    nbformat.write(nb, HERE / name)
+
+
+if __name__ == "__main__":
+    write("wave_variables.ipynb", WAVE)
+    write("quickstart.ipynb", QUICK)
