@@ -179,14 +179,19 @@ try:
         frame = renderer.render()
     plt.imshow(frame); plt.axis("off")
 except Exception as e:  # no GL context on this machine
-    print(f"offscreen rendering is unavailable here ({type(e).__name__}: {e}); drawing the body frames instead")
-    xpos = d.xpos[1:]
-    fig, (a, b_) = plt.subplots(1, 2, figsize=(8, 3.5))
+    print(f"offscreen rendering is unavailable here ({type(e).__name__}: {e}); drawing the arm instead")
+    m = task.mj_model
+    arm = d.xpos[[m.body(n).id for n in [f"link{i}" for i in range(8)] + ["hand"]]]
+    tcp = d.site_xpos[m.site("tcp").id]
+    cube = d.xpos[m.body("cube").id]
+    fig, (a, b_) = plt.subplots(1, 2, figsize=(9, 3.8))
     for ax, (i, j), name in ((a, (0, 2), "side (x-z)"), (b_, (0, 1), "top (x-y)")):
-        ax.plot(xpos[:, i], xpos[:, j], "o-", ms=3)
-        cube = d.xpos[task.mj_model.body("cube").id]
-        ax.plot(cube[i], cube[j], "s", ms=8, label="cube")
-        ax.set_title(name); ax.set_aspect("equal"); ax.legend(fontsize=8)
+        ax.plot(arm[:, i], arm[:, j], "o-", ms=4, label="Panda links")
+        ax.plot(tcp[i], tcp[j], "+", ms=10, mew=2, label="tcp")
+        ax.plot(cube[i], cube[j], "s", ms=7, label="cube")
+        if j == 2:
+            ax.axhline(0.8, color="0.6", lw=1, label="table top")
+        ax.set_title(name); ax.set_aspect("equal"); ax.legend(fontsize=7)
     plt.tight_layout()'''),
     new_markdown_cell("""## 2. Wave-teleoperated demonstrations
 
