@@ -275,7 +275,9 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None) -> dict:
     groups: dict = {}
     for path in paths:
         tcfg, pcfg, params = train.load_policy(path)
-        groups.setdefault((tcfg.task, tcfg.arch, pcfg), []).append((str(path), params))
+        # Dropout does not act in rollouts: members of a scan with different rates stack together.
+        groups.setdefault((tcfg.task, tcfg.arch, dataclasses.replace(pcfg, dropout=0.0)), []).append(
+            (str(path), params))
     rows, runs = [], []
     for (task_name, arch, pcfg), members in groups.items():
         task = tasks_lib.make(task_name, arch=arch)
