@@ -72,32 +72,38 @@ def two_policies(lift_wa):
     return pcfg, [policy.init(pcfg, jax.random.key(s), obs_dim, norm) for s in (1, 2)]
 
 
-def test_one_jitted_sweep_equals_point_by_point_rollouts(lift_wa, two_policies, tmp_path):
+AXES = (("gains.b", (75.0, 150.0)), ("latency", (0, 7)), ("interpolate", (False, True)))
+QPOS = lambda ts: ts.data.qpos  # noqa: E731
+
+
+@pytest.fixture(scope="module")
+def swept(lift_wa, two_policies):
+    """16 points (checkpoint x b x latency x interpolation) x 2 seeds x 1 environment, final qpos recorded."""
     pcfg, pols = two_policies
-    cfg = sweep.SweepConfig(axes=(("gains.b", (75.0, 150.0)), ("latency", (0, 7)), ("interpolate", (False, True))),
-                            seeds=2, envs=1, chunk=8, horizon=HORIZON)
-    res = sweep.run(lift_wa, pcfg, pols, cfg, labels=["p1", "p2"], record=lambda ts: ts.data.qpos)
+    cfg = sweep.SweepConfig(axes=AXES, seeds=2, envs=1, chunk=8, horizon=HORIZON)
+    fn = sweep.make_sweep_fn(lift_wa, pcfg, cfg.chunk, HORIZON, stacked=True, measure=sweep.with_record(QPOS))
+    res = sweep.run(lift_wa, pcfg, pols, cfg, labels=["p1", "p2"], record=QPOS, sweep_fn=fn)
     points = [dict(checkpoint=c, **p) for c in (0, 1) for p in cfg.points]  # run() adds the checkpoint axis
+    return cfg, res, points, fn
+
+
+def test_sweep_tabulates_every_point_and_each_point_is_its_own(lift_wa, two_policies, swept, tmp_path):
+    pcfg, pols = two_policies
+    cfg, res, points, fn = swept
     G, N = len(points), cfg.seeds * cfg.envs
     got = res["recorded"]
     assert got.shape[:2] == (G, N) and res["points"] == G
-
-    # The same points, each with explicitly built params and its own (unstacked) policy.
-    def direct(pp, b, lat, interp, key):
-        six = jnp.full(6, b)
-        params = TaskParams(gains=controllers.ControllerConfig().gains()._replace(b=six, d=six),
-                            ranges=lift_wa.default_params().ranges)
-        actor = rollout.policy_actor(lift_wa, params, pcfg, interpolate=interp, latency=lat)
-        return rollout.run_until_done(lift_wa, params, actor, key, pp, HORIZON).data.qpos
-
-    ref = jax.jit(jax.vmap(direct, in_axes=(None, None, None, None, 0)))
-    keys = evaluate.env_keys(cfg.seeds, cfg.envs)
-    want = np.stack([np.asarray(ref(pols[p["checkpoint"]], jnp.float32(p["gains.b"]), jnp.float32(p["latency"]),
-                                    jnp.bool_(p["interpolate"]), keys)) for p in points])
-    np.testing.assert_allclose(got, want, atol=2e-5)
-    # Every axis changes the outcome, so the per-rollout gather really picks each point's settings.
+    # Every axis changes the outcome...
     for a, b in ((0, 8), (0, 4), (0, 2), (0, 1)):
         assert not np.allclose(got[a], got[b], atol=1e-4), (points[a], points[b])
+    # ...and a point's rollouts come out the same in a grid of copies of that point alone (same shapes,
+    # so the same compiled program): the per-rollout gather picks each point's settings.
+    for g in (5, 10, 15):
+        p = points[g]
+        same = tuple((name, (p[name],) * len(values)) for name, values in AXES)
+        alone = sweep.run(lift_wa, pcfg, pols, dataclasses.replace(cfg, axes=(("checkpoint", (p["checkpoint"],) * 2),)
+                                                                 + same), record=QPOS, sweep_fn=fn)["recorded"]
+        np.testing.assert_allclose(alone, np.broadcast_to(got[g], alone.shape), atol=1e-6)
 
     rows = res["rows"]
     assert [(r["checkpoint"], r["gains.b"], r["latency"], r["interpolate"]) for r in rows] == [
@@ -114,6 +120,26 @@ def test_one_jitted_sweep_equals_point_by_point_rollouts(lift_wa, two_policies, 
     two = [r for r in rows if r["checkpoint"] == "p1" and not r["interpolate"]]
     assert sweep.plot(two, res["axes"], tmp_path / "p.png").stat().st_size > 1000
     assert sweep.plot(rows, res["axes"], tmp_path / "q.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_sweep_equals_rollouts_with_explicit_params(lift_wa, two_policies, swept):
+    """Each point against ``run_until_done`` with its TaskParams built by hand and its own policy unstacked."""
+    pcfg, pols = two_policies
+    cfg, res, points, _ = swept
+
+    def direct(pp, b, lat, interp, key):
+        six = jnp.full(6, b)
+        params = TaskParams(gains=controllers.ControllerConfig().gains()._replace(b=six, d=six),
+                            ranges=lift_wa.default_params().ranges)
+        actor = rollout.policy_actor(lift_wa, params, pcfg, interpolate=interp, latency=lat)
+        return rollout.run_until_done(lift_wa, params, actor, key, pp, HORIZON).data.qpos
+
+    ref = jax.jit(jax.vmap(direct, in_axes=(None, None, None, None, 0)))
+    keys = evaluate.env_keys(cfg.seeds, cfg.envs)
+    want = np.stack([np.asarray(ref(pols[p["checkpoint"]], jnp.float32(p["gains.b"]), jnp.float32(p["latency"]),
+                                    jnp.bool_(p["interpolate"]), keys)) for p in points])
+    np.testing.assert_allclose(res["recorded"], want, atol=2e-5)
 
 
 def test_cli_axis_parsing():

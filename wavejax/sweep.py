@@ -162,6 +162,11 @@ def outcome(ts) -> tuple:
     return ts.success, ts.nan, ts.t
 
 
+def with_record(record=None):
+    """The measure :func:`run` uses: ``(outcome, record(final state) or None)``."""
+    return lambda ts: (outcome(ts), record(ts) if record else None)
+
+
 def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
                   measure=outcome):
     """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
@@ -197,7 +202,7 @@ def stack_params(params_list: list):
 
 def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
         controller_config: controllers.ControllerConfig | None = None, labels: list | None = None,
-        record=None) -> dict:
+        record=None, sweep_fn=None) -> dict:
     """Evaluate every grid point of ``cfg`` for policies of one architecture and shape.
 
     Args:
@@ -208,6 +213,8 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
       controller_config: base gains (published if None).
       labels: names of the policies for the table (``0, 1, ...`` if None).
       record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
+      sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and
+        ``with_record(record)``): sweeps of the same grid size then skip tracing and compiling again.
 
     Returns:
       ``{"rows": [...], "axes": [...], "compile_seconds", "seconds", ...}``; one row per grid point with
@@ -227,8 +234,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
                          f"chunk = {chunk}")
     stacked = n_ckpt > 1
     pparams = stack_params(pparams_list) if stacked else pparams_list[0]
-    measure = (lambda ts: (outcome(ts), record(ts))) if record else (lambda ts: (outcome(ts), None))
-    fn = make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, measure)
+    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, with_record(record))
     idx = jnp.repeat(jnp.arange(G, dtype=jnp.int32), N)
     keys = jnp.tile(evaluate.env_keys(cfg.seeds, cfg.envs), G)
     t0 = time.perf_counter()
