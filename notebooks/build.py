@@ -191,7 +191,7 @@ except Exception as e:  # no GL context on this machine
         ax.plot(cube[i], cube[j], "s", ms=7, label="cube")
         if j == 2:
             ax.axhline(0.8, color="0.6", lw=1, label="table top")
-        ax.set_title(name); ax.set_aspect("equal"); ax.legend(fontsize=7)
+        ax.set_title(name); ax.set_aspect("equal", adjustable="datalim"); ax.legend(fontsize=7)
     plt.tight_layout()'''),
     new_markdown_cell("""## 2. Wave-teleoperated demonstrations
 
