@@ -12,13 +12,34 @@ from pathlib import Path
 
 # MJX under vmap on CPU degrades by orders of magnitude with XLA's fusion emitters (see README).
 CPU_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+#: number of XLA host devices on CPU; ``rollout.batched`` spreads its chunks over them (benchmarks/NOTES.md).
+CPU_DEVICES_ENV = "WAVEJAX_CPU_DEVICES"
 
 
-def set_xla_flags() -> None:
-    """Add the CPU flag MJX needs to XLA_FLAGS; call at an entry point, before jax is imported.
+def cpu_devices() -> int:
+    """XLA host devices to make on CPU: ``$WAVEJAX_CPU_DEVICES`` if set, else one per core."""
+    text = os.environ.get(CPU_DEVICES_ENV)
+    if text is None:
+        return os.cpu_count() or 1
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"{CPU_DEVICES_ENV} = {text!r} is not an integer") from None
+    if value < 1:
+        raise ValueError(f"{CPU_DEVICES_ENV} = {value}; must be >= 1")
+    return value
 
-    Skipped where a CUDA plugin is installed: there the flag is not needed, and the XLA of a GPU machine
-    we ran on (jaxlib 0.11.2) rejects it as unknown, fatally.
+
+def set_xla_flags(devices: int | None = None) -> None:
+    """Add the CPU flags MJX needs to XLA_FLAGS; call at an entry point, before jax is imported.
+
+    On CPU this also splits the host into ``devices`` XLA devices (default :func:`cpu_devices`: one per
+    core, or ``$WAVEJAX_CPU_DEVICES``), over which ``rollout.batched`` spreads a batch: one XLA CPU device
+    runs a vmapped MJX step on about one core, so this is what makes a batch use them all. A device count
+    or fusion flag already in XLA_FLAGS is left alone.
+
+    Skipped where a CUDA plugin is installed: there the flags are not needed, and the XLA of a GPU machine
+    we ran on (jaxlib 0.11.2) rejects the fusion flag as unknown, fatally.
     """
     import importlib.util
 
@@ -28,7 +49,12 @@ def set_xla_flags() -> None:
         return
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + CPU_XLA_FLAGS).strip()
+        flags = flags + " " + CPU_XLA_FLAGS
+    if "xla_force_host_platform_device_count" not in flags:
+        n = cpu_devices() if devices is None else devices
+        if n > 1:
+            flags = flags + f" --xla_force_host_platform_device_count={n}"
+    os.environ["XLA_FLAGS"] = flags.strip()
 
 
 def _setup_jax(cache: bool) -> None:

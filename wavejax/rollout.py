@@ -16,6 +16,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from wavejax import teleop
 from wavejax.tasks.base import Task, TaskParams, TaskState, hold_or_ramp
@@ -107,18 +108,43 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
     return ts, recs
 
 
-def batched(fn: Callable, xs, chunk: int):
-    """``vmap(fn)`` over the leading axis of ``xs``, run as ``lax.map`` over chunks of ``chunk``.
+def shard_count(chunks: int, devices: int | None = None) -> int:
+    """How many devices a batch of ``chunks`` chunks is spread over: the most (up to all local devices)
+    that divides ``chunks``, so every device runs the same number of whole chunks."""
+    devices = devices or jax.local_device_count()
+    return max(k for k in range(1, min(devices, chunks) + 1) if chunks % k == 0)
 
+
+def batched(fn: Callable, xs, chunk: int):
+    """``vmap(fn)`` over the leading axis of ``xs``, run as ``lax.map`` over chunks of ``chunk``, with the
+    chunks spread over the local devices.
+
+    Each device runs whole chunks of exactly ``chunk`` environments, so an environment is computed with
+    the same vmap width (and the same program) whatever the device count: the results do not depend on
+    how many devices there are. On CPU, ``--xla_force_host_platform_device_count`` (see
+    ``wavejax.cli.set_xla_flags``) makes one device per core. With ``n // chunk`` chunks, the device count
+    used is the largest one up to ``jax.local_device_count()`` that divides it (see :func:`shard_count`).
     Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped scans. The leading size
     must be a multiple of ``chunk``.
+
+    ``fn`` may close over arrays (even tracers of an enclosing ``jit``); they are replicated on every device.
     """
     n = jax.tree.leaves(xs)[0].shape[0]
     if n % chunk:
         raise ValueError(f"batch = {n} is not a multiple of chunk = {chunk}")
-    xs = jax.tree.map(lambda x: x.reshape((n // chunk, chunk) + x.shape[1:]), xs)
-    out = jax.lax.map(jax.vmap(fn), xs)
-    return jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
+
+    def run(xs):
+        m = jax.tree.leaves(xs)[0].shape[0]
+        xs = jax.tree.map(lambda x: x.reshape((m // chunk, chunk) + x.shape[1:]), xs)
+        out = jax.lax.map(jax.vmap(fn), xs)
+        return jax.tree.map(lambda x: x.reshape((m,) + x.shape[2:]), out)
+
+    shards = shard_count(n // chunk)
+    if shards == 1:
+        return run(xs)
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:shards]), ("batch",))
+    spec = jax.sharding.PartitionSpec("batch")
+    return jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(xs)
 
 
 def policy_actor(task: Task, params: TaskParams, config) -> Actor:

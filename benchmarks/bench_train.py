@@ -1,0 +1,224 @@
+"""Behaviour-cloning train-step throughput and model-FLOPs utilisation, for a policy size.
+
+    python benchmarks/bench_train.py [--size wipe] [--batch 300] [--steps 20] [--peak-tflops X]
+                                     [--torch] [--torch-compile] [--json out.json]
+
+Times wavejax's train step (policy forward over windows, masked MSE, backward, global-norm clipping and
+AdamW: what ``train.make_epoch_fn`` runs per step) on synthetic windows of the size's context, after one
+compiling call. The FLOPs are counted analytically from the architecture (matmuls only, dense causal
+attention over the full context, backward = 2 x forward), so the same count serves the PyTorch baseline.
+
+``--torch`` adds a PyTorch implementation of the SAME architecture (pre-LN causal transformer, learned
+positions, tanh-GELU, the same MLP encoder and head, AdamW with the same decay and clipping), timed the same
+way; it runs only if torch is importable. wavejax itself never imports torch.
+
+MFU is reported against ``--peak-tflops`` if given, else against a table of known dense peaks for the
+device name (float32 inputs: TF32 tensor-core peak on NVIDIA; unknown devices report none).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+#: dense TF32 tensor-core peaks [TFLOP/s] for float32 matmuls (vendor data sheets, SXM parts).
+PEAK_TF32 = {"H100": 494.7, "H200": 494.7, "A100": 156.0}
+
+
+def model_flops_per_window(layers: int, embed: int, hidden: int, context: int, obs_dim: int,
+                           action_dim: int, mlp_ratio: int = 4) -> float:
+    """Forward matmul FLOPs for one window of ``context`` steps (2 per multiply-add)."""
+    T, D = context, embed
+    per_token = 2 * (obs_dim * hidden + hidden * D)                   # encoder MLP
+    per_token += layers * (2 * 4 * D * D                                # q, k, v, out projections
+                           + 2 * 2 * T * D                              # logits and att @ v, dense causal
+                           + 2 * 2 * mlp_ratio * D * D)                 # feed-forward
+    per_token += 2 * (D * hidden + hidden * action_dim)                 # head MLP
+    return float(T * per_token)
+
+
+def peak_for(device_name: str, override: float | None) -> float | None:
+    if override:
+        return override
+    for name, peak in PEAK_TF32.items():
+        if name in device_name:
+            return peak
+    return None
+
+
+def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float):
+    from wavejax.cli import set_xla_flags
+
+    set_xla_flags()
+    import jax
+    import jax.numpy as jnp
+
+    from wavejax import optim, policy, train
+
+    pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, **size)
+    params = policy.init(pcfg, jax.random.key(0), obs_dim)
+    opt = optim.init(params)
+    adam = optim.AdamWConfig()
+    C = pcfg.context
+    k1, k2 = jax.random.split(jax.random.key(1))
+    obs = jax.random.normal(k1, (batch, C, obs_dim))
+    act = jax.random.normal(k2, (batch, C, action_dim))
+    mask = jnp.ones((batch, C), bool).at[: batch // 2, : C // 3].set(False)  # some windows start mid-way
+
+    def loss_fn(p, key):
+        keys = jax.random.split(key, batch)
+        pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, p, o, m, k, True))(obs, mask, keys)
+        return train.masked_mse(pred, policy.normalize_actions(p, act), mask.astype(jnp.float32))
+
+    @jax.jit
+    def step(params, opt, key):
+        loss, grads = jax.value_and_grad(loss_fn)(params, key)
+        params, opt, _ = optim.update(adam, opt, params, grads, 1e-4)
+        return params, opt, loss
+
+    t0 = time.perf_counter()
+    params, opt, loss = jax.block_until_ready(step(params, opt, jax.random.key(2)))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(steps):
+        params, opt, loss = step(params, opt, jax.random.key(3 + i))
+    jax.block_until_ready(loss)
+    run_s = time.perf_counter() - t0
+    return {"framework": f"jax {jax.__version__}", "device": str(jax.devices()[0].device_kind),
+            "step_s": run_s / steps, "compile_s": compile_s - run_s / steps, "loss": float(loss)}
+
+
+def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float,
+                compile_: bool):
+    """The same policy and train step in PyTorch; None if torch is not importable."""
+    try:
+        import torch
+        from torch import nn
+        from torch.nn import functional as F
+    except ImportError:
+        return None
+
+    dev = "cuda" if torch.cuda.is_available() else "cpu"
+    D, H, L, C, hid = size["embed"], size["heads"], size["layers"], size["context"], size["hidden"]
+
+    class Block(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.ln1, self.ln2 = nn.LayerNorm(D), nn.LayerNorm(D)
+            self.qkv = nn.Linear(D, 3 * D, bias=False)   # wavejax: wq, wk, wv without bias
+            self.out = nn.Linear(D, D)                    # wo with bias bo
+            self.fc1, self.fc2 = nn.Linear(D, 4 * D), nn.Linear(4 * D, D)
+            self.drop = nn.Dropout(dropout)
+
+        def forward(self, x, allowed):  # x (B, T, D), allowed (B, 1, T, T) bool
+            B, T, _ = x.shape
+            q, k, v = self.qkv(self.ln1(x)).view(B, T, 3, H, D // H).permute(2, 0, 3, 1, 4)
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed,
+                                               dropout_p=dropout if self.training else 0.0)
+            x = x + self.drop(self.out(o.transpose(1, 2).reshape(B, T, D)))
+            return x + self.drop(self.fc2(F.gelu(self.fc1(self.ln2(x)), approximate="tanh")))
+
+    class Policy(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.enc = nn.Sequential(nn.Linear(obs_dim, hid), nn.GELU(approximate="tanh"), nn.Linear(hid, D))
+            self.pos = nn.Parameter(torch.randn(C, D) * 0.02)
+            self.blocks = nn.ModuleList(Block() for _ in range(L))
+            self.ln_f = nn.LayerNorm(D)
+            self.head = nn.Sequential(nn.Linear(D, hid), nn.GELU(approximate="tanh"), nn.Linear(hid, action_dim))
+
+        def forward(self, obs, mask):
+            T = obs.shape[1]
+            causal = torch.tril(torch.ones(T, T, dtype=torch.bool, device=obs.device))
+            allowed = (causal[None] & mask[:, None, :]) | torch.eye(T, dtype=torch.bool, device=obs.device)
+            h = self.enc(obs) + self.pos[:T]
+            for b in self.blocks:
+                h = b(h, allowed[:, None])
+            return self.head(self.ln_f(h))
+
+    torch.manual_seed(0)
+    model = Policy().to(dev).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=0.01, eps=1e-8)
+    obs = torch.randn(batch, C, obs_dim, device=dev)
+    act = torch.randn(batch, C, action_dim, device=dev)
+    mask = torch.ones(batch, C, dtype=torch.bool, device=dev)
+    mask[: batch // 2, : C // 3] = False
+
+    def step():
+        pred = model(obs, mask)
+        m = mask.float()
+        loss = ((pred - act).square().sum(-1) * m).sum() / (m.sum().clamp(min=1) * action_dim)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        return loss
+
+    fn = torch.compile(step) if compile_ else step
+    sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
+    t0 = time.perf_counter()
+    fn()
+    sync()
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        loss = fn()
+    sync()
+    run_s = time.perf_counter() - t0
+    name = torch.cuda.get_device_name() if dev == "cuda" else "cpu"
+    return {"framework": f"torch {torch.__version__}" + (" compiled" if compile_ else ""), "device": name,
+            "step_s": run_s / steps, "compile_s": first - run_s / steps, "loss": float(loss)}
+
+
+def main(argv=None):
+    from wavejax.cli import MODEL_SIZES
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--size", default="wipe", choices=sorted(MODEL_SIZES))
+    ap.add_argument("--batch", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=20, help="timed steps after the compiling one")
+    ap.add_argument("--obs-dim", type=int, default=40, help="observation width (Lift WA: 41)")
+    ap.add_argument("--action-dim", type=int, default=7)
+    ap.add_argument("--dropout", type=float, default=0.1)
+    ap.add_argument("--peak-tflops", type=float, default=None)
+    ap.add_argument("--torch", action="store_true", help="also time the PyTorch baseline, if importable")
+    ap.add_argument("--torch-compile", action="store_true")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    size = MODEL_SIZES[args.size]
+    flops = 3 * args.batch * model_flops_per_window(size["layers"], size["embed"], size["hidden"],
+                                                    size["context"], args.obs_dim, args.action_dim)
+    rows = [bench_jax(size, args.batch, args.steps, args.obs_dim, args.action_dim, args.dropout)]
+    if args.torch:
+        r = bench_torch(size, args.batch, args.steps, args.obs_dim, args.action_dim, args.dropout,
+                        args.torch_compile)
+        if r is None:
+            print("torch is not importable; no PyTorch baseline", file=sys.stderr)
+        else:
+            rows.append(r)
+    print(f"size {args.size} {size}, batch {args.batch}, {flops / 1e9:.1f} GFLOP per train step (model FLOPs)")
+    print(f"{'framework':24} {'device':28} {'step ms':>9} {'windows/s':>10} {'TFLOP/s':>8} {'MFU':>6} {'compile s':>9}")
+    for r in rows:
+        r["windows_per_s"] = args.batch / r["step_s"]
+        r["tflops"] = flops / r["step_s"] / 1e12
+        peak = peak_for(r["device"], args.peak_tflops)
+        r["mfu"] = r["tflops"] / peak if peak else None
+        mfu = f"{r['mfu']:.3f}" if r["mfu"] is not None else "n/a"
+        print(f"{r['framework'][:24]:24} {r['device'][:28]:28} {1e3 * r['step_s']:>9.2f} {r['windows_per_s']:>10,.0f} "
+              f"{r['tflops']:>8.2f} {mfu:>6} {r['compile_s']:>9.1f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"size": args.size, "batch": args.batch, "flops_per_step": flops, "rows": rows}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Where a Lift physics tick spends its time: each stage of ``physics_tick`` timed alone, vmapped.
+
+    python benchmarks/profile_tick.py [--batch 500] [--reps 25]
+
+Each stage is jitted as ``vmap`` over a batch of mid-episode states and repeated ``reps`` times in a
+``fori_loop`` (so dispatch is amortised); the per-tick cost of the stage is the run time over reps x batch.
+The state comes from a few policy steps of the Lift task (gripper closing on the cube: contacts active).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from wavejax.cli import set_xla_flags
+
+set_xla_flags()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from wavejax import controllers, robot as robot_lib, rollout, tasks  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batch", type=int, default=500)
+    ap.add_argument("--reps", type=int, default=25)
+    ap.add_argument("--task", default="lift")
+    ap.add_argument("--chunk", type=int, default=50)
+    args = ap.parse_args()
+
+    task = tasks.make(args.task, arch="WA")
+    p = task.default_params()
+    rb = task.robot
+    keys = jax.random.split(jax.random.key(0), args.batch)
+    action = jnp.array([0.0, 0.0, -0.5, 0.0, 0.0, 0.0, 1.0])
+
+    def state(k):
+        s = task.reset(p, k)
+        return jax.lax.fori_loop(0, 3, lambda i, s: task.step(p, s, action), s)
+
+    ts = jax.block_until_ready(jax.jit(lambda k: rollout.batched(state, k, args.chunk))(keys))
+    m_ep = jax.vmap(task.spec.episode_model, in_axes=(None, 0))(task.model, ts.episode)
+    d = ts.data
+    tau_limit = jnp.asarray(rb.tau_limit, jnp.float32)
+    controller = controllers.CONTROLLERS[task.arch.controller]
+
+    def ctrl_stage(m, d, cs):
+        kin = robot_lib.kinematics(m, rb, d)
+        tau, _ = controller(p.gains, cs, jnp.zeros(6), kin, tau_limit=tau_limit, loop=task.loop)
+        return d.replace(ctrl=d.ctrl.at[rb.arm_ctrl].set(tau))
+
+    def solve(m, d):
+        return mjx.solve(m, d) if d._impl.efc_J.size else d.replace(qacc=d.qacc_smooth)
+
+    stages = {
+        "fwd_position (kinematics, com, crb, collision, constraint rows)": lambda m, d, cs: mjx.fwd_position(m, d),
+        "fwd_velocity": lambda m, d, cs: mjx.fwd_velocity(m, d),
+        "controller (kinematics, full_m, wave impedance)": ctrl_stage,
+        "fwd_actuation": lambda m, d, cs: mjx.fwd_actuation(m, d),
+        "fwd_acceleration": lambda m, d, cs: mjx.fwd_acceleration(m, d),
+        "solve (constraint solver)": lambda m, d, cs: solve(m, d),
+        "euler": lambda m, d, cs: mjx.euler(m, d),
+    }
+    # Sub-stages of fwd_position, to split collision from the smooth dynamics.
+    from mujoco.mjx._src import collision_driver, constraint, smooth
+    stages.update({
+        "  .kinematics+com_pos+camlight+tendon+crb+factor_m": lambda m, d, cs: smooth.factor_m(
+            m, smooth.crb(m, smooth.tendon(m, smooth.camlight(m, smooth.com_pos(m, smooth.kinematics(m, d)))))),
+        "  .collision": lambda m, d, cs: collision_driver.collision(m, d),
+        "  .make_constraint": lambda m, d, cs: constraint.make_constraint(m, d),
+    })
+    print(f"batch {args.batch}, chunk {args.chunk}, {args.reps} reps, {jax.device_count()} devices", flush=True)
+    total = 0.0
+    for name, f in stages.items():
+        def rep(m, d, cs, f=f):
+            return jax.lax.fori_loop(0, args.reps, lambda i, dd: f(m, dd, cs), d)
+        fn = jax.jit(lambda m, d, cs, rep=rep: rollout.batched(lambda a: rep(*a), (m, d, cs), args.chunk))
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(m_ep, d, ts.ctrl))
+        c = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(m_ep, d, ts.ctrl))
+        r = time.perf_counter() - t0
+        us = r / (args.reps * args.batch) * 1e6
+        if not name.startswith("  ."):
+            total += us
+        print(f"{name:66} {us:8.2f} us/env-tick  (compile {c:5.1f} s)", flush=True)
+    print(f"{'sum of top-level stages':66} {total:8.2f} us/env-tick  -> {1e6 / total:,.0f} physics steps/s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,258 @@
+"""Throughput of wavejax's batched rollouts next to native mujoco C, for any registered task.
+
+    python benchmarks/run.py [--tasks lift ...] [--batches 1 64 500] [--devices 1 2]
+                             [--modes teleop policy] [--json out.json] [--plot out.png]
+
+Prints ONE table: task, backend, device, batch, physics steps/s, env steps/s, ratio to the baseline measured
+in the same run (mujoco C stepping the same model open loop, physics only, on all cores through
+``mujoco.rollout``) and compile seconds; and, last, physics steps per CPU-second of the process (a
+figure that other load on a shared machine disturbs far less than wall time: compare it across runs). Modes:
+
+* ``teleop``: the collection loop, a scripted operator moving the wave master, physics and the
+  controller fused in every 2 ms tick (``rollout.teleop_actor``); tasks with no operator are skipped;
+* ``policy``: the evaluation loop, a randomly initialised policy of the ``cpu`` size
+  (``rollout.policy_actor``) deciding every 20 Hz step, then the same 25 fused ticks.
+
+Both run ``rollout.run_episode`` for ``--steps`` policy steps through ``rollout.batched`` (the function
+evaluation and collection use), so what is measured is what they get. Each ``--devices`` value runs in its
+own process (XLA's host device count is fixed when jax is imported), with ``WAVEJAX_CPU_DEVICES`` set.
+``--plot`` saves the scaling curves (throughput vs batch, one line per device count) if matplotlib is
+importable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+TICKS = 25
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def bench_mujoco_c(task_name: str, batch: int, nstep: int) -> tuple[float, float]:
+    """(physics steps per wall second, per CPU second) of mujoco C stepping the task's model from its keyframe-free initial state, zero
+    control, on ``os.cpu_count()`` threads."""
+    import mujoco
+    import numpy as np
+    from mujoco import rollout as mj_rollout
+
+    from wavejax.robot import load_model
+    from wavejax.tasks import REGISTRY
+
+    mj_model = load_model(REGISTRY[task_name].SCENE)
+    nthread = os.cpu_count() or 1
+    data = [mujoco.MjData(mj_model) for _ in range(nthread)]
+    kind = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros((batch, mujoco.mj_stateSize(mj_model, kind)))
+    mujoco.mj_forward(mj_model, data[0])
+    mujoco.mj_getState(mj_model, data[0], state0[0], kind)
+    state0[:] = state0[0]
+    ctrl = np.zeros((batch, nstep, mj_model.nu))
+    with mj_rollout.Rollout(nthread=nthread) as r:
+        r.rollout(mj_model, data, state0, ctrl)  # warm up
+        t0, c0 = time.perf_counter(), time.process_time()
+        r.rollout(mj_model, data, state0, ctrl)
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return batch * nstep / dt, batch * nstep / cpu
+
+
+def episode_fn(task, mode: str, steps: int):
+    """(key -> final ee position) running ``steps`` policy steps of ``mode``; None if the task lacks it."""
+    import jax
+
+    from wavejax import cli, operators, policy, rollout
+
+    p = task.default_params()
+    if mode == "teleop":
+        if task.name not in operators.OPERATORS:
+            return None
+        actor = rollout.teleop_actor(task, p, operators.make(task.name))
+        actor_input = rollout.empty_script(steps)
+    elif mode == "policy":
+        keys = policy.obs_keys_for(task, task.arch.name)
+        pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0,
+                                   action_dim=7 if task.has_gripper else 6, **cli.MODEL_SIZES["cpu"])
+        obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
+        obs_dim = sum(obs[k].shape[-1] for k in keys)
+        actor = rollout.policy_actor(task, p, pcfg)
+        actor_input = policy.init(pcfg, jax.random.key(1), obs_dim)
+    else:
+        raise ValueError(f"mode = {mode!r}; allowed: teleop, policy")
+
+    def episode(key):
+        ts, _ = rollout.run_episode(task, p, actor, key, actor_input, horizon=steps)
+        return ts.data.qpos
+
+    return episode
+
+
+def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int):
+    import jax
+
+    from wavejax import rollout
+
+    episode = episode_fn(task, mode, steps)
+    if episode is None:
+        return None
+    chunk = min(chunk, batch)
+    keys = jax.random.split(jax.random.key(0), batch)
+    fn = jax.jit(lambda k: rollout.batched(episode, k, chunk))
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(keys))
+    first = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    jax.block_until_ready(fn(keys))
+    run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    assert fn._cache_size() == 1, "recompiled on a repeated call"
+    shards = rollout.shard_count(batch // chunk)
+    rate = batch * steps * TICKS / run_s
+    return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
+            "run_s": run_s, "cpu_s": cpu_s,
+            "physics_steps_per_cpu_s": batch * steps * TICKS / cpu_s, "chunk": chunk, "shards": shards}
+
+
+def worker(args) -> list[dict]:
+    """Runs in a process whose XLA device count was fixed by ``$WAVEJAX_CPU_DEVICES``."""
+    from wavejax.cli import set_xla_flags
+
+    set_xla_flags()
+    import jax
+
+    from wavejax import tasks
+
+    rows = []
+    for name in args.tasks:
+        task = tasks.make(name, arch=args.arch)
+        for mode in args.modes:
+            for batch in args.batches:
+                r = bench_wavejax(task, mode, batch, args.steps, args.chunk)
+                if r is None:
+                    print(f"# {name}: no scripted operator; {mode} mode skipped", file=sys.stderr)
+                    break
+                r.update(task=name, mode=mode, backend=f"mjx {mode}", batch=batch,
+                         devices=jax.local_device_count(), device=f"{jax.devices()[0].platform} x{r['shards']}")
+                rows.append(r)
+                print(f"# {name} {mode} batch {batch} devices {r['shards']}: "
+                      f"{r['physics_steps_per_s']:,.0f} physics steps/s", file=sys.stderr, flush=True)
+    return rows
+
+
+def run_workers(args) -> list[dict]:
+    rows = []
+    for n in args.devices:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "rows.json")
+            cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
+                   "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
+                   "--chunk", str(args.chunk), "--arch", args.arch]
+            env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
+            subprocess.run(cmd, env=env, check=True)
+            with open(out) as f:
+                rows += json.load(f)
+    return rows
+
+
+def plot(rows: list[dict], path: str) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    curves = sorted({(r["task"], r["mode"]) for r in rows if r["backend"].startswith("mjx")})
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 4), squeeze=False)
+    for ax, (task, mode) in zip(axes[0], curves):
+        mine = [r for r in rows if r["task"] == task and r.get("mode") == mode]
+        for shards in sorted({r["shards"] for r in mine}):
+            pts = sorted((r["batch"], r["physics_steps_per_s"]) for r in mine if r["shards"] == shards)
+            ax.plot(*zip(*pts), marker="o", label=f"{shards} device(s)")
+        base = [r for r in rows if r["task"] == task and r["backend"].startswith("mujoco C")]
+        if base:
+            ax.axhline(base[0]["physics_steps_per_s"], ls="--", c="k", label=base[0]["backend"])
+        ax.set(xscale="log", yscale="log", xlabel="batch", ylabel="physics steps / s", title=f"{task}, {mode}")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return True
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", default=["lift"], help="registry names")
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 500])
+    ap.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1],
+                    help="XLA host device counts to run (one process each)")
+    ap.add_argument("--modes", nargs="+", default=["teleop", "policy"], choices=["teleop", "policy"])
+    ap.add_argument("--steps", type=int, default=4, help="policy steps per timed call (x25 ticks)")
+    ap.add_argument("--chunk", type=int, default=250, help="vmap width inside rollout.batched")
+    ap.add_argument("--arch", default="WA")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.worker:
+        rows = worker(args)
+        with open(args.worker, "w") as f:
+            json.dump(rows, f)
+        return 0
+
+    from wavejax.tasks import REGISTRY
+
+    for name in args.tasks:
+        if name not in REGISTRY:
+            raise SystemExit(f"--tasks {name!r} is unknown; allowed: {sorted(REGISTRY)}")
+    rows = run_workers(args)
+    nthread = os.cpu_count() or 1
+    baselines = {}
+    for name in args.tasks:
+        rate, per_cpu = bench_mujoco_c(name, 64, 500)
+        baselines[name] = rate
+        rows.append({"task": name, "mode": "physics", "backend": f"mujoco C rollout {nthread}t, physics only",
+                     "device": "cpu", "batch": 64, "devices": 1, "shards": 1, "physics_steps_per_s": rate,
+                     "env_steps_per_s": rate / TICKS, "compile_s": 0.0,
+                     "physics_steps_per_cpu_s": per_cpu})
+    for r in rows:
+        r["ratio_to_mujoco_c"] = r["physics_steps_per_s"] / baselines[r["task"]]
+
+    import mujoco
+
+    machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "mujoco": mujoco.__version__,
+               "date": time.strftime("%Y-%m-%d"), "load_avg_1m_at_end": os.getloadavg()[0],
+               "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch}
+    print(f"machine: {machine}")
+    print(f"{'task':6} {'backend':36} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
+          f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}")
+    for r in rows:
+        print(f"{r['task']:6} {r['backend'][:36]:36} {r['device']:8} {r['batch']:>6} "
+              f"{r['physics_steps_per_s']:>13,.0f} {r['env_steps_per_s']:>12,.1f} {r['ratio_to_mujoco_c']:>7.3f} "
+              f"{r['compile_s']:>9.1f} {r['physics_steps_per_cpu_s']:>11,.0f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"machine": machine, "rows": rows}, f, indent=2)
+    if args.plot and not plot(rows, args.plot):
+        print("matplotlib is not importable; no plot", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
