@@ -3,7 +3,9 @@
     python benchmarks/profile_tick.py [--batch 500] [--reps 25]
 
 Each stage is jitted as ``vmap`` over a batch of mid-episode states and repeated ``reps`` times in a
-``fori_loop`` (so dispatch is amortised); the per-tick cost of the stage is the run time over reps x batch.
+``fori_loop`` (so dispatch is amortised); the per-tick cost of the stage is the process CPU time over reps x batch (CPU time, not wall time,
+so that other load on a shared machine disturbs it less; with one XLA device it is also the wall time on an
+idle machine).
 The state comes from a few policy steps of the Lift task (gripper closing on the cube: contacts active).
 """
 
@@ -29,6 +31,7 @@ def main():
     ap.add_argument("--reps", type=int, default=25)
     ap.add_argument("--task", default="lift")
     ap.add_argument("--chunk", type=int, default=50)
+    ap.add_argument("--only", nargs="*", default=None, help="substrings of the stage names to time")
     args = ap.parse_args()
 
     task = tasks.make(args.task, arch="WA")
@@ -67,11 +70,17 @@ def main():
     # Sub-stages of fwd_position, to split collision from the smooth dynamics.
     from mujoco.mjx._src import collision_driver, constraint, smooth
     stages.update({
-        "  .kinematics+com_pos+camlight+tendon+crb+factor_m": lambda m, d, cs: smooth.factor_m(
-            m, smooth.crb(m, smooth.tendon(m, smooth.camlight(m, smooth.com_pos(m, smooth.kinematics(m, d)))))),
+        "  .kinematics": lambda m, d, cs: smooth.kinematics(m, d),
+        "  .com_pos": lambda m, d, cs: smooth.com_pos(m, d),
+        "  .camlight": lambda m, d, cs: smooth.camlight(m, d),
+        "  .crb": lambda m, d, cs: smooth.crb(m, d),
+        "  .factor_m": lambda m, d, cs: smooth.factor_m(m, d),
         "  .collision": lambda m, d, cs: collision_driver.collision(m, d),
         "  .make_constraint": lambda m, d, cs: constraint.make_constraint(m, d),
+        "  .transmission": lambda m, d, cs: smooth.transmission(m, d),
     })
+    if args.only:
+        stages = {k: v for k, v in stages.items() if any(s in k for s in args.only)}
     print(f"batch {args.batch}, chunk {args.chunk}, {args.reps} reps, {jax.device_count()} devices", flush=True)
     total = 0.0
     for name, f in stages.items():
@@ -81,14 +90,14 @@ def main():
         t0 = time.perf_counter()
         jax.block_until_ready(fn(m_ep, d, ts.ctrl))
         c = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: robust to other load on a shared machine
         jax.block_until_ready(fn(m_ep, d, ts.ctrl))
-        r = time.perf_counter() - t0
+        r = time.process_time() - t0
         us = r / (args.reps * args.batch) * 1e6
         if not name.startswith("  ."):
             total += us
-        print(f"{name:66} {us:8.2f} us/env-tick  (compile {c:5.1f} s)", flush=True)
-    print(f"{'sum of top-level stages':66} {total:8.2f} us/env-tick  -> {1e6 / total:,.0f} physics steps/s")
+        print(f"{name:66} {us:8.2f} us CPU/env-tick  (compile {c:5.1f} s)", flush=True)
+    print(f"{'sum of top-level stages':66} {total:8.2f} us CPU/env-tick  -> {1e6 / total:,.0f} physics steps per CPU-s")
 
 
 if __name__ == "__main__":

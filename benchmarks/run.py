@@ -112,7 +112,7 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int):
     episode = episode_fn(task, mode, steps)
     if episode is None:
         return None
-    chunk = min(chunk, batch)
+    chunk = max(c for c in range(1, min(chunk, batch) + 1) if batch % c == 0)  # widest that divides
     keys = jax.random.split(jax.random.key(0), batch)
     fn = jax.jit(lambda k: rollout.batched(episode, k, chunk))
     t0 = time.perf_counter()
@@ -122,7 +122,7 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int):
     jax.block_until_ready(fn(keys))
     run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     assert fn._cache_size() == 1, "recompiled on a repeated call"
-    shards = rollout.shard_count(batch // chunk)
+    shards = rollout.shard_count(batch // chunk, chunk)
     rate = batch * steps * TICKS / run_s
     return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
             "run_s": run_s, "cpu_s": cpu_s,
@@ -131,9 +131,9 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int):
 
 def worker(args) -> list[dict]:
     """Runs in a process whose XLA device count was fixed by ``$WAVEJAX_CPU_DEVICES``."""
-    from wavejax.cli import set_xla_flags
+    from wavejax.cli import _setup_jax
 
-    set_xla_flags()
+    _setup_jax(cache=args.cache)  # XLA flags first, then jax
     import jax
 
     from wavejax import tasks
@@ -162,7 +162,7 @@ def run_workers(args) -> list[dict]:
             out = os.path.join(tmp, "rows.json")
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
-                   "--chunk", str(args.chunk), "--arch", args.arch]
+                   "--chunk", str(args.chunk), "--arch", args.arch] + (["--cache"] if args.cache else [])
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             subprocess.run(cmd, env=env, check=True)
             with open(out) as f:
@@ -203,10 +203,12 @@ def main(argv=None):
                     help="XLA host device counts to run (one process each)")
     ap.add_argument("--modes", nargs="+", default=["teleop", "policy"], choices=["teleop", "policy"])
     ap.add_argument("--steps", type=int, default=4, help="policy steps per timed call (x25 ticks)")
-    ap.add_argument("--chunk", type=int, default=250, help="vmap width inside rollout.batched")
+    ap.add_argument("--chunk", type=int, default=50, help="vmap width inside rollout.batched")
     ap.add_argument("--arch", default="WA")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
+    ap.add_argument("--cache", action="store_true",
+                    help="use the persistent compilation cache (repeat runs; compile s then is a cache load)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 

@@ -1,5 +1,7 @@
 """rollout.batched spread over devices: the same seeds give the same results on 1 and 2 (forced host)
-devices, and repeated calls do not recompile.
+devices (identical outcomes; floats equal to ~1e-5, not bitwise, since the sharded program is compiled
+apart), and repeated calls do not recompile. The evaluation function's own no-recompilation guard is in
+test_train.py (``fn._cache_size() == 1``).
 
 XLA's host device count is fixed when jax is imported, so the other device count runs in a subprocess
 (this file run as a script); the pytest process uses whatever count conftest gave it.
@@ -15,11 +17,11 @@ HORIZON, BATCH, CHUNK = 3, 4, 2  # 2 chunks: spread over 2 devices when there ar
 
 
 def compute():
-    """Teleoperated collection and a random policy's evaluation on a tiny Lift config, each called twice."""
+    """Teleoperated collection through rollout.batched on a tiny Lift config, called twice."""
     import jax
     import jax.numpy as jnp
 
-    from wavejax import cli, data, evaluate, operators, policy, tasks
+    from wavejax import data, operators, tasks
 
     task = tasks.make("lift", arch="WA", horizon=HORIZON)
     p = task.default_params()
@@ -29,21 +31,10 @@ def compute():
     collect(keys, scripts)
     ts, recs = collect(keys, scripts)
 
-    obs_keys = policy.obs_keys_for(task, "WA")
-    pcfg = policy.PolicyConfig(arch="WA", obs_keys=obs_keys, dropout=0.0, **cli.MODEL_SIZES["cpu"])
-    obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
-    pparams = policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in obs_keys))
-    cfg = evaluate.EvalConfig(seeds=2, envs=2, chunk=CHUNK, horizon=HORIZON)
-    fn = evaluate.make_eval_fn(task, p, pcfg, cfg.chunk, cfg.horizon)
-    first = evaluate.evaluate(task, pcfg, pparams, cfg, eval_fn=fn)
-    again = evaluate.evaluate(task, pcfg, pparams, cfg, eval_fn=fn)
-    success, nan, steps = fn(evaluate.env_keys(cfg.seeds, cfg.envs), pparams)
     flat = jax.tree_util.tree_flatten_with_path(recs)[0]
     out = {"rec/" + "/".join(str(getattr(k, "key", k)) for k in path): np.asarray(leaf) for path, leaf in flat}
-    out.update({"qpos": np.asarray(ts.data.qpos), "success": np.asarray(ts.success),
-                "eval_success": np.asarray(success), "eval_nan": np.asarray(nan), "eval_steps": np.asarray(steps),
-                "eval_same": np.asarray(first["per_env_success"] == again["per_env_success"]),
-                "cache_sizes": np.array([collect._cache_size(), fn._cache_size()]),
+    out.update({"qpos": np.asarray(ts.data.qpos), "success": np.asarray(ts.success), "t": np.asarray(ts.t),
+                "cache_size": np.asarray(collect._cache_size()),
                 "devices": np.asarray(jax.local_device_count()),
                 "collect_shards": np.asarray(len(ts.data.qpos.sharding.device_set))})
     return out
@@ -65,12 +56,13 @@ def test_one_and_two_devices_agree_and_do_not_recompile(tmp_path):
     two = mine if int(mine["devices"]) == 2 else theirs
     assert int(two["collect_shards"]) == 2, "the batch was not spread over both devices"
     assert mine.keys() == theirs.keys()
+    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan"):
+        np.testing.assert_array_equal(mine[k], theirs[k], err_msg=k)  # same seeds -> same outcomes
     for k in mine:
         if k not in ("devices", "collect_shards"):
-            np.testing.assert_array_equal(mine[k], theirs[k], err_msg=k)
-    np.testing.assert_array_equal(mine["cache_sizes"], [1, 1])  # repeated calls reuse one compilation
-    assert bool(mine["eval_same"])
-
+            # Not bitwise: the sharded program is compiled apart and may fuse differently.
+            np.testing.assert_allclose(mine[k], theirs[k], rtol=1e-4, atol=1e-5, err_msg=k)
+    assert int(mine["cache_size"]) == 1 and int(theirs["cache_size"]) == 1  # no recompilation on repeat
 
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

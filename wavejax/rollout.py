@@ -108,10 +108,18 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
     return ts, recs
 
 
-def shard_count(chunks: int, devices: int | None = None) -> int:
-    """How many devices a batch of ``chunks`` chunks is spread over: the most (up to all local devices)
-    that divides ``chunks``, so every device runs the same number of whole chunks."""
+#: widest chunk spread over several CPU devices: at chunk 250 a 2-device Lift rollout hung in XLA's CPU
+#: runtime (all threads waiting; chunk 100 ran), see benchmarks/NOTES.md. Wider chunks run on one device.
+MAX_SHARDED_CPU_CHUNK = 100
+
+
+def shard_count(chunks: int, chunk: int = 1, devices: int | None = None) -> int:
+    """How many devices a batch of ``chunks`` chunks of width ``chunk`` is spread over: the most (up to
+    all local devices) that divides ``chunks``, so every device runs the same number of whole chunks;
+    one on CPU for chunks wider than :data:`MAX_SHARDED_CPU_CHUNK`."""
     devices = devices or jax.local_device_count()
+    if chunk > MAX_SHARDED_CPU_CHUNK and jax.default_backend() == "cpu":
+        return 1
     return max(k for k in range(1, min(devices, chunks) + 1) if chunks % k == 0)
 
 
@@ -123,7 +131,8 @@ def batched(fn: Callable, xs, chunk: int):
     the same vmap width (and the same program) whatever the device count: the results do not depend on
     how many devices there are. On CPU, ``--xla_force_host_platform_device_count`` (see
     ``wavejax.cli.set_xla_flags``) makes one device per core. With ``n // chunk`` chunks, the device count
-    used is the largest one up to ``jax.local_device_count()`` that divides it (see :func:`shard_count`).
+    used is the largest one up to ``jax.local_device_count()`` that divides it, and one for CPU chunks
+    wider than :data:`MAX_SHARDED_CPU_CHUNK` (see :func:`shard_count`).
     Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped scans. The leading size
     must be a multiple of ``chunk``.
 
@@ -139,7 +148,7 @@ def batched(fn: Callable, xs, chunk: int):
         out = jax.lax.map(jax.vmap(fn), xs)
         return jax.tree.map(lambda x: x.reshape((m,) + x.shape[2:]), out)
 
-    shards = shard_count(n // chunk)
+    shards = shard_count(n // chunk, chunk)
     if shards == 1:
         return run(xs)
     mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:shards]), ("batch",))
