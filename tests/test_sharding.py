@@ -1,5 +1,5 @@
-"""rollout.batched spread over devices: the same seeds give the same results on 1 and 2 (forced host)
-devices (identical outcomes; floats equal to ~1e-5, not bitwise, since the sharded program is compiled
+"""rollout.batched spread over devices, for a collection and an evaluation sweep: the same seeds give the
+same results on 1 and 2 (forced host) devices (identical outcomes; floats equal to ~1e-5, not bitwise, since the sharded program is compiled
 apart), and repeated calls do not recompile. The evaluation function's own no-recompilation guard is in
 test_train.py (``fn._cache_size() == 1``).
 
@@ -17,11 +17,14 @@ HORIZON, BATCH, CHUNK = 3, 4, 2  # 2 chunks: spread over 2 devices when there ar
 
 
 def compute():
-    """Teleoperated collection through rollout.batched on a tiny Lift config, called twice."""
+    """Teleoperated collection through rollout.batched on a tiny Lift config, called twice; and a tiny
+    evaluation sweep (2 gain values x 2 environments) of a random policy, which goes through the same
+    function."""
     import jax
     import jax.numpy as jnp
 
-    from wavejax import data, operators, tasks
+    from wavejax import data, operators, policy, sweep, tasks
+    from wavejax.policy import PolicyConfig
 
     task = tasks.make("lift", arch="WA", horizon=HORIZON)
     p = task.default_params()
@@ -37,6 +40,17 @@ def compute():
                 "cache_size": np.asarray(collect._cache_size()),
                 "devices": np.asarray(jax.local_device_count()),
                 "collect_shards": np.asarray(len(ts.data.qpos.sharding.device_set))})
+
+    keys_obs = policy.obs_keys_for(task, "WA")
+    pcfg = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.0, obs_keys=keys_obs)
+    obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
+    obs_dim = sum(int(np.prod(obs[k].shape)) for k in keys_obs)
+    norm = policy.identity_norm(obs_dim, 7) | {"act_std": jnp.full(7, 3.0)}  # so the policy moves the arm
+    pp = policy.init(pcfg, jax.random.key(1), obs_dim, norm)
+    cfg = sweep.SweepConfig(axes=(("gains.b", (75.0, 150.0)),), seeds=1, envs=2, chunk=2, horizon=HORIZON)
+    res = sweep.run(task, pcfg, [pp], cfg, record=lambda ts: ts.data.qpos)
+    out["sweep/qpos"] = np.asarray(res["recorded"])
+    out["sweep/successes"] = np.asarray([r["successes"] for r in res["rows"]])
     return out
 
 
@@ -56,7 +70,7 @@ def test_one_and_two_devices_agree_and_do_not_recompile(tmp_path):
     two = mine if int(mine["devices"]) == 2 else theirs
     assert int(two["collect_shards"]) == 2, "the batch was not spread over both devices"
     assert mine.keys() == theirs.keys()
-    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan"):
+    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan", "sweep/successes"):
         np.testing.assert_array_equal(mine[k], theirs[k], err_msg=k)  # same seeds -> same outcomes
     for k in mine:
         if k not in ("devices", "collect_shards"):
