@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from wavejax import spatial
+from wavejax.tasks import door as door_task
 from wavejax.tasks.lift import TABLE_TOP
 
 Q_DOWN = jnp.array([0.0, 1.0, 0.0, 0.0])  # gripper pointing down, fingers along world y
@@ -124,8 +125,126 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     return Operator(init=init, step=step)
 
 
+def _yaw_rot(yaw, v):
+    """Rotate (3,) ``v`` by ``yaw`` [rad] about world z."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+class DoorOperatorState(NamedTuple):
+    phase: jax.Array       # 0 reach in front of the grip, 1 approach, 2 close, 3 turn the latch, 4 pull
+    timer: jax.Array       # steps spent in the phase
+    pause: jax.Array       # hesitation steps left
+    speed: jax.Array       # max linear speed [m/s]
+    standoff: jax.Array    # distance in front of the grip where the reach ends [m]
+    offset: jax.Array      # (3,) initial offset of the reach target [m]
+    depth: jax.Array       # grasp depth along the door normal, relative to the grip centre [m]
+    dwell: jax.Array       # steps to wait with the gripper closing
+    tremor: jax.Array      # sd of the hand tremor [m/s]
+    turn_to: jax.Array     # latch angle the operator turns to and holds [rad]
+    turn_step: jax.Array   # how far ahead along the lever's arc the operator aims [rad]
+    pull_step: jax.Array   # how far ahead along the door's arc the operator aims [rad]
+    attempts: jax.Array    # grasps so far
+    prev_ee: jax.Array     # (3,) end-effector position seen last step [m]
+    lead: jax.Array        # how far ahead the operator anticipates the arm's motion [s]
+
+
+def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6,
+                  hesitation: float = 0.03) -> Operator:
+    """Reach above the handle's grip, take it from above with the fingers along the door, push the lever
+    down past the latch (the grip spins on its pin, the gripper keeps pointing down) and hold it there
+    while pulling the door along its arc, turning the gripper with the door; regrasp if it slips.
+
+    The operator sees the door as a person does: its pose follows from the observed door and handle
+    positions and latch angle with the door's known shape (``tasks.door``). Like the Lift operator it
+    steers by where the arm is heading (``lead`` seconds ahead), which also makes it lean into the latch
+    spring until the lever is where it wants it.
+    """
+    geo_hinge = jnp.asarray(door_task.HINGE_FROM_DOOR, jnp.float32)
+
+    def init(key) -> DoorOperatorState:
+        ks = jax.random.split(key, 11)
+        return DoorOperatorState(
+            phase=jnp.int32(0), timer=jnp.int32(0), pause=jnp.int32(0),
+            speed=jax.random.uniform(ks[0], (), minval=0.15, maxval=0.25),
+            standoff=jax.random.uniform(ks[1], (), minval=0.06, maxval=0.1),
+            offset=jax.random.uniform(ks[2], (3,), minval=-0.03, maxval=0.03),
+            depth=jax.random.uniform(ks[3], (), minval=-0.006, maxval=0.006),
+            dwell=jax.random.randint(ks[4], (), 10, 14),
+            tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.01),
+            turn_to=jax.random.uniform(ks[6], (), minval=1.40, maxval=1.50),
+            turn_step=jax.random.uniform(ks[7], (), minval=0.25, maxval=0.4),
+            pull_step=jax.random.uniform(ks[8], (), minval=0.1, maxval=0.2),
+            attempts=jnp.int32(0),
+            prev_ee=jnp.full((3,), jnp.nan),
+            lead=jax.random.uniform(ks[9], (), minval=0.9, maxval=1.2),
+        )
+
+    def grip_err(yaw, ee_quat):
+        """Rotation (3,) [rad] to the grasp: pointing down, fingers along the door (across the grip)."""
+        q = spatial.quat_mul(spatial.yaw_quat(yaw), Q_DOWN)
+        return spatial.quat_log(spatial.quat_mul(q, spatial.quat_conj(ee_quat)))
+
+    def step(s: DoorOperatorState, obs: dict, key):
+        k_hes, k_len, k_trem = jax.random.split(key, 3)
+        ee, door, handle = obs["ee_pos"], obs["door_pos"], obs["handle_pos"]
+        latch, hinge = obs["latch_qpos"][0], obs["hinge_qpos"][0]
+        # The door's yaw, from where the handle is seen relative to the door and the lever's angle.
+        local = door_task.handle_in_door(latch)
+        seen = handle - door
+        yaw = jnp.arctan2(seen[1], seen[0]) - jnp.arctan2(local[1], local[0])
+        normal = _yaw_rot(yaw, jnp.array([1.0, 0.0, 0.0]))  # into the door
+
+        # Turning: aim along the lever's arc ahead of the lever, up to the angle to hold.
+        turn_t = jnp.minimum(latch + s.turn_step, s.turn_to)
+        turned = door + _yaw_rot(yaw, door_task.handle_in_door(turn_t)) + s.depth * normal
+        # Pulling: aim along the door's arc ahead of the door, the lever held at turn_to.
+        hinge_w = door + _yaw_rot(yaw, geo_hinge)
+        pull_t = jnp.minimum(hinge + s.pull_step, door_task.HINGE_LIMIT - 0.02)
+        yaw_pull = yaw - (pull_t - hinge)  # the hinge turns about -z
+        pulled = (hinge_w + _yaw_rot(yaw_pull, door_task.handle_in_door(s.turn_to) - geo_hinge)
+                  + s.depth * _yaw_rot(yaw_pull, jnp.array([1.0, 0.0, 0.0])))
+        approach = jnp.array([0.0, 0.0, -1.0])
+        front = handle - approach * s.standoff + s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0)
+        grasp = handle + s.depth * normal
+        target = jnp.select([s.phase == 0, s.phase == 1, s.phase == 2, s.phase == 3], [front, grasp, ee, turned],
+                            pulled)
+        rot_err = grip_err(jnp.where(s.phase == 4, yaw_pull, yaw), obs["ee_quat"])
+
+        ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
+        err = target - ee
+        steer = err - s.lead * ee_vel
+        dist = jnp.linalg.norm(err)
+        aligned = jnp.linalg.norm(rot_err) < 0.06
+        lateral = err - jnp.dot(err, approach) * approach
+        slipped = jnp.linalg.norm(obs["handle_to_gripper"]) > 0.03
+        phase = jnp.select(
+            [(s.phase == 0) & (dist < 0.012) & aligned,
+             (s.phase == 1) & (jnp.linalg.norm(lateral) < 0.006) & (dist < 0.01) & (jnp.linalg.norm(ee_vel) < 0.02),
+             (s.phase == 2) & (s.timer >= s.dwell),
+             (s.phase >= 3) & slipped,
+             (s.phase == 3) & (latch > s.turn_to - 0.05),
+             (s.phase == 4) & (latch < door_task.LATCH_CLEAR) & (hinge < 0.03)],
+            [1, 2, 3, 0, 4, 3], s.phase).astype(jnp.int32)
+        changed = phase != s.phase
+        timer = jnp.where(changed, 0, s.timer + 1)
+        start_pause = (s.pause == 0) & (phase <= 1) & (jax.random.uniform(k_hes) < hesitation)
+        pause = jnp.where(start_pause, jax.random.randint(k_len, (), 2, 6), jnp.maximum(s.pause - 1, 0))
+
+        lin = _clip_norm(gain * steer, s.speed) + s.tremor * jax.random.normal(k_trem, (3,))
+        lin = jnp.where(phase == 2, jnp.zeros(3), lin)
+        ang = _clip_norm(turn_gain * rot_err, max_turn)
+        vel = jnp.where(pause > 0, jnp.zeros(6), jnp.concatenate([lin, ang]))
+        grip = jnp.where(phase >= 2, 1.0, -1.0)
+        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee,
+                         attempts=s.attempts + ((phase == 2) & changed).astype(jnp.int32))
+        return vel, grip, new
+
+    return Operator(init=init, step=step)
+
+
 #: task name -> operator factory
-OPERATORS: dict[str, Callable[[], Operator]] = {"lift": lift_operator}
+OPERATORS: dict[str, Callable[[], Operator]] = {"lift": lift_operator, "door": door_operator}
 
 
 def make(task_name: str) -> Operator:

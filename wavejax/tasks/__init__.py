@@ -6,11 +6,11 @@ import dataclasses
 
 from wavejax import controllers
 from wavejax.robot import load_model
-from wavejax.tasks import lift
+from wavejax.tasks import door, lift
 from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 
 #: name -> (module with SCENE and make_spec)
-REGISTRY = {"lift": lift}
+REGISTRY = {"lift": lift, "door": door}
 
 
 def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,
