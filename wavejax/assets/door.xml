@@ -9,7 +9,9 @@
   The door (hinge about -z, so a positive angle swings the free edge towards the robot, range 0 to 0.4 rad,
   damping 0.1, no friction) carries a lever handle on the latch joint (axis -x: a positive angle pushes the
   lever down; range +-1.57 rad, spring 1 N·m/rad towards 0, 0.1 N·m of dry friction). The latch body is
-  balanced (its centre of mass on the axis), so gravity does not turn it.
+  balanced (its centre of mass on the axis), so gravity does not turn it. MuJoCo's dry friction is a soft
+  constraint that creeps under a held torque below the friction level; solimpfriction 0.99 keeps that
+  creep to a few mrad per second.
 
   The mechanism that keeps the door shut: a tongue on the latch, in the door's plane, reaches past the free
   edge behind a stop on the frame. Pulled while the tongue is level, the tongue meets the stop after 2 mm and
@@ -65,7 +67,7 @@
 
         <body name="latch" pos="-0.08 -0.37 0.2">
           <joint name="latch" type="hinge" axis="-1 0 0" range="-1.57 1.57" stiffness="1" springref="0"
-                 frictionloss="0.1"/>
+                 frictionloss="0.1" solimpfriction="0.99 0.99 0.001"/>
           <inertial pos="0 0 0" mass="0.2" diaginertia="0.01 0.002 0.01"/>
           <geom name="spindle" type="cylinder" fromto="0 0 0 0.09 0 0" size="0.008" rgba="0.3 0.3 0.3 1"
                 contype="0" conaffinity="0"/>
