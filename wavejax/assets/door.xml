@@ -24,11 +24,12 @@
   above with its fingers closing along the lever; the sleeve spins on its pin, so the gripper keeps pointing
   down while it pushes the lever round, and pushing loads the grasp's friction (about 25 N) rather than the
   fingers' 20 N servos. Nothing else collides (the scripted operator never touches the door panel with
-  the arm or the gripper).
+  the arm or the gripper). impratio 10 stiffens friction against normal force, which keeps the pads from
+  creeping down the sleeve while they push the lever (at impratio 1 they slid off at about 2.5 N).
 -->
 <mujoco model="wavejax_door">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="Euler" cone="pyramidal" iterations="6" ls_iterations="8">
+  <option timestep="0.002" integrator="Euler" cone="pyramidal" impratio="10" iterations="6" ls_iterations="8">
     <flag eulerdamp="enable"/>
   </option>
   <size memory="2M"/>
