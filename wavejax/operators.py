@@ -159,6 +159,10 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     positions and latch angle with the door's known shape (``tasks.door``). Like the Lift operator it
     steers by where the arm is heading (``lead`` seconds ahead), which also makes it lean into the latch
     spring until the lever is where it wants it.
+
+    Status: unfinished. It reaches, grasps and turns the lever, but too slowly (about 0.12 rad/s) and the
+    grasp still slips on some seeds before the latch clears; no seed has opened the door yet (0 of 4 at a
+    300-step horizon). Not yet fit for ``collect``.
     """
     geo_hinge = jnp.asarray(door_task.HINGE_FROM_DOOR, jnp.float32)
 
