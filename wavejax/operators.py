@@ -132,37 +132,46 @@ def _yaw_rot(yaw, v):
 
 
 class DoorOperatorState(NamedTuple):
-    phase: jax.Array       # 0 reach in front of the grip, 1 approach, 2 close, 3 turn the latch, 4 pull
+    phase: jax.Array       # 0 reach above the grip, 1 descend, 2 close, 3 push the lever down, 4 pull the door
     timer: jax.Array       # steps spent in the phase
     pause: jax.Array       # hesitation steps left
-    speed: jax.Array       # max linear speed [m/s]
-    standoff: jax.Array    # distance in front of the grip where the reach ends [m]
+    speed: jax.Array       # max linear speed while reaching [m/s]
+    standoff: jax.Array    # height above the grip where the reach ends [m]
     offset: jax.Array      # (3,) initial offset of the reach target [m]
     depth: jax.Array       # grasp depth along the door normal, relative to the grip centre [m]
     dwell: jax.Array       # steps to wait with the gripper closing
     tremor: jax.Array      # sd of the hand tremor [m/s]
-    turn_to: jax.Array     # latch angle the operator turns to and holds [rad]
-    turn_step: jax.Array   # how far ahead along the lever's arc the operator aims [rad]
-    pull_step: jax.Array   # how far ahead along the door's arc the operator aims [rad]
+    turn_to: jax.Array     # latch angle the operator pushes the lever to and holds [rad]
+    turn_speed: jax.Array  # device speed along the lever's arc while pushing it down [m/s]
+    pull_speed: jax.Array  # device speed along the door's arc while pulling [m/s]
     attempts: jax.Array    # grasps so far
     prev_ee: jax.Array     # (3,) end-effector position seen last step [m]
     lead: jax.Array        # how far ahead the operator anticipates the arm's motion [s]
+    ahead: jax.Array       # (3,) how far the device has run ahead of the hand since the grasp [m]
 
 
 def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6,
-                  hesitation: float = 0.03) -> Operator:
+                  hesitation: float = 0.03, relax: float = 2.0) -> Operator:
     """Reach above the handle's grip, take it from above with the fingers along the door, push the lever
     down past the latch (the grip spins on its pin, the gripper keeps pointing down) and hold it there
     while pulling the door along its arc, turning the gripper with the door; regrasp if it slips.
 
     The operator sees the door as a person does: its pose follows from the observed door and handle
-    positions and latch angle with the door's known shape (``tasks.door``). Like the Lift operator it
-    steers by where the arm is heading (``lead`` seconds ahead), which also makes it lean into the latch
-    spring until the lever is where it wants it.
+    positions and latch angle with the door's known shape (``tasks.door``). Reaching, it steers by where
+    the arm is heading (``lead`` seconds ahead), like the Lift operator. Against the latch spring it
+    pushes instead: it moves the device along the lever's arc at a steady speed until the lever is down,
+    then keeps it there while moving the device along the door's arc. Through the wave channel the force
+    on the handle grows with how far the device has run ahead of the hand (about 75 N per metre of device
+    travel against a stalled hand at the published gains), so a position servo on the handle, which stops
+    the device as the hand nears its target, cannot build the 13 N the spring needs at the lever's end.
+    What the device has pushed along the lever's length (the push direction turns with the lever) only
+    loads the pin and the grasp's friction, so the operator keeps track of its lead on the hand and lets
+    that part off (``relax`` [1/s]).
 
-    Status: unfinished. It reaches, grasps and turns the lever, but too slowly (about 0.12 rad/s) and the
-    grasp still slips on some seeds before the latch clears; no seed has opened the door yet (0 of 4 at a
-    300-step horizon). Not yet fit for ``collect``.
+    Status: unfinished. The lever now turns at about 0.3 rad/s and reaches its stop, and a seed that keeps
+    its grasp opens the door (1 of seeds 0-3 at a 380-step horizon); the others lose the grip sleeve
+    between latch angles 0.6 and 1.2 rad, while the push on the lever is carried by the pads' friction.
+    Not yet fit for ``collect`` (target: 90% of 100 seeds).
     """
     geo_hinge = jnp.asarray(door_task.HINGE_FROM_DOOR, jnp.float32)
 
@@ -176,12 +185,13 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
             depth=jax.random.uniform(ks[3], (), minval=-0.006, maxval=0.006),
             dwell=jax.random.randint(ks[4], (), 10, 14),
             tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.01),
-            turn_to=jax.random.uniform(ks[6], (), minval=1.40, maxval=1.50),
-            turn_step=jax.random.uniform(ks[7], (), minval=0.25, maxval=0.4),
-            pull_step=jax.random.uniform(ks[8], (), minval=0.1, maxval=0.2),
+            turn_to=jax.random.uniform(ks[6], (), minval=1.42, maxval=1.52),
+            turn_speed=jax.random.uniform(ks[7], (), minval=0.08, maxval=0.13),
+            pull_speed=jax.random.uniform(ks[8], (), minval=0.04, maxval=0.07),
             attempts=jnp.int32(0),
             prev_ee=jnp.full((3,), jnp.nan),
             lead=jax.random.uniform(ks[9], (), minval=0.9, maxval=1.2),
+            ahead=jnp.zeros(3),
         )
 
     def grip_err(yaw, ee_quat):
@@ -193,27 +203,24 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         k_hes, k_len, k_trem = jax.random.split(key, 3)
         ee, door, handle = obs["ee_pos"], obs["door_pos"], obs["handle_pos"]
         latch, hinge = obs["latch_qpos"][0], obs["hinge_qpos"][0]
-        # The door's yaw, from where the handle is seen relative to the door and the lever's angle.
+        # The door's yaw (the hinge's angle included), from where the handle is seen relative to the door
+        # and the lever's angle.
         local = door_task.handle_in_door(latch)
         seen = handle - door
         yaw = jnp.arctan2(seen[1], seen[0]) - jnp.arctan2(local[1], local[0])
         normal = _yaw_rot(yaw, jnp.array([1.0, 0.0, 0.0]))  # into the door
+        grasp = handle + s.depth * normal
+        # Directions a person feels the handle give way in: the lever's arc (pushing it down) and the
+        # door's arc about the hinge (pulling it open).
+        lever_t = _yaw_rot(yaw, jnp.stack([0.0 * latch, -jnp.sin(latch), -jnp.cos(latch)]))
+        lever_r = _yaw_rot(yaw, jnp.stack([0.0 * latch, jnp.cos(latch), -jnp.sin(latch)]))
+        rel = handle - (door + _yaw_rot(yaw, geo_hinge))
+        door_t = jnp.stack([rel[1], -rel[0], 0.0 * rel[0]]) / jnp.maximum(jnp.linalg.norm(rel[:2]), 1e-6)
 
-        # Turning: aim along the lever's arc ahead of the lever, up to the angle to hold.
-        turn_t = jnp.minimum(latch + s.turn_step, s.turn_to)
-        turned = door + _yaw_rot(yaw, door_task.handle_in_door(turn_t)) + s.depth * normal
-        # Pulling: aim along the door's arc ahead of the door, the lever held at turn_to.
-        hinge_w = door + _yaw_rot(yaw, geo_hinge)
-        pull_t = jnp.minimum(hinge + s.pull_step, door_task.HINGE_LIMIT - 0.02)
-        yaw_pull = yaw - (pull_t - hinge)  # the hinge turns about -z
-        pulled = (hinge_w + _yaw_rot(yaw_pull, door_task.handle_in_door(s.turn_to) - geo_hinge)
-                  + s.depth * _yaw_rot(yaw_pull, jnp.array([1.0, 0.0, 0.0])))
         approach = jnp.array([0.0, 0.0, -1.0])
         front = handle - approach * s.standoff + s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0)
-        grasp = handle + s.depth * normal
-        target = jnp.select([s.phase == 0, s.phase == 1, s.phase == 2, s.phase == 3], [front, grasp, ee, turned],
-                            pulled)
-        rot_err = grip_err(jnp.where(s.phase == 4, yaw_pull, yaw), obs["ee_quat"])
+        target = jnp.select([s.phase == 0, s.phase == 1], [front, grasp], ee)
+        rot_err = grip_err(yaw, obs["ee_quat"])
 
         ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
         err = target - ee
@@ -227,7 +234,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
              (s.phase == 1) & (jnp.linalg.norm(lateral) < 0.006) & (dist < 0.01) & (jnp.linalg.norm(ee_vel) < 0.02),
              (s.phase == 2) & (s.timer >= s.dwell),
              (s.phase >= 3) & slipped,
-             (s.phase == 3) & (latch > s.turn_to - 0.05),
+             (s.phase == 3) & (latch > s.turn_to - 0.08),
              (s.phase == 4) & (latch < door_task.LATCH_CLEAR) & (hinge < 0.03)],
             [1, 2, 3, 0, 4, 3], s.phase).astype(jnp.int32)
         changed = phase != s.phase
@@ -235,12 +242,26 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         start_pause = (s.pause == 0) & (phase <= 1) & (jax.random.uniform(k_hes) < hesitation)
         pause = jnp.where(start_pause, jax.random.randint(k_len, (), 2, 6), jnp.maximum(s.pause - 1, 0))
 
-        lin = _clip_norm(gain * steer, s.speed) + s.tremor * jax.random.normal(k_trem, (3,))
-        lin = jnp.where(phase == 2, jnp.zeros(3), lin)
+        # Pushing the lever: full speed until it is nearly down, then ease off and hold (a slight give back
+        # once it is past the angle wanted; the spring's force stays wound up in the channel).
+        push = s.turn_speed * jnp.clip((s.turn_to - latch) / 0.25, -0.3, 1.0)
+        # Keep the hand on the grip across the two arcs (drift along the door's normal).
+        keep = gain * jnp.dot(grasp - ee, normal) * normal
+        pull = jnp.where(hinge < door_task.HINGE_LIMIT - 0.03, s.pull_speed, 0.0)
+        lin_reach = _clip_norm(gain * steer, s.speed)
+        # What has been pushed along the lever's length only loads the pin and the grasp's friction: the
+        # operator feels it and lets it off (the device's lead on the hand is about the force / 75 N/m).
+        ease = -relax * jnp.dot(s.ahead, lever_r) * lever_r
+        lin_turn = push * lever_t + keep + ease
+        lin_pull = push * lever_t + pull * door_t + ease
+        lin = jnp.select([phase <= 1, phase == 2, phase == 3], [lin_reach, jnp.zeros(3), lin_turn], lin_pull)
+        lin = lin + s.tremor * jax.random.normal(k_trem, (3,))
         ang = _clip_norm(turn_gain * rot_err, max_turn)
         vel = jnp.where(pause > 0, jnp.zeros(6), jnp.concatenate([lin, ang]))
         grip = jnp.where(phase >= 2, 1.0, -1.0)
-        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee,
+        moved = jnp.where(jnp.isnan(s.prev_ee), 0.0, ee - s.prev_ee)
+        ahead = jnp.where(phase >= 3, s.ahead + vel[:3] * 0.05 - moved, jnp.zeros(3))
+        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, ahead=ahead,
                          attempts=s.attempts + ((phase == 2) & changed).astype(jnp.int32))
         return vel, grip, new
 

@@ -25,7 +25,8 @@
   down while it pushes the lever round, and pushing loads the grasp's friction (about 25 N) rather than the
   fingers' 20 N servos. Nothing else collides (the scripted operator never touches the door panel with
   the arm or the gripper). impratio 10 stiffens friction against normal force, which keeps the pads from
-  creeping down the sleeve while they push the lever (at impratio 1 they slid off at about 2.5 N).
+  creeping down the sleeve while they push the lever (at impratio 1 they slid off at about 2.5 N); the
+  pads grip the sleeve with friction 1.5 (a rubber sleeve), which still slips on most seeds mid-turn.
 -->
 <mujoco model="wavejax_door">
   <compiler angle="radian" autolimits="true"/>
@@ -95,7 +96,7 @@
 
   <contact>
     <pair geom1="tongue" geom2="latch_stop" condim="1"/>
-    <pair geom1="left_pad" geom2="grip" solref="0.005 1" solimp="0.95 0.99 0.001"/>
-    <pair geom1="right_pad" geom2="grip" solref="0.005 1" solimp="0.95 0.99 0.001"/>
+    <pair geom1="left_pad" geom2="grip" friction="1.5 1.5 0.005 0.0001 0.0001" solref="0.005 1" solimp="0.95 0.99 0.001"/>
+    <pair geom1="right_pad" geom2="grip" friction="1.5 1.5 0.005 0.0001 0.0001" solref="0.005 1" solimp="0.95 0.99 0.001"/>
   </contact>
 </mujoco>
