@@ -127,3 +127,26 @@ def test_reset_randomises_placement_and_observes_the_door(door_task):
     yaw_seen = np.arctan2(seen[:, 1], seen[:, 0]) - np.arctan2(local[1], local[0])
     np.testing.assert_allclose(yaw_seen, np.asarray(yaw), atol=1e-4)
     assert not bool(jnp.any(states.success))
+
+
+def _operator_success(task, seeds, chunk):
+    """Teleoperated Door episodes (scripted operator, wave channel) for ``seeds``: success (N,), nan (N,)."""
+    from wavejax import data, operators
+
+    fn = data.collect_batch_fn(task, task.default_params(), operators.make("door"), chunk)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.asarray(seeds))
+    ts, _ = fn(keys, data.live_scripts(len(seeds), task.horizon))
+    return np.asarray(ts.success), np.asarray(ts.nan)
+
+
+def test_operator_opens_the_door(door_task):
+    # CI version: two seeds, the whole way (reach, push the lever down, pull the door open).
+    success, nan = _operator_success(door_task, [0, 1], chunk=2)
+    assert not nan.any() and success.all(), success
+
+
+@pytest.mark.slow
+def test_operator_opens_the_door_on_90_percent_of_100_seeds(door_task):
+    out = [_operator_success(door_task, list(range(s, s + 50)), chunk=25) for s in (0, 50)]
+    success, nan = np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+    assert not nan.any() and success.mean() >= 0.9, success.mean()

@@ -49,7 +49,7 @@ class LiftOperatorState(NamedTuple):
     height: jax.Array      # approach height over the cube [m]
     offset: jax.Array      # (2,) initial lateral offset of the approach [m]
     grasp_dz: jax.Array    # grasp depth relative to the cube centre [m]
-    dwell: jax.Array       # steps to wait with the gripper closing
+    dwell: jax.Array       # steps to settle on the paddle before pushing
     tremor: jax.Array      # sd of the hand tremor [m/s]
     attempts: jax.Array    # grasp attempts so far
     prev_ee: jax.Array     # (3,) end-effector position seen last step, to judge how fast it moves [m]
@@ -132,14 +132,14 @@ def _yaw_rot(yaw, v):
 
 
 class DoorOperatorState(NamedTuple):
-    phase: jax.Array       # 0 reach above the grip, 1 descend, 2 close, 3 push the lever down, 4 pull the door
+    phase: jax.Array       # 0 reach above the paddle, 1 descend onto it, 2 settle, 3 push the lever down, 4 pull the door
     timer: jax.Array       # steps spent in the phase
     pause: jax.Array       # hesitation steps left
     speed: jax.Array       # max linear speed while reaching [m/s]
-    standoff: jax.Array    # height above the grip where the reach ends [m]
+    standoff: jax.Array    # height above the paddle where the reach ends [m]
     offset: jax.Array      # (3,) initial offset of the reach target [m]
-    depth: jax.Array       # grasp depth along the door normal, relative to the grip centre [m]
-    dwell: jax.Array       # steps to wait with the gripper closing
+    depth: jax.Array       # fingertips' offset along the door normal from the paddle's centre [m]
+    dwell: jax.Array       # steps to settle on the paddle before pushing
     tremor: jax.Array      # sd of the hand tremor [m/s]
     turn_to: jax.Array     # latch angle the operator pushes the lever to and holds [rad]
     turn_speed: jax.Array  # device speed along the lever's arc while pushing it down [m/s]
@@ -150,11 +150,12 @@ class DoorOperatorState(NamedTuple):
     ahead: jax.Array       # (3,) how far the device has run ahead of the hand since the grasp [m]
 
 
-def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6,
+def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0.6,
                   hesitation: float = 0.03, relax: float = 2.0) -> Operator:
-    """Reach above the handle's grip, take it from above with the fingers along the door, push the lever
-    down past the latch (the grip spins on its pin, the gripper keeps pointing down) and hold it there
-    while pulling the door along its arc, turning the gripper with the door; regrasp if it slips.
+    """Reach above the handle's paddle (rising first above its flange), close the hand and set the
+    fingertips on the paddle with the fingers along the door, push the lever down past the latch (the
+    paddle's face turns with the lever, the gripper keeps pointing down) and hold it there while pulling
+    the door along its arc with the fingertips hooked behind the flange; start over if the hand comes off.
 
     The operator sees the door as a person does: its pose follows from the observed door and handle
     positions and latch angle with the door's known shape (``tasks.door``). Reaching, it steers by where
@@ -164,14 +165,8 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     on the handle grows with how far the device has run ahead of the hand (about 75 N per metre of device
     travel against a stalled hand at the published gains), so a position servo on the handle, which stops
     the device as the hand nears its target, cannot build the 13 N the spring needs at the lever's end.
-    What the device has pushed along the lever's length (the push direction turns with the lever) only
-    loads the pin and the grasp's friction, so the operator keeps track of its lead on the hand and lets
-    that part off (``relax`` [1/s]).
-
-    Status: unfinished. The lever now turns at about 0.3 rad/s and reaches its stop, and a seed that keeps
-    its grasp opens the door (1 of seeds 0-3 at a 380-step horizon); the others lose the grip sleeve
-    between latch angles 0.6 and 1.2 rad, while the push on the lever is carried by the pads' friction.
-    Not yet fit for ``collect`` (target: 90% of 100 seeds).
+    Along the lever's length and the door's normal it keeps the fingertips on the paddle's middle and
+    lets off what the device has run ahead of the hand there (``relax`` [1/s]).
     """
     geo_hinge = jnp.asarray(door_task.HINGE_FROM_DOOR, jnp.float32)
 
@@ -182,12 +177,12 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
             speed=jax.random.uniform(ks[0], (), minval=0.15, maxval=0.25),
             standoff=jax.random.uniform(ks[1], (), minval=0.06, maxval=0.1),
             offset=jax.random.uniform(ks[2], (3,), minval=-0.03, maxval=0.03),
-            depth=jax.random.uniform(ks[3], (), minval=-0.006, maxval=0.006),
-            dwell=jax.random.randint(ks[4], (), 10, 14),
+            depth=jax.random.uniform(ks[3], (), minval=-0.005, maxval=0.005),
+            dwell=jax.random.randint(ks[4], (), 3, 6),
             tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.01),
             turn_to=jax.random.uniform(ks[6], (), minval=1.42, maxval=1.52),
             turn_speed=jax.random.uniform(ks[7], (), minval=0.08, maxval=0.13),
-            pull_speed=jax.random.uniform(ks[8], (), minval=0.04, maxval=0.07),
+            pull_speed=jax.random.uniform(ks[8], (), minval=0.05, maxval=0.08),
             attempts=jnp.int32(0),
             prev_ee=jnp.full((3,), jnp.nan),
             lead=jax.random.uniform(ks[9], (), minval=0.9, maxval=1.2),
@@ -195,7 +190,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         )
 
     def grip_err(yaw, ee_quat):
-        """Rotation (3,) [rad] to the grasp: pointing down, fingers along the door (across the grip)."""
+        """Rotation (3,) [rad] to the grasp: pointing down, fingers along the door (along the lever at rest)."""
         q = spatial.quat_mul(spatial.yaw_quat(yaw), Q_DOWN)
         return spatial.quat_log(spatial.quat_mul(q, spatial.quat_conj(ee_quat)))
 
@@ -209,7 +204,6 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         seen = handle - door
         yaw = jnp.arctan2(seen[1], seen[0]) - jnp.arctan2(local[1], local[0])
         normal = _yaw_rot(yaw, jnp.array([1.0, 0.0, 0.0]))  # into the door
-        grasp = handle + s.depth * normal
         # Directions a person feels the handle give way in: the lever's arc (pushing it down) and the
         # door's arc about the hinge (pulling it open).
         lever_t = _yaw_rot(yaw, jnp.stack([0.0 * latch, -jnp.sin(latch), -jnp.cos(latch)]))
@@ -217,8 +211,14 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         rel = handle - (door + _yaw_rot(yaw, geo_hinge))
         door_t = jnp.stack([rel[1], -rel[0], 0.0 * rel[0]]) / jnp.maximum(jnp.linalg.norm(rel[:2]), 1e-6)
 
-        approach = jnp.array([0.0, 0.0, -1.0])
-        front = handle - approach * s.standoff + s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0)
+        # Where the closed fingertips sit: on the paddle's face (which turns with the lever), between the flange
+        # and the door.
+        up = -lever_t
+        grasp = handle + (door_task.PADDLE_HALF + 0.009) * up + s.depth * normal
+        above = handle + s.standoff * jnp.array([0.0, 0.0, 1.0]) + s.depth * normal
+        # Coming from in front of the handle, rise above the flange before moving over the paddle.
+        low = ee[2] < handle[2] + 0.055
+        front = above - jnp.where(low, 0.07, 0.0) * normal + s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0)
         target = jnp.select([s.phase == 0, s.phase == 1], [front, grasp], ee)
         rot_err = grip_err(yaw, obs["ee_quat"])
 
@@ -227,11 +227,11 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         steer = err - s.lead * ee_vel
         dist = jnp.linalg.norm(err)
         aligned = jnp.linalg.norm(rot_err) < 0.06
-        lateral = err - jnp.dot(err, approach) * approach
-        slipped = jnp.linalg.norm(obs["handle_to_gripper"]) > 0.03
+        lateral = err - jnp.dot(err, up) * up
+        slipped = jnp.linalg.norm(grasp - ee) > 0.035
         phase = jnp.select(
-            [(s.phase == 0) & (dist < 0.012) & aligned,
-             (s.phase == 1) & (jnp.linalg.norm(lateral) < 0.006) & (dist < 0.01) & (jnp.linalg.norm(ee_vel) < 0.02),
+            [(s.phase == 0) & (dist < 0.015) & aligned,
+             (s.phase == 1) & (jnp.linalg.norm(lateral) < 0.008) & (dist < 0.012) & (jnp.linalg.norm(ee_vel) < 0.03),
              (s.phase == 2) & (s.timer >= s.dwell),
              (s.phase >= 3) & slipped,
              (s.phase == 3) & (latch > s.turn_to - 0.08),
@@ -245,20 +245,19 @@ def door_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         # Pushing the lever: full speed until it is nearly down, then ease off and hold (a slight give back
         # once it is past the angle wanted; the spring's force stays wound up in the channel).
         push = s.turn_speed * jnp.clip((s.turn_to - latch) / 0.25, -0.3, 1.0)
-        # Keep the hand on the grip across the two arcs (drift along the door's normal).
-        keep = gain * jnp.dot(grasp - ee, normal) * normal
+        # Keep the fingertips on the paddle's middle and behind the flange (along the lever and the door's
+        # normal), letting off what the device has run ahead of the hand in those directions.
+        off = grasp - ee
+        keep = sum(gain * jnp.dot(off, u) * u - relax * jnp.dot(s.ahead, u) * u for u in (lever_r, normal))
         pull = jnp.where(hinge < door_task.HINGE_LIMIT - 0.03, s.pull_speed, 0.0)
         lin_reach = _clip_norm(gain * steer, s.speed)
-        # What has been pushed along the lever's length only loads the pin and the grasp's friction: the
-        # operator feels it and lets it off (the device's lead on the hand is about the force / 75 N/m).
-        ease = -relax * jnp.dot(s.ahead, lever_r) * lever_r
-        lin_turn = push * lever_t + keep + ease
-        lin_pull = push * lever_t + pull * door_t + ease
+        lin_turn = push * lever_t + keep
+        lin_pull = push * lever_t + pull * door_t + gain * jnp.dot(off, lever_r) * lever_r
         lin = jnp.select([phase <= 1, phase == 2, phase == 3], [lin_reach, jnp.zeros(3), lin_turn], lin_pull)
         lin = lin + s.tremor * jax.random.normal(k_trem, (3,))
         ang = _clip_norm(turn_gain * rot_err, max_turn)
         vel = jnp.where(pause > 0, jnp.zeros(6), jnp.concatenate([lin, ang]))
-        grip = jnp.where(phase >= 2, 1.0, -1.0)
+        grip = jnp.where(phase >= 1, 1.0, -1.0)
         moved = jnp.where(jnp.isnan(s.prev_ee), 0.0, ee - s.prev_ee)
         ahead = jnp.where(phase >= 3, s.ahead + vel[:3] * 0.05 - moved, jnp.zeros(3))
         new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, ahead=ahead,

@@ -20,13 +20,12 @@
   one frictionless pair (condim 1).
 
   Contact pairs are listed explicitly: the tongue against the stop, and the two fingertip pads against the
-  grip, a sleeve pointing at the robot from a pin at the lever's end. The gripper takes the sleeve from
-  above with its fingers closing along the lever; the sleeve spins on its pin, so the gripper keeps pointing
-  down while it pushes the lever round, and pushing loads the grasp's friction (about 25 N) rather than the
-  fingers' 20 N servos. Nothing else collides (the scripted operator never touches the door panel with
-  the arm or the gripper). impratio 10 stiffens friction against normal force, which keeps the pads from
-  creeping down the sleeve while they push the lever (at impratio 1 they slid off at about 2.5 N); the
-  pads grip the sleeve with friction 1.5 (a rubber sleeve), which still slips on most seeds mid-turn.
+  handle's end, which the fingertips hold by its shape, not by friction: a paddle on the lever's end that the
+  closed fingertips push round from above (its face turns with the lever, so the push always meets it
+  square, and the gripper keeps pointing down), and a flange at the paddle's front edge that the fingertips
+  hook behind to pull the door open (4 pairs, box against box). Nothing else collides (the scripted operator
+  never touches the door panel with the arm or the gripper). impratio 10 is left from an earlier, friction-held
+  grip; the mechanism tests were measured with it.
 -->
 <mujoco model="wavejax_door">
   <compiler angle="radian" autolimits="true"/>
@@ -75,20 +74,17 @@
                 contype="0" conaffinity="0"/>
           <geom name="lever" type="capsule" fromto="0 0 0 0 0.14 0" size="0.012" rgba="0.7 0.7 0.75 1"
                 contype="0" conaffinity="0"/>
-          <!-- The grip: a sleeve on a pin on the lever, pointing at the robot, that spins freely on the pin,
-               so the gripper holding it need not turn with the lever. -->
-          <geom name="pin" type="cylinder" fromto="0 0.12 0 -0.01 0.12 0" size="0.006" rgba="0.3 0.3 0.3 1"
+          <!-- The handle's end: a paddle on the lever's end that the closed fingertips push round from above (its
+               face turns with the lever, so the push always meets it square), and a flange at the paddle's
+               front edge that the fingertips hook behind to pull the door. -->
+          <geom name="paddle" type="box" pos="-0.04 0.12 0" size="0.03 0.025 0.006" rgba="0.7 0.7 0.75 1"
                 contype="0" conaffinity="0"/>
-          <body name="grip" pos="-0.01 0.12 0">
-            <joint name="grip_spin" type="hinge" axis="1 0 0" damping="0.001" armature="0.0001"/>
-            <inertial pos="-0.035 0 0" mass="0.05" diaginertia="0.0001 0.0001 0.0001"/>
-            <geom name="grip" type="capsule" fromto="0 0 0 -0.07 0 0" size="0.015" friction="1.0 0.005 0.0001"
-                  rgba="0.7 0.7 0.75 1" contype="0" conaffinity="0"/>
-          </body>
+          <geom name="flange" type="box" pos="-0.073 0.12 0.015" size="0.003 0.025 0.021"
+                rgba="0.6 0.6 0.65 1" contype="0" conaffinity="0"/>
           <geom name="tongue" type="capsule" fromto="0.09 0 0 0.09 -0.085 0" size="0.005"
                 rgba="0.7 0.7 0.75 1" contype="0" conaffinity="0"/>
-          <!-- handle_pos of the observation: the middle of the grip, 12 cm from the axis. -->
-          <site name="handle" pos="-0.045 0.12 0" size="0.01" rgba="1 0 0 1" group="2"/>
+          <!-- handle_pos of the observation: the middle of the paddle, 12 cm from the axis. -->
+          <site name="handle" pos="-0.04 0.12 0" size="0.01" rgba="1 0 0 1" group="2"/>
         </body>
       </body>
     </body>
@@ -96,7 +92,9 @@
 
   <contact>
     <pair geom1="tongue" geom2="latch_stop" condim="1"/>
-    <pair geom1="left_pad" geom2="grip" friction="1.5 1.5 0.005 0.0001 0.0001" solref="0.005 1" solimp="0.95 0.99 0.001"/>
-    <pair geom1="right_pad" geom2="grip" friction="1.5 1.5 0.005 0.0001 0.0001" solref="0.005 1" solimp="0.95 0.99 0.001"/>
+    <pair geom1="left_pad" geom2="paddle"/>
+    <pair geom1="right_pad" geom2="paddle"/>
+    <pair geom1="left_pad" geom2="flange"/>
+    <pair geom1="right_pad" geom2="flange"/>
   </contact>
 </mujoco>

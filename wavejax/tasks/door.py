@@ -27,6 +27,7 @@ from wavejax import spatial
 from wavejax.tasks.base import TaskSpec
 
 SCENE = "door.xml"
+PADDLE_HALF = 0.006          # half thickness of the paddle the fingertips push on [m]
 SUCCESS_ANGLE = 0.3          # hinge angle for success [rad]
 LATCH_CLEAR = 1.25           # latch angle beyond which the tongue clears the stop (measured in tests) [rad]
 LATCH_LIMIT = 1.57           # [rad]
@@ -37,7 +38,7 @@ HINGE_LIMIT = 0.4            # [rad]
 # make_spec checks them against the compiled model; the scripted operator plans with them.
 HINGE_FROM_DOOR = np.array([0.0, 0.2, 0.0])      # the hinge axis [m]
 LATCH_FROM_DOOR = np.array([-0.08, -0.17, 0.0])  # the latch axis on the lever's plane [m]
-HANDLE_FROM_LATCH = np.array([-0.045, 0.12, 0.0])  # the handle site (grip centre) at latch angle 0 [m]
+HANDLE_FROM_LATCH = np.array([-0.04, 0.12, 0.0])  # the handle site (paddle centre) at latch angle 0 [m]
 
 
 class Ranges(NamedTuple):
@@ -91,7 +92,7 @@ def _check_geometry(mj_model: mujoco.MjModel) -> None:
         raise ValueError(f"door.HINGE_LIMIT = {HINGE_LIMIT} but {SCENE} has {m.jnt_range[m.joint('hinge').id]}")
 
 
-def make_spec(mj_model: mujoco.MjModel, horizon: int = 400) -> TaskSpec:
+def make_spec(mj_model: mujoco.MjModel, horizon: int = 500) -> TaskSpec:
     _check_geometry(mj_model)
     frame_body = mj_model.body("door_frame").id
     frame_pos0 = jnp.asarray(mj_model.body_pos[frame_body], jnp.float32)
