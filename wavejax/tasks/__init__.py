@@ -6,11 +6,11 @@ import dataclasses
 
 from wavejax import controllers
 from wavejax.robot import load_model
-from wavejax.tasks import lift, wipe
+from wavejax.tasks import door, lift, wipe
 from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 
 #: name -> module with SCENE, make_spec and optionally TOOL (a tool file that replaces the gripper)
-REGISTRY = {"lift": lift, "wipe": wipe}
+REGISTRY = {"lift": lift, "door": door, "wipe": wipe}
 
 
 def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,
