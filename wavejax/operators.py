@@ -264,6 +264,10 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         new = s._replace(phase=phase, timer=timer, hop=hop, anchor=anchor, pushed=pushed, goal=goal,
                          goal_last=goal_last, goal_yaw=goal_yaw, prev_ee=ee)
         return jnp.concatenate([lin, ang]), jnp.float32(0.0), new
+
+    return Operator(init=init, step=step)
+
+
 def _yaw_rot(yaw, v):
     """Rotate (3,) ``v`` by ``yaw`` [rad] about world z."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)
