@@ -106,6 +106,7 @@ def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: in
         return None
 
     dev = "cuda" if torch.cuda.is_available() else "cpu"
+    torch.set_float32_matmul_precision("high")  # TF32 tensor cores for float32 matmuls, as XLA uses on GPU
     D, H, L, C, hid = size["embed"], size["heads"], size["layers"], size["context"], size["hidden"]
 
     class Block(nn.Module):

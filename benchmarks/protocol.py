@@ -1,0 +1,116 @@
+"""Time the paper's evaluation protocol: every task x architecture, 10 seeds x 50 environments each.
+
+    python benchmarks/protocol.py [--tasks lift door wipe] [--archs MA WA WA_OSC WA_INT]
+                                  [--seeds 10] [--envs 50] [--chunk 500] [--size paper|cpu]
+                                  [--horizon-scale 1.0] [--json out.json]
+
+Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
+initialised policy of the paper's size for that task (SPEC §5; ``--size cpu`` for the small one), at the
+task's own horizon. It is called twice: the first call's time is compile + run, the second is the
+steady-state time, and the jit cache must not grow on the repeat. A random policy rarely succeeds, so its
+episodes run towards the horizon (``mean_steps`` says how far they got): close to the worst case for a
+trained policy, whose episodes stop once every one in the batch is done.
+
+Prints one row per evaluation and the totals (compile and steady state apart); ``--json`` keeps them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def device_name() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    return getattr(d, "device_kind", d.platform)
+
+
+def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int, chunk: int,
+                    horizon_scale: float) -> dict:
+    import jax
+
+    from wavejax import cli, evaluate, policy, tasks
+
+    task = tasks.make(task_name, arch=arch)
+    p = task.default_params()
+    keys = policy.obs_keys_for(task, arch)
+    sizes = cli.MODEL_SIZES[task_name if size == "paper" else "cpu"]
+    pcfg = policy.PolicyConfig(arch=arch, obs_keys=keys, dropout=0.0, action_dim=7 if task.has_gripper else 6,
+                               **sizes)
+    obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
+    pparams = policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
+    horizon = max(1, int(round(task.horizon * horizon_scale)))
+    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=min(chunk, seeds * envs), horizon=horizon)
+    fn = evaluate.make_eval_fn(task, p, pcfg, cfg.chunk, cfg.horizon)
+    first = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
+    again = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
+    if fn._cache_size() != 1:
+        raise RuntimeError(f"{task_name} {arch}: recompiled on a repeated call (cache size {fn._cache_size()})")
+    return {"task": task_name, "arch": arch, "size": size, "rollouts": cfg.rollouts, "horizon": horizon,
+            "chunk": cfg.chunk, "first_s": first["seconds"], "steady_s": again["seconds"],
+            "compile_s": round(first["seconds"] - again["seconds"], 2), "mean_steps": again["mean_steps"],
+            "nan_episodes": again["nan_episodes"], "successes": again["successes"],
+            "physics_steps_per_s": again["mean_steps"] * cfg.rollouts * 25 / max(again["seconds"], 1e-9)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", default=["lift", "door", "wipe"])
+    ap.add_argument("--archs", nargs="+", default=["MA", "WA", "WA_OSC", "WA_INT"])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--envs", type=int, default=50)
+    ap.add_argument("--chunk", type=int, default=500, help="vmap width (the batch runs in chunks of this)")
+    ap.add_argument("--size", default="paper", choices=["paper", "cpu"])
+    ap.add_argument("--horizon-scale", type=float, default=1.0, help="fraction of each task's horizon")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    from wavejax.cli import _setup_jax
+
+    _setup_jax(cache=False)
+    import jax
+
+    rows = []
+    header = f"{'task':5} {'arch':7} {'rollouts':>8} {'horizon':>7} {'steps':>7} {'compile s':>9} " \
+             f"{'steady s':>8} {'physics steps/s':>15}"
+    print(f"# device: {device_name()} ({jax.default_backend()}), host {platform.node()}, jax {jax.__version__}")
+    print(header, flush=True)
+    for t in args.tasks:
+        for a in args.archs:
+            r = evaluate_random(t, a, args.size, args.seeds, args.envs, args.chunk, args.horizon_scale)
+            rows.append(r)
+            print(f"{t:5} {a:7} {r['rollouts']:>8} {r['horizon']:>7} {r['mean_steps']:>7.0f} {r['compile_s']:>9.1f} "
+                  f"{r['steady_s']:>8.1f} {r['physics_steps_per_s']:>15,.0f}", flush=True)
+            if args.json:  # progressively, so a run cut short keeps what it measured
+                _dump(args, rows)
+    total = {"compile_s": sum(r["compile_s"] for r in rows), "steady_s": sum(r["steady_s"] for r in rows),
+             "rollouts": sum(r["rollouts"] for r in rows)}
+    print(f"total: {total['rollouts']} rollouts, steady state {total['steady_s']:.1f} s, "
+          f"compile {total['compile_s']:.1f} s")
+    if args.json:
+        _dump(args, rows, total)
+    return 0
+
+
+def _dump(args, rows, total=None):
+    import jax
+
+    meta = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__,
+            "date": time.strftime("%Y-%m-%d"), "command": "python benchmarks/protocol.py " + " ".join(sys.argv[1:])}
+    tmp = args.json + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump({"meta": meta, "rows": rows, "total": total}, f, indent=2)
+    os.replace(tmp, args.json)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

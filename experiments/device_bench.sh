@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# GPU benchmarks through the device tool (results to $OUT). Stages, run as separate calls:
+#
+#   bash experiments/device_bench.sh loop       # benchmarks/run.py: Lift at batch 1k/4k/16k, Door and Wipe at 4k
+#   bash experiments/device_bench.sh train      # benchmarks/bench_train.py, Wipe and Lift sizes, with PyTorch
+#   bash experiments/device_bench.sh protocol   # benchmarks/protocol.py: 12 evaluations x 500 rollouts
+#
+# The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes.
+set -uo pipefail
+SITE=${SITE:-/tmp/site}
+OUT=${OUT:-runs/device}
+mkdir -p "$OUT"
+python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" .whl/*.whl || exit 1
+export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader > "$OUT/gpu.txt" 2>&1
+case "$1" in
+  loop)
+    python3 benchmarks/run.py --tasks lift --modes policy teleop --batches 1024 4096 16384 --devices 1 \
+        --steps 20 --chunk 16384 --json "$OUT/loop_lift.json" 2>&1 | tee "$OUT/loop_lift.txt"
+    python3 benchmarks/run.py --tasks door wipe --modes policy --batches 4096 --devices 1 \
+        --steps 20 --chunk 16384 --json "$OUT/loop_door_wipe.json" 2>&1 | tee "$OUT/loop_door_wipe.txt" ;;
+  train)
+    for size in wipe lift; do
+      python3 benchmarks/bench_train.py --size "$size" --batch 300 --steps 20 --torch \
+          --json "$OUT/train_$size.json" 2>&1 | tee "$OUT/train_$size.txt"
+    done ;;
+  protocol)
+    python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
+  *) echo "stage = $1; allowed: loop, train, protocol" >&2; exit 2 ;;
+esac
