@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Paper-size Lift table (SPEC §5-§7) on one GPU machine reached through the device tool.
 #
-#   bash experiments/device_lift.sh            # env: DATA, ARCHS, EPOCHS, BUDGET (training s), OUT, SITE
+#   bash experiments/device_lift.sh            # env: DATA, OSC_DATA, ARCHS, EPOCHS, BUDGET (training s), OUT, SITE
+#
+# WA_OSC trains on its own demonstrations (teleoperated through the OSC slave): OSC_DATA, or collected here.
 #
 # The mujoco wheels come in .whl/ (see README, "GPU"). One process per architecture, all sharing one
 # dataset, so that their XLA compilations use the host's cores at the same time. Checkpoints stay in /tmp
@@ -20,7 +22,8 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" 
 parts=()
 for a in $ARCHS; do
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 python3 experiments/lift_table.py --dataset "$DATA" --out "/tmp/lift_$a" \
-      --archs "$a" --epochs "$EPOCHS" --max-train-seconds "$BUDGET" > "$OUT/lift_$a.log" 2>&1 &
+      --archs "$a" --epochs "$EPOCHS" --max-train-seconds "$BUDGET" ${OSC_DATA:+--osc-dataset "$OSC_DATA"} \
+      > "$OUT/lift_$a.log" 2>&1 &
   parts+=("/tmp/lift_$a")
 done
 wait || true

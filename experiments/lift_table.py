@@ -1,7 +1,7 @@
 """Reproduce Table I (Lift) of the paper: collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
 
     python experiments/lift_table.py --out runs/lift_table [--demos 200] [--size lift] [--epochs 500]
-        [--archs MA WA WA_OSC WA_INT] [--dataset DIR] [--max-train-seconds S] [--set FIELD=VALUE ...]
+        [--archs MA WA WA_OSC WA_INT] [--dataset DIR] [--osc-dataset DIR] [--max-train-seconds S] [--set FIELD=VALUE ...]
     python experiments/lift_table.py --combine runs/a runs/b ... --out runs/lift_table
 
 Architectures may run in separate processes (one ``--archs`` each, sharing one ``--dataset``), which on a GPU
@@ -28,7 +28,7 @@ set_xla_flags()
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wavejax import data, evaluate, operators, tasks, train  # noqa: E402
+from wavejax import architectures, data, evaluate, operators, tasks, train  # noqa: E402
 from wavejax.cli import MODEL_SIZES, _override  # noqa: E402
 from wavejax.policy import PolicyConfig  # noqa: E402
 from wavejax.train import TrainConfig  # noqa: E402
@@ -36,10 +36,11 @@ from wavejax.train import TrainConfig  # noqa: E402
 PAPER = {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)}
 
 
-def write_results(out: Path, rows, runs, collect_manifest, t0):
+def write_results(out: Path, rows, runs, manifests, t0):
     meta = {"command": " ".join(["python"] + sys.argv), "device": str(jax.devices()[0]),
             "date": time.strftime("%Y-%m-%d"), "total_seconds": round(time.perf_counter() - t0, 1),
-            "dataset": {k: collect_manifest.get(k) for k in ("kept", "attempted", "seconds", "loop", "sha256")}}
+            "datasets": {t: {k: m.get(k) for k in ("kept", "attempted", "seconds", "loop", "controller", "sha256")}
+                         for t, m in manifests.items()}}
     _write(out, meta, rows, runs)
 
 
@@ -84,6 +85,8 @@ def main():
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--envs", type=int, default=50)
     ap.add_argument("--dataset", help="dataset folder to use or create (default: <out>/data)")
+    ap.add_argument("--osc-dataset", help="WA_OSC's dataset, teleoperated through its own slave controller "
+                    "(default: <out>/data_WA_OSC)")
     ap.add_argument("--max-train-seconds", type=float, default=0.0, help="wall-clock budget per training (0: none)")
     ap.add_argument("--combine", nargs="+", metavar="DIR", help="join results.json of these runs into --out")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
@@ -93,20 +96,30 @@ def main():
     if args.combine:
         combine(args.combine, out)
         return
-    ds = Path(args.dataset) if args.dataset else out / "data"
     t0 = time.perf_counter()
-    if not (ds / "manifest.json").is_file():
-        task = tasks.make("lift", arch="WA")
-        arrays, stats = data.collect(task, operators.make("lift"), args.demos, batch=args.demo_batch,
-                                     chunk=args.demo_batch)
-        data.save(ds, arrays, {"task": "lift", "horizon": task.horizon, "kept": stats.kept,
-                               "succeeded": stats.succeeded, "attempted": stats.attempted,
-                               "seconds": round(stats.seconds, 2), "loop": task.loop})
-        print(f"collected {stats.kept}/{stats.attempted} in {stats.seconds:.1f} s", flush=True)
-    collect_manifest = json.loads((ds / "manifest.json").read_text())
+    datasets = {}
+
+    def dataset_for(arch):
+        """The impedance-slave dataset (MA, WA, WA_INT) or WA_OSC's own, collected here if missing."""
+        teleop = "WA" if architectures.demo_controller(arch) in (None, "wave_impedance") else arch
+        if teleop not in datasets:
+            given = args.dataset if teleop == "WA" else args.osc_dataset
+            ds = Path(given) if given else out / ("data" if teleop == "WA" else f"data_{teleop}")
+            if not (ds / "manifest.json").is_file():
+                task = tasks.make("lift", arch=teleop)
+                arrays, stats = data.collect(task, operators.make("lift"), args.demos, batch=args.demo_batch,
+                                             chunk=args.demo_batch)
+                data.save(ds, arrays, {"task": "lift", "horizon": task.horizon, "kept": stats.kept,
+                                       "succeeded": stats.succeeded, "attempted": stats.attempted,
+                                       "controller": task.arch.controller, "arch": teleop,
+                                       "seconds": round(stats.seconds, 2), "loop": task.loop})
+                print(f"collected {stats.kept}/{stats.attempted} ({teleop}) in {stats.seconds:.1f} s", flush=True)
+            datasets[teleop] = ds
+        return datasets[teleop]
 
     rows, runs = [], {}
     for arch in args.archs:
+        ds = dataset_for(arch)
         tcfg = _override(TrainConfig, TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(out / arch),
                                                   epochs=args.epochs, max_seconds=args.max_train_seconds),
                          args.set)
@@ -136,7 +149,8 @@ def main():
         runs[arch] = {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg),
                       "history": summary["history"]}
         print(evaluate.format_table([result]), flush=True)
-        write_results(out, rows, runs, collect_manifest, t0)
+        write_results(out, rows, runs, {t: json.loads((d / "manifest.json").read_text()) for t, d in datasets.items()},
+                      t0)
 
 
 if __name__ == "__main__":

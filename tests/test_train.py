@@ -86,6 +86,38 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
 
 
+def test_wave_labels_must_come_from_the_same_slave_controller(synthetic, tmp_path):
+    # The synthetic dataset's manifest names no controller: it counts as the impedance slave's.
+    with pytest.raises(ValueError, match="collected with the slave controller 'wave_impedance'.*wave_osc"):
+        train.train(_cfg(synthetic, tmp_path, arch="WA_OSC", epochs=1), SMALL)
+
+
+def test_policy_observes_its_own_previous_action():
+    # MA ramps between commands: the tick-mean of the executed reference is half a step stale, while the
+    # demonstrations' prev_xd_r is the previous label exactly. The policy must see its last output.
+    from wavejax import policy, rollout, tasks
+
+    task = tasks.make("lift", arch="MA", horizon=3)
+    p = task.default_params()
+    keys = policy.obs_keys_for(task, "MA")
+    pcfg = dataclasses.replace(SMALL, arch="MA", obs_keys=keys, action_dim=7)
+    obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
+    pparams = policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
+    actor = rollout.policy_actor(task, p, pcfg)
+
+    def two_steps(key):
+        ts = task.reset(p, key)
+        a = actor.init(key, pparams)
+        ts1, a, _, ticks1 = actor.step(a, ts, key)
+        ts2, a, _, ticks2 = actor.step(a, ts1, key)
+        return ts1, ts2, ticks2
+
+    ts1, ts2, ticks2 = jax.jit(two_steps)(jax.random.key(2))
+    np.testing.assert_allclose(ts2.obs["prev_xd_r"], ts2.command, rtol=1e-6)  # the new command, reached at the end
+    np.testing.assert_allclose(ticks2["command"][0], ts1.command + (ts2.command - ts1.command) / 25, rtol=1e-5)
+    assert np.abs(ts2.command - ts1.command).max() > 1e-4                   # the ramp is not trivial
+
+
 def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     _, batches = collected
     keys, ts, recs = batches[0]

@@ -36,6 +36,22 @@ ARCHITECTURES: dict[str, Architecture] = {
 }
 
 
+#: controllers a teleoperation slave can run: the wave ones (MA's motion controller takes no wave).
+WAVE_CONTROLLERS = ("wave_impedance", "wave_osc", "force_input")
+
+
+def demo_controller(name: str) -> str | None:
+    """The slave controller demonstrations for ``name`` must be collected with; None if any will do.
+
+    A wave label only means what it meant during teleoperation when the same controller receives it: the
+    waves that drove the impedance controller do not make the operational-space one do the same motion.
+    MA learns the reference motion the slave executed, which its motion controller reproduces (replayed
+    open loop, it succeeds), so MA trains on any wave controller's demonstrations.
+    """
+    a = get(name)
+    return None if a.controller not in WAVE_CONTROLLERS else a.controller
+
+
 def get(name: str) -> Architecture:
     """Look an architecture up by name, with an error that lists the allowed ones."""
     try:

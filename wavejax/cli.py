@@ -81,10 +81,17 @@ def cmd_collect(args) -> int:
 
     from wavejax import data, operators, tasks
 
-    task = tasks.make(args.task, arch="WA", horizon=args.horizon)
+    from wavejax import architectures
+
+    controller = architectures.get(args.arch).controller
+    if controller not in architectures.WAVE_CONTROLLERS:
+        raise ValueError(f"--arch = {args.arch!r} runs {controller!r}, which takes no wave; teleoperate with "
+                         f"one whose slave is a wave controller {architectures.WAVE_CONTROLLERS} (MA trains on "
+                         f"the WA demonstrations)")
+    task = tasks.make(args.task, arch=args.arch, horizon=args.horizon)
     operator = operators.make(args.task)
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation "
-          f"(batch {args.batch}, horizon {task.horizon} steps, {jax.devices()[0].platform})")
+          f"(slave {controller}, batch {args.batch}, horizon {task.horizon} steps, {jax.devices()[0].platform})")
     arrays, stats = data.collect(task, operator, args.demos, seed=args.seed, batch=args.batch,
                                  chunk=args.chunk,
                                  progress=lambda k, a, s: _progress(k, a, s, args.demos))
@@ -94,7 +101,7 @@ def cmd_collect(args) -> int:
         return 1
     manifest = {
         "task": args.task, "seed": args.seed, "horizon": task.horizon, "batch": args.batch,
-        "controller": "wave_impedance", "loop": task.loop,
+        "controller": controller, "arch": args.arch, "loop": task.loop,
         "gains": {k: [float(x) for x in jax.numpy.ravel(v)] for k, v in task.default_params().gains._asdict().items()},
         "kept": stats.kept, "succeeded": stats.succeeded, "attempted": stats.attempted, "nan": stats.nan,
         "seconds": round(stats.seconds, 2), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -207,27 +214,33 @@ def cmd_quickstart(args) -> int:
     _setup_jax(not args.no_cache)
     import jax
 
-    from wavejax import data, evaluate, operators, tasks, train
+    from wavejax import architectures, data, evaluate, operators, tasks, train
     from wavejax.policy import PolicyConfig
     from wavejax.train import TrainConfig
 
     root = Path(args.out)
     t_start = time.perf_counter()
-    ds = root / "data"
-    if not (ds / "manifest.json").is_file():
-        task = tasks.make("lift", arch="WA")
-        print(f"[1/3] collecting {args.demos} Lift demonstrations")
-        arrays, stats = data.collect(task, operators.make("lift"), args.demos, seed=args.seed, batch=args.demos_batch,
-                                     chunk=args.demos_batch,
-                                     progress=lambda k, a, s: _progress(k, a, s, args.demos))
-        print()
-        data.save(ds, arrays, {"task": "lift", "seed": args.seed, "horizon": task.horizon, "kept": stats.kept,
-                               "succeeded": stats.succeeded, "attempted": stats.attempted,
-                               "seconds": round(stats.seconds, 2), "loop": task.loop})
-    else:
-        print(f"[1/3] reusing the dataset in {ds}")
-    rows = []
+    rows, datasets = [], {}
     for arch in args.arch:
+        # One dataset per slave controller: the impedance one serves MA, WA and WA_INT; WA_OSC gets its own.
+        teleop_arch = "WA" if architectures.demo_controller(arch) in (None, "wave_impedance") else arch
+        ds = root / ("data" if teleop_arch == "WA" else f"data_{teleop_arch}")
+        if teleop_arch in datasets:
+            ds = datasets[teleop_arch]
+        elif (ds / "manifest.json").is_file():
+            print(f"[1/3] reusing the dataset in {ds}")
+        else:
+            task = tasks.make("lift", arch=teleop_arch)
+            print(f"[1/3] collecting {args.demos} Lift demonstrations (slave {task.arch.controller})")
+            arrays, stats = data.collect(task, operators.make("lift"), args.demos, seed=args.seed,
+                                         batch=args.demos_batch, chunk=args.demos_batch,
+                                         progress=lambda k, a, s: _progress(k, a, s, args.demos))
+            print()
+            data.save(ds, arrays, {"task": "lift", "seed": args.seed, "horizon": task.horizon, "kept": stats.kept,
+                                   "succeeded": stats.succeeded, "attempted": stats.attempted,
+                                   "controller": task.arch.controller, "arch": teleop_arch,
+                                   "seconds": round(stats.seconds, 2), "loop": task.loop})
+        datasets[teleop_arch] = ds
         tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / arch), epochs=args.epochs,
                            eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
                            period_epochs=max(args.epochs, 1), batch=args.batch, passes=args.passes, seed=args.seed)
@@ -313,6 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=_positive("--batch"), default=64, help="episodes simulated at once")
     p.add_argument("--chunk", type=_positive("--chunk"), default=32, help="vmap chunk inside a batch")
     p.add_argument("--horizon", type=_positive("--horizon"), default=None, help="policy steps per episode")
+    p.add_argument("--arch", default="WA", help="whose slave controller the robot runs while teleoperated: WA "
+                   "(impedance; its demos serve MA, WA and WA_INT), WA_OSC or WA_FORCE")
     p.add_argument("--no-cache", action="store_true", help="disable JAX's persistent compilation cache")
     p.set_defaults(func=cmd_collect)
 

@@ -65,15 +65,21 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.action_dim = {self.action_dim}; allowed 6 or 7")
 
 
-def obs_keys_for(task, arch: str, observe_force: bool = False) -> tuple:
-    """What a policy of ``arch`` observes on ``task``: robot pose, gripper, task state, previous action
-    (and reaction), and for the ablation the interaction force."""
+def obs_keys_for(task, arch: str, observe_force: bool = False, observe_gripper: bool = False) -> tuple:
+    """What a policy of ``arch`` observes on ``task`` (SPEC §6): robot pose, task state, previous action
+    (and reaction); for the ablations, the interaction force and the finger positions.
+
+    The fingers are left out by default, as in the paper. Given them, a cloned policy learns to close the
+    gripper once it sees the fingers closing: one step late on held-out demonstrations, and never in closed
+    loop, where nothing else starts them (the "copycat" confusion of behaviour cloning; seen on Lift,
+    results/quickstart_cpu.md).
+    """
     a = architectures.get(arch)
     sample = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
-    robot = ROBOT_OBS + (("gripper_qpos",) if "gripper_qpos" in sample else ())
-    common = set(robot) | {"prev_u", "prev_v", "prev_xd_r", "force"}
+    gripper = ("gripper_qpos",) if observe_gripper and "gripper_qpos" in sample else ()
+    common = set(ROBOT_OBS) | {"gripper_qpos", "prev_u", "prev_v", "prev_xd_r", "force"}
     task_keys = tuple(sorted(k for k in sample if k not in common))
-    return robot + task_keys + a.action_obs + (("force",) if observe_force else ())
+    return ROBOT_OBS + gripper + task_keys + a.action_obs + (("force",) if observe_force else ())
 
 
 def flatten_obs(obs: dict, keys: tuple):

@@ -171,6 +171,8 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
     """
     from wavejax import policy
 
+    prev_key = task.arch.action_obs[0]  # the previous action: prev_xd_r (MA) or prev_u (wave archs)
+
     def init(key, pparams):
         del key
         obs_dim = pparams["norm"]["obs_mean"].shape[0]
@@ -187,6 +189,11 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
             action = jnp.concatenate([action, jnp.zeros(1)])
         source = hold_or_ramp(task.arch.interpolate if interpolate is None else interpolate, latency)
         new, _, ticks = task.advance(params, ts, action[6], source, (ts.command, action[:6]))
+        # The previous action the policy observes is its own last output. In the demonstrations that entry
+        # is the previous step's label exactly (the tick-mean of what reached the slave), but in a ramped
+        # rollout the tick-mean would be the midpoint of the old and new commands: half a step stale.
+        prev = jnp.where(new.done & ts.done, new.obs[prev_key], action[:6])
+        new = new._replace(obs={**new.obs, prev_key: prev})
         return new, (buf, mask, pparams), action[6], ticks
 
     return Actor(init, step)

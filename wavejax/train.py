@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import checkpoint, data, evaluate, optim, policy, tasks
+from wavejax import architectures, checkpoint, data, evaluate, optim, policy, tasks
 from wavejax.policy import PolicyConfig
 
 
@@ -37,6 +37,8 @@ class TrainConfig:
       split_seed: seeds the train/validation split instead of ``seed`` (a hyperparameter scan shares
         one split between members of different seeds); None: ``seed``.
       observe_force: the ablation that adds the interaction force to the observation.
+      observe_gripper: the ablation that adds the finger positions (off, as in the paper: see
+        :func:`wavejax.policy.obs_keys_for`).
       max_seconds: wall-clock budget for this call of :func:`train` (0: none). The epoch that runs past it
         is treated as the last one: it evaluates, checkpoints and stops (``stopped_on_time`` in the summary).
         A time-limited run is not reproducible epoch for epoch; resume it to continue.
@@ -60,6 +62,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     seed: int = 0
     observe_force: bool = False
+    observe_gripper: bool = False
     max_seconds: float = 0.0
     split_seed: int | None = None
 
@@ -180,9 +183,15 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
     arrays, manifest = data.load(tcfg.dataset)
     if manifest.get("task") != tcfg.task:
         raise ValueError(f"dataset {tcfg.dataset} holds task {manifest.get('task')!r}, not task = {tcfg.task!r}")
+    need, have = architectures.demo_controller(tcfg.arch), manifest.get("controller", "wave_impedance")
+    if need is not None and need != have:
+        raise ValueError(f"dataset {tcfg.dataset} was collected with the slave controller {have!r}; arch = "
+                         f"{tcfg.arch!r} acts through {need!r}, so its waves would not mean the same. Collect "
+                         f"with `wavejax collect {tcfg.task} --arch {tcfg.arch}`")
     task = tasks.make(tcfg.task, arch=tcfg.arch)
     pcfg = dataclasses.replace(pcfg, arch=tcfg.arch,
-                               obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force),
+                               obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force,
+                                                            tcfg.observe_gripper),
                                action_dim=7 if task.has_gripper else 6)
     split_seed = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
     train_ids, val_ids = data.split_demos(len(arrays["length"]), split_seed, tcfg.val_fraction)
