@@ -1,0 +1,48 @@
+"""When does a trained Lift policy switch its gripper, against the operator, on held-out demos?
+
+    python experiments/gripper_timing.py RUN/last.ckpt
+
+Teacher-forced: every window comes from the demonstration itself, so this reads what the network learned,
+not what it does in closed loop. For each validation demo it prints the step(s) where the label's close
+command switches sign and where the prediction's does, and the motion channel's mean relative error.
+A prediction that switches exactly one step after every label is reading the fingers, not the scene
+(results/quickstart_cpu.md).
+"""
+
+import sys
+
+from wavejax.cli import set_xla_flags
+
+set_xla_flags()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wavejax import data, policy, train  # noqa: E402
+
+
+def main(path: str) -> None:
+    tcfg, pcfg, params = train.load_policy(path)
+    arrays, _ = data.load(tcfg.dataset)
+    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
+    _, val = data.split_demos(len(arrays["length"]), split, tcfg.val_fraction)
+    seq = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, True, val)
+
+    def predict(demo, t):
+        obs, _, mask = data.window(seq, demo, t, pcfg.context)
+        return policy.act(pcfg, params, obs, mask)
+
+    T = seq.obs.shape[1]
+    pred = np.asarray(jax.jit(jax.vmap(jax.vmap(predict, (None, 0)), (0, None)))(jnp.arange(len(val)), jnp.arange(T)))
+    act, length = np.asarray(seq.act), np.asarray(seq.length)
+    for i, d in enumerate(val):
+        L = length[i]
+        switch = lambda g: (np.flatnonzero(np.diff(np.sign(g)) != 0) + 1).tolist()
+        err = np.abs(pred[i, :L, :6] - act[i, :L, :6]).mean() / np.abs(act[i, :L, :6]).mean()
+        print(f"demo {d}: label switches at {switch(act[i, :L, 6])}, prediction at {switch(pred[i, :L, 6])[:8]}, "
+              f"motion relative error {err:.3f}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
