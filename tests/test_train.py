@@ -84,6 +84,19 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
     train.train(_cfg(synthetic, tmp_path, epochs=2), SMALL)
     with pytest.raises(ValueError, match="config mismatch"):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
+    # The device count is not part of the match: results do not depend on it (test_sharding.py).
+    assert train.train(_cfg(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
+
+
+def test_data_parallel_device_count():
+    n = jax.local_device_count()
+    assert train.data_devices(TrainConfig(batch=4 * n)) == n  # 0: all local devices that divide the batch
+    assert train.data_devices(TrainConfig(batch=1)) == 1
+    assert train.data_devices(TrainConfig(batch=4 * n, devices=1)) == 1 and train.data_mesh(TrainConfig(devices=1)) is None
+    with pytest.raises(ValueError, match=r"TrainConfig.batch = 301 is not divisible by TrainConfig.devices = 2"):
+        TrainConfig(batch=301, devices=2)
+    with pytest.raises(ValueError, match=f"TrainConfig.devices = {n + 1}, but there are {n} local devices"):
+        train.data_devices(TrainConfig(batch=n + 1, devices=n + 1))
 
 
 def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):

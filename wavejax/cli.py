@@ -173,7 +173,12 @@ def cmd_train(args) -> int:
     if args.task not in tasks.REGISTRY:
         raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
     tcfg, pcfg = _train_configs(args)
-    print(f"training {tcfg.arch} on {tcfg.task} from {tcfg.dataset} -> {tcfg.out}")
+    import jax
+
+    n, local = train.data_devices(tcfg), jax.local_device_count()
+    print(f"training {tcfg.arch} on {tcfg.task} from {tcfg.dataset} -> {tcfg.out}; batch {tcfg.batch} split over "
+          f"{n} of {local} local devices" + (" (the most that divide it; --set devices=N to choose)"
+                                             if n < local and not tcfg.devices else ""))
     summary = train.train(tcfg, pcfg, resume=not args.fresh, progress=_print_row)
     print(f"done after {summary['epochs']} epochs ({summary['steps_per_epoch']} steps each); "
           f"checkpoint {summary['checkpoint']}")

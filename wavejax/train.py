@@ -3,6 +3,11 @@ periodic in-graph rollouts, early stopping, checkpoints, and exact resume.
 
 Randomness is a pure function of (seed, epoch), and the optimiser state carries its step count, so a run
 resumed from a checkpoint continues to the same result as an uninterrupted one.
+
+Data parallelism: each step's batch of windows is split over a 1-D mesh of local devices (axis
+:data:`DATA_AXIS`) with ``shard_map``; params and optimiser state are replicated, and the per-device
+gradients are summed with ``psum``. Every window's dropout key is drawn from the step's key before the
+split, so a run gives the same result on any device count, up to the order of float reductions.
 """
 
 from __future__ import annotations
@@ -37,6 +42,10 @@ class TrainConfig:
       split_seed: seeds the train/validation split instead of ``seed`` (a hyperparameter scan shares
         one split between members of different seeds); None: ``seed``.
       observe_force: the ablation that adds the interaction force to the observation.
+      devices: local devices each step's batch is split over (data parallelism; see :func:`data_devices`).
+        0: as many as possible: the most local devices, up to all, that divide ``batch``; 1: one device,
+        no sharding. Results do not depend on it beyond float reduction order, so a run may resume on
+        another count.
       max_seconds: wall-clock budget for this call of :func:`train` (0: none). The epoch that runs past it
         is treated as the last one: it evaluates, checkpoints and stops (``stopped_on_time`` in the summary).
         A time-limited run is not reproducible epoch for epoch; resume it to continue.
@@ -62,6 +71,7 @@ class TrainConfig:
     observe_force: bool = False
     max_seconds: float = 0.0
     split_seed: int | None = None
+    devices: int = 0
 
     def __post_init__(self):
         for name in ("epochs", "batch", "eval_every", "period_epochs"):
@@ -75,6 +85,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr_min = {self.lr_min}, lr_max = {self.lr_max}; need 0 < min <= max")
         if self.eval_envs < 0:
             raise ValueError(f"TrainConfig.eval_envs = {self.eval_envs}; must be >= 0")
+        if self.devices < 0:
+            raise ValueError(f"TrainConfig.devices = {self.devices}; must be >= 0 (0: all that divide batch)")
+        if self.devices and self.batch % self.devices:
+            raise ValueError(f"TrainConfig.batch = {self.batch} is not divisible by TrainConfig.devices = "
+                             f"{self.devices}: every device takes an equal share of the batch")
 
 
 def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
@@ -97,18 +112,84 @@ def hyper(tcfg: TrainConfig, pcfg: PolicyConfig) -> Hyper:
     return Hyper(lr_max=tcfg.lr_max, lr_min=tcfg.lr_min, weight_decay=tcfg.weight_decay, dropout=pcfg.dropout)
 
 
-def masked_mse(pred, target, mask):
-    """Mean squared error over masked-in positions: pred/target (B, C, A), mask (B, C)."""
+def masked_mse(pred, target, mask, count=None):
+    """Mean squared error over masked-in positions: pred/target (B, C, A), mask (B, C).
+
+    ``count``: the number of masked-in positions to divide by, ``sum(mask)`` if None (a data-parallel
+    shard passes its whole batch's, so that the shards' losses sum to the batch's).
+    """
     err = jnp.sum(jnp.square(pred - target), -1) * mask
-    return jnp.sum(err) / (jnp.maximum(jnp.sum(mask), 1.0) * pred.shape[-1])
+    total = jnp.sum(err)
+    return total / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
+
+
+def window_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
+                axis: str | None = None):
+    """Loss of windows ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
+    action units.
+
+    ``axis``: inside ``shard_map`` over windows, the mesh axis they are split over. The result is then
+    this shard's share of the whole batch's loss (its squared errors over the batch's count of masked-in
+    positions), so that the shards' losses, and their gradients, sum to the batch's.
+    """
+    obs, act, mask = jax.vmap(lambda i: data.window(seq, i[0], i[1], pcfg.context))(idx)
+    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
+    m = mask.astype(jnp.float32)
+    count = None if axis is None else jax.lax.psum(jnp.sum(m), axis)
+    return masked_mse(pred, policy.normalize_actions(params, act), m, count)
 
 
 def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None):
-    """Loss of a batch of windows ``idx`` (B, 2) = (demo, end step), in normalised action units."""
-    obs, act, mask = jax.vmap(lambda i: data.window(seq, i[0], i[1], pcfg.context))(idx)
+    """Loss of a batch of windows ``idx`` (B, 2) = (demo, end step), one dropout key per window drawn
+    from ``key``, in normalised action units."""
+    return window_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout)
+
+
+#: the mesh axis that each step's windows are split over.
+DATA_AXIS = "data"
+
+
+def data_devices(tcfg: TrainConfig) -> int:
+    """How many local devices each step's batch is split over: ``tcfg.devices`` if set, else the most
+    local devices, up to all of them, that divide ``tcfg.batch`` (so every device takes an equal share:
+    ``batch = 300`` on 8 devices uses 6; a multiple of the device count uses all)."""
+    local = jax.local_device_count()
+    if tcfg.devices > local:
+        raise ValueError(f"TrainConfig.devices = {tcfg.devices}, but there are {local} local devices "
+                         "(on CPU, WAVEJAX_CPU_DEVICES sets how many; see cli.set_xla_flags)")
+    if tcfg.devices:
+        return tcfg.devices
+    return max(k for k in range(1, min(local, tcfg.batch) + 1) if tcfg.batch % k == 0)
+
+
+def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
+    """The 1-D mesh (axis :data:`DATA_AXIS`) of the first :func:`data_devices` local devices; None for
+    one device, which runs unsharded."""
+    n = data_devices(tcfg)
+    return None if n == 1 else jax.sharding.Mesh(np.array(jax.local_devices()[:n]), (DATA_AXIS,))
+
+
+def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None):
+    """Training loss of the windows ``idx`` (B, 2) and its gradient with respect to ``params``.
+
+    With a ``mesh``, the windows and their dropout keys are split over its :data:`DATA_AXIS`
+    (``shard_map``, params replicated); each device differentiates its share of the loss and the shares
+    are summed over devices (``psum``), so the result is the batch's loss and gradient on every device.
+    The keys are those of :func:`batch_loss`, drawn for the whole batch before the split, so they do not
+    depend on the device count.
+    """
+    if mesh is None:
+        return jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True, dropout))(params)
     keys = jax.random.split(key, idx.shape[0])
-    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
-    return masked_mse(pred, policy.normalize_actions(params, act), mask.astype(jnp.float32))
+
+    def shard(params, idx, keys):  # idx (B / devices, 2)
+        loss, grads = jax.value_and_grad(
+            lambda p: window_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS))(params)
+        return jax.lax.psum((loss, grads), DATA_AXIS)
+
+    P = jax.sharding.PartitionSpec
+    return jax.shard_map(shard, mesh=mesh, in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS)), out_specs=P(),
+                         check_vma=False)(params, idx, keys)
 
 
 def steps_per_epoch(tcfg: TrainConfig, n_windows: int) -> int:
@@ -116,10 +197,11 @@ def steps_per_epoch(tcfg: TrainConfig, n_windows: int) -> int:
 
 
 def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
-               adam: optim.AdamWConfig, params, opt, key, hp: Hyper):
+               adam: optim.AdamWConfig, params, opt, key, hp: Hyper, mesh=None):
     """One epoch of AdamW steps over shuffled windows: ``-> (params, opt_state, metrics)``.
 
-    Pure and written for one model; ``hp`` may be traced, so a scan vmaps this over models.
+    Pure and written for one model; ``hp`` may be traced, so a scan vmaps this over models. With a
+    ``mesh`` (:func:`data_mesh`), each step's windows are split over its devices (:func:`loss_and_grad`).
     """
     W = seq.index.shape[0]
     n_perm = math.ceil(steps * tcfg.batch / W)
@@ -127,8 +209,7 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps
     def train_step(carry, args):
         params, opt = carry
         idx, key = args
-        loss, grads = jax.value_and_grad(
-            lambda p: batch_loss(pcfg, p, seq, idx, key, True, hp.dropout))(params)
+        loss, grads = loss_and_grad(pcfg, seq, params, idx, key, hp.dropout, mesh)
         # Normalisation statistics are data, not weights: never updated.
         grads["norm"] = jax.tree.map(jnp.zeros_like, grads["norm"])
         lr = optim.cosine_warm_restarts(opt.step, steps, hp.lr_max, hp.lr_min, tcfg.period_epochs)
@@ -145,11 +226,31 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps
     return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
 
 
+def replicate(tree, mesh):
+    """``tree`` placed on every device of ``mesh`` (unchanged for None). Params and optimiser state go
+    through this before the first epoch: a jitted epoch given uncommitted arrays compiles again for its
+    own replicated outputs."""
+    if mesh is None:
+        return tree
+    return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+
+
+def _jit_on(fn, mesh):
+    """``jax.jit(fn)``; with a mesh, every input and output replicated on it."""
+    if mesh is None:
+        return jax.jit(fn)
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    return jax.jit(fn, in_shardings=replicated, out_shardings=replicated)
+
+
 def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
                   adam: optim.AdamWConfig):
-    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch."""
+    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch, data-parallel
+    over :func:`data_devices` devices (params, optimiser state and metrics replicated on them)."""
     hp = Hyper(tcfg.lr_max, tcfg.lr_min, adam.weight_decay, pcfg.dropout)
-    return jax.jit(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, steps, adam, params, opt, key, hp))
+    mesh = data_mesh(tcfg)
+    return _jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, steps, adam, params, opt, key, hp, mesh),
+                   mesh)
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
@@ -209,7 +310,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts succeeded most often
     (rollouts need ``eval_envs`` > 0); ``epoch_XXXXX.ckpt`` keeps each of them.
 
-    With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it.
+    With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it
+    (``epochs``, ``max_seconds`` and ``devices`` may differ).
     """
     task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg)
     config = run_config(tcfg, pcfg)
@@ -222,8 +324,9 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
 
     history, start = [], 0
     if resume and last.is_file():
-        # A resumed run may be given more epochs; anything else that differs is an error.
-        ckpt = checkpoint.load(last, expect_config=config, ignore=("train.epochs", "train.max_seconds"))
+        # A resumed run may be given more epochs, or other devices; anything else that differs is an error.
+        ckpt = checkpoint.load(last, expect_config=config,
+                               ignore=("train.epochs", "train.max_seconds", "train.devices"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
         opt = _opt_from_dict(ckpt["opt_state"])
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
@@ -232,6 +335,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         opt = optim.init(params)
 
     epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, steps, adam)
+    devices = data_devices(tcfg)
+    params, opt = replicate((params, opt), data_mesh(tcfg))
     val_fn = make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)) if seq_val is not None else None
     eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg, tcfg.eval_envs)
                if tcfg.eval_envs else None)
@@ -258,7 +363,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                 stopped = row["rollout_success"] >= tcfg.success_threshold
             history.append(row)
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
-                    "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0])}
+                    "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),
+                    "data_devices": devices}
             paths = [last, out / f"epoch_{epoch + 1:05d}.ckpt"]
             if "rollout_success" in row and row["rollout_success"] > best_success:
                 best_success = row["rollout_success"]
@@ -275,7 +381,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     return {"epochs": history[-1]["epoch"] if history else start, "history": history,
             "checkpoint": str(last), "best_checkpoint": str(out / "best.ckpt" if (out / "best.ckpt").is_file() else last),
             "policy_config": pcfg, "params": params, "task": task,
-            "steps_per_epoch": steps, "stopped_early": stopped, "stopped_on_time": out_of_time}
+            "steps_per_epoch": steps, "data_devices": devices, "stopped_early": stopped,
+            "stopped_on_time": out_of_time}
 
 
 def load_policy(path):
@@ -320,6 +427,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
 
     Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
     floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
+    Each step's windows are split over :func:`data_devices` devices, as in ``train``.
     Runs ``tcfg.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
     sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``tcfg.eval_envs`` fresh
     environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
@@ -344,7 +452,10 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     params = stack([policy.init(pcfg, jax.random.fold_in(r, 1 << 30), obs_dim, norm) for r in roots])
     opt = jax.vmap(optim.init)(params)
     hp = Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[hyper(t, p) for t, p in cfgs])))
-    epoch_fn = jax.jit(jax.vmap(lambda p, o, k, h: epoch_step(pcfg, tcfg, seq_train, steps, adam, p, o, k, h)))
+    mesh = data_mesh(tcfg)
+    params, opt, hp = replicate((params, opt, hp), mesh)
+    epoch_fn = _jit_on(jax.vmap(lambda p, o, k, h: epoch_step(pcfg, tcfg, seq_train, steps, adam, p, o, k, h, mesh)),
+                       mesh)
     val_fn = jax.jit(jax.vmap(make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)))) if seq_val is not None else None
     history = []
     t0 = time.perf_counter()
@@ -384,4 +495,5 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
                             dataset=manifest["sha256"], metadata=meta)
             out[i]["checkpoint"] = str(path)
     return {"members": out, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
+            "data_devices": data_devices(tcfg),
             "params": params, "policy_config": pcfg, "task": task}
