@@ -1,22 +1,32 @@
-"""rollout.batched spread over devices, for a collection and an evaluation sweep: the same seeds give the
-same results on 1 and 2 (forced host) devices (identical outcomes; floats equal to ~1e-5, not bitwise, since the sharded program is compiled
-apart), and repeated calls do not recompile. The evaluation function's own no-recompilation guard is in
-test_train.py (``fn._cache_size() == 1``).
+"""Results do not depend on the device count. The same seeds give the same results on 1 and 2 (forced host)
+devices for:
+
+* ``rollout.batched`` spread over devices, in a collection and in an evaluation sweep (identical outcomes;
+  floats equal to ~1e-5, not bitwise, since the sharded program is compiled apart), and repeated calls do
+  not recompile;
+* data-parallel training: epochs of ``train.make_epoch_fn`` with dropout, and a vmapped ``train.scan``
+  (params and losses equal up to float reduction order), and repeated epochs do not recompile.
+
+The evaluation function's own no-recompilation guard is in test_train.py (``fn._cache_size() == 1``).
 
 XLA's host device count is fixed when jax is imported, so the other device count runs in a subprocess
-(this file run as a script); the pytest process uses whatever count conftest gave it.
+(this file run as a script); the pytest process uses whatever count conftest gave it. The subprocess is
+started first and runs alongside the pytest process's own share: nearly all of the time is tracing and
+compiling, one core each.
 """
 
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
 HORIZON, BATCH, CHUNK = 3, 4, 2  # 2 chunks: spread over 2 devices when there are 2
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def compute():
+def rollouts() -> dict:
     """Teleoperated collection through rollout.batched on a tiny Lift config, called twice; and a tiny
     evaluation sweep (2 gain values x 2 environments) of a random policy, which goes through the same
     function."""
@@ -34,11 +44,9 @@ def compute():
     collect(keys, scripts)
     ts, recs = collect(keys, scripts)
 
-    flat = jax.tree_util.tree_flatten_with_path(recs)[0]
-    out = {"rec/" + "/".join(str(getattr(k, "key", k)) for k in path): np.asarray(leaf) for path, leaf in flat}
+    out = _flat("rec", recs)
     out.update({"qpos": np.asarray(ts.data.qpos), "success": np.asarray(ts.success), "t": np.asarray(ts.t),
                 "cache_size": np.asarray(collect._cache_size()),
-                "devices": np.asarray(jax.local_device_count()),
                 "collect_shards": np.asarray(len(ts.data.qpos.sharding.device_set))})
 
     keys_obs = policy.obs_keys_for(task, "WA")
@@ -54,37 +62,107 @@ def compute():
     return out
 
 
+def training(workdir: Path) -> dict:
+    """Two epochs of 3 steps (batch 8, dropout 0.1) on a synthetic Lift dataset, data-parallel over every
+    local device (``TrainConfig.devices = 0``), and one epoch of a 2-member scan."""
+    import jax
+
+    from wavejax import data, optim, policy, train
+    from wavejax.policy import PolicyConfig
+    from wavejax.train import TrainConfig
+
+    rng = np.random.default_rng(0)
+    N, T = 6, 8  # 6 demos of 8 steps: 5 train (40 windows), 1 validation
+    dims = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4, "gripper_to_cube": 3,
+            "prev_u": 6, "prev_v": 6, "prev_xd_r": 6}
+    arrays = {f"obs/{k}": rng.normal(size=(N, T, d)).astype(np.float32) for k, d in dims.items()}
+    arrays["u"] = np.tanh(arrays["obs/ee_pos"] @ rng.normal(size=(3, 6))).astype(np.float32)
+    arrays["gripper"] = np.sign(arrays["obs/cube_pos"][..., 0]).astype(np.float32)
+    for k in ("v", "xd_e", "xd_r"):
+        arrays[k] = np.zeros((N, T, 6), np.float32)
+    arrays["u_ticks"] = np.zeros((N, T, 25, 6), np.float32)
+    arrays["length"] = np.full(N, T, np.int32)
+    ds = data.save(workdir / "ds", arrays, {"task": "lift"})
+
+    tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out="", epochs=1, batch=8, passes=0.6,
+                       lr_max=3e-3, lr_min=3e-4, period_epochs=2, eval_envs=0, val_fraction=0.2, seed=0)
+    pcfg = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.1)
+    _, pcfg, seq, _, norm, _ = train.prepare(tcfg, pcfg)
+    steps = train.steps_per_epoch(tcfg, int(seq.index.shape[0]))
+    params = policy.init(pcfg, jax.random.key(3), int(seq.obs.shape[-1]), norm)
+    params, opt = train.replicate((params, optim.init(params)), train.data_mesh(tcfg))
+    epoch = train.make_epoch_fn(pcfg, tcfg, seq, steps, optim.AdamWConfig(weight_decay=tcfg.weight_decay))
+    losses = []
+    for e in range(2):
+        params, opt, m = epoch(params, opt, jax.random.key(e))
+        losses.append(m["loss"])
+    out = _flat("train/params", params) | {
+        "train/loss": np.asarray(losses), "train/steps": np.asarray(steps),
+        "train/cache_size": np.asarray(epoch._cache_size()),
+        "train/shards": np.asarray(len(jax.tree.leaves(params)[0].sharding.device_set))}
+
+    s = train.scan(tcfg, pcfg, [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "dropout": 0.2}])
+    out["scan/loss"] = np.asarray([m["loss"] for m in s["members"]])
+    out["scan/val_loss"] = np.asarray([m["val_loss"] for m in s["members"]])
+    return out | _flat("scan/params", s["params"])
+
+
+def _flat(prefix, tree) -> dict:
+    import jax
+
+    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {prefix + "/" + "/".join(str(getattr(k, "key", k)) for k in path): np.asarray(leaf) for path, leaf in flat}
+
+
+def compute(workdir: Path) -> dict:
+    import jax
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    return rollouts() | training(workdir) | {"devices": np.asarray(jax.local_device_count())}
+
+
 def test_one_and_two_devices_agree_and_do_not_recompile(tmp_path):
     import jax
 
-    mine = compute()
     here = jax.local_device_count()
     other = 1 if here > 1 else 2
-    path = tmp_path / "other.npz"
     env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(other))
     env.pop("XLA_FLAGS", None)
-    subprocess.run([sys.executable, __file__, str(path)], env=env, check=True, timeout=600,
-                   cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    theirs = dict(np.load(path))
-    assert sorted({int(mine["devices"]), int(theirs["devices"])}) == [1, 2]
-    two = mine if int(mine["devices"]) == 2 else theirs
-    assert int(two["collect_shards"]) == 2, "the batch was not spread over both devices"
+    proc = subprocess.Popen([sys.executable, __file__, str(tmp_path / "other")], env=env, cwd=ROOT)
+    try:
+        mine = compute(tmp_path / "mine")
+        assert proc.wait(timeout=600) == 0, "the subprocess failed"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    theirs = dict(np.load(tmp_path / "other" / "out.npz"))
+    one, many = (mine, theirs) if int(mine["devices"]) == 1 else (theirs, mine)
+    assert int(one["devices"]) == 1 and int(many["devices"]) >= 2
+    assert int(many["collect_shards"]) == 2, "the batch was not spread over both devices"
+    assert int(one["train/shards"]) == 1 and int(many["train/shards"]) >= 2, "training was not data-parallel"
     assert mine.keys() == theirs.keys()
-    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan", "sweep/successes"):
+    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan", "sweep/successes", "train/steps"):
         np.testing.assert_array_equal(mine[k], theirs[k], err_msg=k)  # same seeds -> same outcomes
-    for k in mine:
-        if k not in ("devices", "collect_shards"):
+    for k in sorted(set(mine) - {"devices", "collect_shards", "train/shards"}):
+        if k.startswith(("train/", "scan/")):
+            # Data-parallel training sums the gradient over devices: equal up to float reduction order.
+            np.testing.assert_allclose(one[k], many[k], rtol=1e-5, atol=2e-6, err_msg=k)
+        else:
             # Not bitwise: the sharded program is compiled apart and may fuse differently.
             np.testing.assert_allclose(mine[k], theirs[k], rtol=1e-4, atol=1e-5, err_msg=k)
-    assert int(mine["cache_size"]) == 1 and int(theirs["cache_size"]) == 1  # no recompilation on repeat
+    for r in (mine, theirs):  # no recompilation on repeat
+        assert int(r["cache_size"]) == 1 and int(r["train/cache_size"]) == 1
+
 
 if __name__ == "__main__":
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    sys.path.insert(0, ROOT)
     from wavejax.cli import set_xla_flags
 
     set_xla_flags()
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+    jax.config.update("jax_compilation_cache_dir", os.path.join(ROOT, ".jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
-    np.savez(sys.argv[1], **compute())
+    out = Path(sys.argv[1])
+    np.savez(out / "out.npz", **compute(out))
