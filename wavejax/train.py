@@ -235,6 +235,15 @@ def replicate(tree, mesh):
     return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
 
 
+def unreplicate(tree, mesh):
+    """A host copy of ``tree`` as uncommitted arrays (unchanged for None), for rollouts and callers: a
+    jitted rollout spread over another set of devices (``rollout.batched``) rejects arrays committed to
+    the training mesh, and one given replicated arrays would run on every device of it."""
+    if mesh is None:
+        return tree
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), tree)
+
+
 def _jit_on(fn, mesh):
     """``jax.jit(fn)``; with a mesh, every input and output replicated on it."""
     if mesh is None:
@@ -335,8 +344,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         opt = optim.init(params)
 
     epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, steps, adam)
-    devices = data_devices(tcfg)
-    params, opt = replicate((params, opt), data_mesh(tcfg))
+    devices, mesh = data_devices(tcfg), data_mesh(tcfg)
+    params, opt = replicate((params, opt), mesh)
     val_fn = make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)) if seq_val is not None else None
     eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg, tcfg.eval_envs)
                if tcfg.eval_envs else None)
@@ -357,7 +366,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs or out_of_time:
             if eval_fn is not None:
                 keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
-                success, nan, _ = eval_fn(keys, params)
+                success, nan, _ = eval_fn(keys, unreplicate(params, mesh))
                 row["rollout_success"] = float(np.mean(np.asarray(success)))
                 row["rollout_nan"] = int(np.sum(np.asarray(nan)))
                 stopped = row["rollout_success"] >= tcfg.success_threshold
@@ -380,7 +389,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             break
     return {"epochs": history[-1]["epoch"] if history else start, "history": history,
             "checkpoint": str(last), "best_checkpoint": str(out / "best.ckpt" if (out / "best.ckpt").is_file() else last),
-            "policy_config": pcfg, "params": params, "task": task,
+            "policy_config": pcfg, "params": unreplicate(params, mesh), "task": task,
             "steps_per_epoch": steps, "data_devices": devices, "stopped_early": stopped,
             "stopped_on_time": out_of_time}
 
@@ -469,6 +478,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
         if progress:
             progress(row)
     seconds = time.perf_counter() - t0
+    params, opt = unreplicate((params, opt), mesh)
     unstack = lambda i: jax.tree.map(lambda x: x[i], params)
     out = []
     for i, (t, p) in enumerate(cfgs):
