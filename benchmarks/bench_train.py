@@ -1,7 +1,7 @@
 """Behaviour-cloning train-step throughput and model-FLOPs utilisation, for a policy size.
 
     python benchmarks/bench_train.py [--size wipe] [--batch 300] [--steps 20] [--peak-tflops X]
-                                     [--torch] [--torch-compile] [--json out.json]
+                                     [--torch] [--torch-compile] [--devices 1 2 4 8 [--weak]] [--json out.json]
 
 Times wavejax's train step (policy forward over windows, masked MSE, backward, global-norm clipping and
 AdamW: what ``train.make_epoch_fn`` runs per step) on synthetic windows of the size's context, after one
@@ -11,6 +11,13 @@ attention over the full context, backward = 2 x forward), so the same count serv
 ``--torch`` adds a PyTorch implementation of the SAME architecture (pre-LN causal transformer, learned
 positions, tanh-GELU, the same MLP encoder and head, AdamW with the same decay and clipping), timed the same
 way; it runs only if torch is importable. wavejax itself never imports torch.
+
+``--devices N [N ...]`` adds a data-parallel scaling table: for each device count, one jitted epoch of
+``--steps`` steps from ``train.make_epoch_fn`` (windows gathered from synthetic demonstrations, split over
+N local devices, gradients summed over them: exactly what ``wavejax train --set devices=N`` runs), timed
+after a compiling call, as steps/s, windows/s, windows/s per device and the scaling efficiency against
+the first count. ``--batch`` is the global batch (strong scaling); ``--weak`` makes it the per-device one.
+On CPU, the process gets as many XLA host devices as the largest N (unless ``WAVEJAX_CPU_DEVICES`` is set).
 
 MFU is reported against ``--peak-tflops`` if given, else against a table of known dense peaks for the
 device name (float32 inputs: TF32 tensor-core peak on NVIDIA; unknown devices report none).
@@ -93,6 +100,39 @@ def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int,
     run_s = time.perf_counter() - t0
     return {"framework": f"jax {jax.__version__}", "device": str(jax.devices()[0].device_kind),
             "step_s": run_s / steps, "compile_s": compile_s - run_s / steps, "loss": float(loss)}
+
+
+def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float,
+                        devices: int):
+    """One epoch of ``steps`` train steps, data-parallel over ``devices`` local devices (global batch
+    ``batch``), through ``train.make_epoch_fn`` on synthetic demonstrations."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from wavejax import data, optim, policy, train
+
+    pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, **size)
+    tcfg = train.TrainConfig(batch=batch, devices=devices)
+    N, T = 64, 2 * pcfg.context  # demonstrations x steps; one window ends at every step
+    rng = np.random.default_rng(0)
+    steps_n, demos_n = np.meshgrid(np.arange(T), np.arange(N))
+    seq = data.Sequences(obs=jnp.asarray(rng.normal(size=(N, T, obs_dim)), jnp.float32),
+                         act=jnp.asarray(rng.normal(size=(N, T, action_dim)), jnp.float32),
+                         length=jnp.full((N,), T, jnp.int32),
+                         index=jnp.asarray(np.stack([demos_n.ravel(), steps_n.ravel()], -1), jnp.int32))
+    params = policy.init(pcfg, jax.random.key(0), obs_dim)
+    opt = optim.init(params)
+    params, opt = train.replicate((params, opt), train.data_mesh(tcfg))
+    fn = train.make_epoch_fn(pcfg, tcfg, seq, steps, optim.AdamWConfig())
+    t0 = time.perf_counter()
+    params, opt, m = jax.block_until_ready(fn(params, opt, jax.random.key(1)))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    params, opt, m = jax.block_until_ready(fn(params, opt, jax.random.key(2)))
+    run_s = time.perf_counter() - t0
+    return {"devices": train.data_devices(tcfg), "device": str(jax.devices()[0].device_kind), "batch": batch,
+            "step_s": run_s / steps, "compile_s": first - run_s, "loss": float(m["loss"])}
 
 
 def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float,
@@ -190,8 +230,16 @@ def main(argv=None):
     ap.add_argument("--peak-tflops", type=float, default=None)
     ap.add_argument("--torch", action="store_true", help="also time the PyTorch baseline, if importable")
     ap.add_argument("--torch-compile", action="store_true")
+    ap.add_argument("--devices", type=int, nargs="+", default=None, metavar="N",
+                    help="also time data-parallel epochs over each of these local device counts")
+    ap.add_argument("--weak", action="store_true", help="with --devices: --batch per device, not in all")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.devices:
+        from wavejax.cli import CPU_DEVICES_ENV, set_xla_flags
+
+        # On CPU: enough XLA host devices for the largest count (ignored on GPU, and if jax is imported).
+        set_xla_flags(None if CPU_DEVICES_ENV in os.environ else max(args.devices))
 
     size = MODEL_SIZES[args.size]
     flops = 3 * args.batch * model_flops_per_window(size["layers"], size["embed"], size["hidden"],
@@ -214,9 +262,29 @@ def main(argv=None):
         mfu = f"{r['mfu']:.3f}" if r["mfu"] is not None else "n/a"
         print(f"{r['framework'][:24]:24} {r['device'][:28]:28} {1e3 * r['step_s']:>9.2f} {r['windows_per_s']:>10,.0f} "
               f"{r['tflops']:>8.2f} {mfu:>6} {r['compile_s']:>9.1f}")
+    result = {"size": args.size, "batch": args.batch, "flops_per_step": flops, "rows": rows}
+    if args.devices:
+        result["data_parallel"] = dp = []
+        for n in args.devices:
+            batch = args.batch * n if args.weak else args.batch
+            r = bench_data_parallel(size, batch, args.steps, args.obs_dim, args.action_dim, args.dropout, n)
+            r["steps_per_s"] = 1.0 / r["step_s"]
+            r["windows_per_s"] = batch / r["step_s"]
+            r["windows_per_s_per_device"] = r["windows_per_s"] / r["devices"]
+            base = dp[0] if dp else r
+            r["efficiency"] = r["windows_per_s_per_device"] / base["windows_per_s_per_device"]
+            dp.append(r)
+        print(f"\ndata-parallel train epochs (train.make_epoch_fn, {args.steps} steps, "
+              f"{'weak: batch per device' if args.weak else 'strong: global batch'} {args.batch})")
+        print(f"{'devices':>7} {'device':20} {'batch':>6} {'steps/s':>8} {'windows/s':>10} {'per device':>10} "
+              f"{'efficiency':>10} {'compile s':>9}")
+        for r in dp:
+            print(f"{r['devices']:>7} {r['device'][:20]:20} {r['batch']:>6} {r['steps_per_s']:>8.2f} "
+                  f"{r['windows_per_s']:>10,.0f} {r['windows_per_s_per_device']:>10,.0f} {r['efficiency']:>10.2f} "
+                  f"{r['compile_s']:>9.1f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"size": args.size, "batch": args.batch, "flops_per_step": flops, "rows": rows}, f, indent=2)
+            json.dump(result, f, indent=2)
     return 0
 
 
