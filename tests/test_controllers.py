@@ -183,16 +183,17 @@ def _np_wave_impedance(g, st, u, kin, loop, dt=0.002):
 
 
 @pytest.mark.parametrize("loop", ["delayed", "closed_form"])
-def test_numpy_transcription_agrees_tick_by_tick(lift_wa, loop):
+def test_numpy_transcription_agrees_tick_by_tick(lift_wa, lift_reset, loop):
     from mujoco import mjx
     from wavejax import robot
 
     task = lift_wa
     params = task.default_params()
-    s0 = jax.jit(task.reset)(params, jax.random.key(3))
+    s0 = lift_reset(params, jax.random.key(3))
     d = s0.data.replace(qvel=s0.data.qvel.at[:7].set(jnp.array([0.1, -0.2, 0.15, 0.1, -0.3, 0.2, 0.1])))
-    d = mjx.fwd_velocity(task.model, mjx.fwd_position(task.model, d))
-    kin = robot.kinematics(task.model, task.robot, d)
+    # jitted: op by op, MJX's forward stages take far longer to dispatch than to compile once
+    kin = jax.jit(lambda d: robot.kinematics(task.model, task.robot,
+                                             mjx.fwd_velocity(task.model, mjx.fwd_position(task.model, d))))(d)
     limit = jnp.asarray(task.robot.tau_limit, jnp.float32)
     tick = jax.jit(lambda cs, u: controllers.wave_impedance(params.gains, cs, u, kin, tau_limit=limit, loop=loop))
     kin_np = {"pos": np.asarray(kin.pos, np.float64), "quat": np.asarray(kin.quat, np.float64),

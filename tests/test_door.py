@@ -88,14 +88,15 @@ def test_mjx_matches_mujoco_c_on_the_door_mechanism(mj_model):
 
     m = mjx.put_model(mj_model, impl="jax")
     d0 = mjx.make_data(m).replace(qpos=jnp.asarray(mj_model.qpos0, jnp.float32).at[:7].set(Q_INIT))
-    d0 = mjx.forward(m, d0)
 
     def body(d, tau):
         f = jnp.zeros(m.nv).at[:7].set(d.qfrc_bias[:7]).at[hv].set(0.5).at[lv].set(tau)
         d = mjx.step(m, d.replace(qfrc_applied=f))
         return d, jnp.stack([d.qpos[hq], d.qpos[lq]])
 
-    _, got = jax.jit(lambda d, x: jax.lax.scan(body, d, x))(d0, jnp.asarray(latch_tau, jnp.float32))
+    # The first forward pass inside the jit too: op by op it takes longer than compiling it.
+    run = jax.jit(lambda d, x: jax.lax.scan(body, mjx.forward(m, d), x))
+    _, got = run(d0, jnp.asarray(latch_tau, jnp.float32))
     got = np.asarray(got)
     assert ref[200, 0] < 0.01 and ref[-1, 0] > 0.05 and ref[-1, 1] > door.LATCH_CLEAR  # the script did both
     np.testing.assert_allclose(got, ref, atol=5e-3)

@@ -34,7 +34,7 @@ def test_free_space_velocity_close_to_ideal(lift_wa, lift_reset, lift_step):
     assert 0.85 * ideal < vx < ideal
 
 
-def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa):
+def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa, lift_reset, lift_step):
     p = lift_wa.default_params()
     bs = jnp.array([50.0, 75.0, 100.0])
     params = jax.vmap(lambda b: p._replace(gains=p.gains._replace(b=jnp.full(6, b), d=jnp.full(6, b))))(bs)
@@ -50,8 +50,10 @@ def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa):
     assert pos.shape == (3, 3)
     dists = [float(jnp.linalg.norm(pos[i] - pos[j])) for i, j in ((0, 1), (1, 2), (0, 2))]
     assert min(dists) > 3e-4
-    # The same function at one value equals its batched row: vmap(step)[i] == step(i).
-    single = jax.jit(rollout)(jax.tree.map(lambda x: x[1], params))
+    # The same steps at one value equal its batched row: vmap(step)[i] == step(i) (through the shared
+    # jitted reset and step, so nothing new is compiled for it).
+    p1 = jax.tree.map(lambda x: x[1], params)
+    single = _run(lift_step, p1, lift_reset(p1, jax.random.key(0)), action, 20).obs["ee_pos"]
     np.testing.assert_allclose(single, pos[1], atol=1e-6)
 
 
@@ -62,7 +64,7 @@ def test_reset_randomisation_and_determinism(lift_wa, lift_reset):
         np.testing.assert_array_equal(x, y)
     assert float(jnp.abs(a.obs["cube_pos"] - c.obs["cube_pos"]).max()) > 1e-4
     keys = jax.random.split(jax.random.key(0), 64)
-    eps = jax.vmap(lambda k: lift_wa.reset(p, k).episode)(keys)
+    eps = jax.jit(jax.vmap(lambda k: lift_wa.reset(p, k).episode))(keys)
     assert float(eps.cube_half.min()) >= 0.020 and float(eps.cube_half.max()) <= 0.022
     assert float(jnp.abs(eps.cube_pos[:, :2]).max()) <= 0.03
     np.testing.assert_allclose(eps.cube_pos[:, 2], lift.TABLE_TOP + eps.cube_half[:, 2], atol=1e-6)
