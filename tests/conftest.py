@@ -48,17 +48,37 @@ BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training te
 
 @pytest.fixture(scope="session")
 def collected(lift_wa):
-    """100 seeds of teleoperated Lift, in two batches of 50 through one compiled function:
-    (the function, [(keys, final states, records)] * 2)."""
-    import jax.numpy as jnp
-
+    """50 seeds of teleoperated Lift through one compiled function (two chunks of 25, one per CPU device):
+    (the function, (keys, final states, records))."""
     from wavejax import data, operators
 
-    p = lift_wa.default_params()
-    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), CHUNK)
-    out = []
-    for start in (0, BATCH):
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + BATCH))
-        ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
-        out.append((keys, ts, recs))
-    return fn, out
+    fn = data.collect_batch_fn(lift_wa, lift_wa.default_params(), operators.make("lift"), CHUNK)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
+    ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
+    return fn, (keys, ts, recs)
+
+
+LIFT_OBS = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4,
+            "gripper_to_cube": 3, "prev_u": 6, "prev_v": 6, "prev_xd_r": 6, "force": 6}
+
+
+@pytest.fixture(scope="session")
+def synthetic(tmp_path_factory):
+    """A dataset of 12 demos with Lift's observations whose labels are a fixed function of the current
+    observation (so a policy can fit it), for fast training tests."""
+    import numpy as np
+
+    from wavejax import data
+
+    rng = np.random.default_rng(0)
+    N, T = 12, 16
+    arrays = {f"obs/{k}": rng.normal(size=(N, T, d)).astype(np.float32) for k, d in LIFT_OBS.items()}
+    length = rng.integers(8, T + 1, size=N).astype(np.int32)
+    arrays["u"] = np.tanh(arrays["obs/ee_pos"] @ rng.normal(size=(3, 6))).astype(np.float32)
+    arrays["xd_r"] = 0.1 * arrays["u"]
+    arrays["gripper"] = np.sign(arrays["obs/cube_pos"][..., 0]).astype(np.float32)
+    for k in ("v", "xd_e"):
+        arrays[k] = np.zeros((N, T, 6), np.float32)
+    arrays["u_ticks"] = np.zeros((N, T, 25, 6), np.float32)
+    arrays["length"] = length
+    return data.save(tmp_path_factory.mktemp("syn") / "ds", arrays, {"task": "lift"})

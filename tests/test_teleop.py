@@ -7,36 +7,55 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import data, operators, rollout, tasks, teleop
+from wavejax import data, operators, tasks, teleop
 
-CHUNK = 25  # as the session fixture `collected` in conftest.py
+# The small quickstart notebook's collection (4 episodes in two chunks of 2): the replay test uses this layout,
+# so the notebook and the test share one compiled program through the persistent compilation cache.
+SMALL_BATCH, SMALL_CHUNK = 4, 2
 
 
-def test_operator_succeeds_on_95_percent_of_100_seeds(collected):
-    _, collected = collected
-    success = np.concatenate([np.asarray(ts.success) for _, ts, _ in collected])
-    nan = np.concatenate([np.asarray(ts.nan) for _, ts, _ in collected])
+def _keys(start, n):
+    """Collection keys of episodes start .. start + n - 1, as ``data.collect(..., seed=0)`` and `collected`."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + n))
+
+
+def test_operator_succeeds_on_95_percent_of_50_seeds(collected):
+    _, (_, ts, _) = collected
+    success, nan = np.asarray(ts.success), np.asarray(ts.nan)
+    assert success.shape == (50,) and not nan.any()
+    assert success.mean() >= 0.95, success.mean()
+
+
+@pytest.mark.slow
+def test_operator_succeeds_on_95_percent_of_100_seeds(lift_wa, collected):
+    fn, (_, ts, _) = collected
+    more, _ = fn(_keys(50, 50), data.live_scripts(50, lift_wa.horizon))
+    success = np.concatenate([np.asarray(ts.success), np.asarray(more.success)])
+    nan = np.concatenate([np.asarray(ts.nan), np.asarray(more.nan)])
     assert success.shape == (100,) and not nan.any()
     assert success.mean() >= 0.95, success.mean()
 
 
 def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collected):
-    fn, batches = collected
-    keys, ts, recs = batches[0]
-    scripts = data.replay_scripts(recs["u_ticks"], recs["gripper"], lift_wa.horizon)
-    ts_r, recs_r = fn(keys, scripts)
+    p = lift_wa.default_params()
+    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), SMALL_CHUNK)
+    keys = _keys(0, SMALL_BATCH)
+    ts, recs = fn(keys, data.live_scripts(SMALL_BATCH, lift_wa.horizon))
+    ts_r, recs_r = fn(keys, data.replay_scripts(recs["u_ticks"], recs["gripper"], lift_wa.horizon))
+    assert np.asarray(ts.success).any()
     np.testing.assert_array_equal(ts_r.success, ts.success)
     for k in recs["obs"]:
         np.testing.assert_array_equal(recs_r["obs"][k], recs["obs"][k])
     np.testing.assert_array_equal(ts_r.data.qpos, ts.data.qpos)
 
-    # Alone (another batch layout) the replay need not be bitwise, but it still succeeds.
-    p = lift_wa.default_params()
-    actor = rollout.teleop_actor(lift_wa, p, operators.make("lift"))
-    i = int(np.flatnonzero(np.asarray(ts.success))[0])
-    one = jax.tree.map(lambda x: x[i], scripts)
-    ts_1, _ = jax.jit(lambda k, s: rollout.run_episode(lift_wa, p, actor, k, s))(keys[i], one)
-    assert bool(ts_1.success)
+    # Demos collected in another layout (the 50 wide, 25 chunk program of `collected`), replayed 4 at a time
+    # here: not necessarily bitwise, but they still succeed.
+    _, (keys50, ts50, recs50) = collected
+    i = np.flatnonzero(np.asarray(ts50.success))[:SMALL_BATCH]
+    scripts = data.replay_scripts(np.asarray(recs50["u_ticks"])[i], np.asarray(recs50["gripper"])[i],
+                                  lift_wa.horizon)
+    ts_o, _ = fn(keys50[i], scripts)
+    assert np.asarray(ts_o.success).all()
 
 
 def test_master_tracks_operator_velocity_in_free_space(lift_wa, lift_reset):
@@ -57,7 +76,7 @@ def test_master_tracks_operator_velocity_in_free_space(lift_wa, lift_reset):
 
 
 def test_dataset_round_trip_and_bad_input(tmp_path, collected):
-    keys, ts, recs = collected[1][0]
+    keys, ts, recs = collected[1]
     keep = np.flatnonzero(np.asarray(ts.success))[:5]
     arrays = data.demo_arrays(recs, keep)
     arrays["key"] = np.asarray(jax.random.key_data(keys))[keep]
@@ -97,8 +116,7 @@ def test_20hz_labels_replay_to_success(collected, arch):
     # lags the executed reference by half a step, so an occasional grasp slips: 7 of 8 seen.)
     from wavejax import architectures
 
-    _, batches = collected
-    keys, ts, recs = batches[1]
+    _, (keys, ts, recs) = collected
     keep = np.flatnonzero(np.asarray(ts.success))[:8]
     arrays = data.demo_arrays(recs, keep)
     task = tasks.make("lift", arch=arch)

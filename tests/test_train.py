@@ -4,7 +4,6 @@ smoke run on teleoperated Lift demos through the evaluation protocol."""
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,26 +11,8 @@ from wavejax import data, evaluate, train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
+# The small quickstart notebook's network shape too (the scan CLI test and the notebook share its sweep).
 SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
-LIFT_OBS = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4,
-            "gripper_to_cube": 3, "prev_u": 6, "prev_v": 6, "prev_xd_r": 6, "force": 6}
-
-
-@pytest.fixture(scope="module")
-def synthetic(tmp_path_factory):
-    """12 demos whose labels are a fixed function of the current observation."""
-    rng = np.random.default_rng(0)
-    N, T = 12, 16
-    arrays = {f"obs/{k}": rng.normal(size=(N, T, d)).astype(np.float32) for k, d in LIFT_OBS.items()}
-    length = rng.integers(8, T + 1, size=N).astype(np.int32)
-    arrays["u"] = np.tanh(arrays["obs/ee_pos"] @ rng.normal(size=(3, 6))).astype(np.float32)
-    arrays["xd_r"] = 0.1 * arrays["u"]
-    arrays["gripper"] = np.sign(arrays["obs/cube_pos"][..., 0]).astype(np.float32)
-    for k in ("v", "xd_e"):
-        arrays[k] = np.zeros((N, T, 6), np.float32)
-    arrays["u_ticks"] = np.zeros((N, T, 25, 6), np.float32)
-    arrays["length"] = length
-    return data.save(tmp_path_factory.mktemp("syn") / "ds", arrays, {"task": "lift"})
 
 
 def test_windows_pad_before_the_start(synthetic):
@@ -87,8 +68,7 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
 
 
 def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
-    _, batches = collected
-    keys, ts, recs = batches[0]
+    _, (keys, ts, recs) = collected
     arrays = data.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
     ds = data.save(tmp_path / "ds", arrays, {"task": "lift"})
     tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(tmp_path / "run"), epochs=2, batch=16,
@@ -97,11 +77,13 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
     assert s["best_checkpoint"].endswith("best.ckpt")
     _, pcfg, params = train.load_policy(s["checkpoint"])
-    cfg = evaluate.EvalConfig(seeds=2, envs=2, chunk=4, horizon=10)
+    # The protocol on 2 environments over the task's horizon: the program training compiled for its
+    # rollouts, which the persistent compilation cache hands back rather than compiling it again.
+    cfg = evaluate.EvalConfig(seeds=1, envs=2, chunk=2)
     fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)
     a = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
     b = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
-    assert a["rollouts"] == 4 and a["successes"] + a["failures"] + a["nan_episodes"] == 4
+    assert a["rollouts"] == 2 and a["successes"] + a["failures"] + a["nan_episodes"] == 2
     assert a["per_env_success"] == b["per_env_success"] and a["mean"] == b["mean"]
     assert fn._cache_size() == 1  # no recompilation on repeated calls
 
