@@ -347,16 +347,15 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
     the first varying axis, one per combination of the others. Needs matplotlib (the ``plot`` extra).
     """
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        # A bare Figure, not pyplot: no display, and the caller's backend (a notebook's inline one) is kept.
+        from matplotlib.figure import Figure
     except ImportError:
         raise ImportError("sweep plots need matplotlib: pip install 'wavejax[plot]'") from None
     key = lambda v: tuple(v) if isinstance(v, list) else v
     label = lambda v: ":".join(f"{x:g}" for x in v) if isinstance(v, (list, tuple)) else str(v)
     varying = [a for a in axes if len({key(r[a]) for r in rows}) > 1] or axes[-1:]
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig = Figure(figsize=(6, 4.5))
+    ax = fig.subplots()
     if len(varying) == 2:
         ya, xa = varying
         xs = list(dict.fromkeys(key(r[xa]) for r in rows))
@@ -395,5 +394,4 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
