@@ -151,10 +151,15 @@ QUICK = [
 
 1. make the Lift task and look at it; 2. collect wave-teleoperated demonstrations with the scripted
 operator and plot their wave action/reaction and force/motion traces (as in the paper's Figures 3–5);
-3. train a small WA policy; 4. evaluate it with a small sweep over the wave impedance b and stiffness k.
+3. train a small WA policy; 4. evaluate it with a small sweep over the wave impedance b.
 
-Set `WAVEJAX_NOTEBOOK_SMALL=1` for a tiny run (CI); the default is still sized for a 2-core CPU."""),
-    new_code_cell(SETUP + '''
+Set `WAVEJAX_NOTEBOOK_SMALL=1` for a tiny run (CI runs it so); the default is still sized for a 2-core CPU."""),
+    new_code_cell('''import os
+import sys
+
+if sys.platform.startswith("linux"):  # offscreen OpenGL for the frame below, read when mujoco is imported
+    os.environ.setdefault("MUJOCO_GL", "egl")
+''' + SETUP.removeprefix("import os\n") + '''
 import tempfile
 from pathlib import Path
 
@@ -170,20 +175,24 @@ state = jax.jit(task.reset)(params, jax.random.key(0))
 print("observation:", {k: tuple(np.shape(v)) for k, v in state.obs.items()})
 
 # Show it: an offscreen frame if OpenGL (EGL/OSMesa) is available here, else a stick figure from the pose.
-d = mujoco.MjData(task.mj_model)
+m = task.mj_model
+d = mujoco.MjData(m)
 d.qpos[:] = np.asarray(state.data.qpos)
-mujoco.mj_forward(task.mj_model, d)
+mujoco.mj_forward(m, d)
+cube = d.xpos[m.body("cube").id]
 try:
-    with mujoco.Renderer(task.mj_model, 320, 480) as renderer:
-        renderer.update_scene(d)
+    camera = mujoco.MjvCamera()
+    camera.lookat[:] = cube + np.array([-0.1, 0.0, 0.3])
+    camera.distance, camera.azimuth, camera.elevation = 1.9, 145.0, -15.0
+    with mujoco.Renderer(m, 360, 480) as renderer:
+        renderer.update_scene(d, camera=camera)
         frame = renderer.render()
+    print(f"rendered a {frame.shape[1]}x{frame.shape[0]} frame offscreen (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
     plt.imshow(frame); plt.axis("off")
 except Exception as e:  # no GL context on this machine
     print(f"offscreen rendering is unavailable here ({type(e).__name__}: {e}); drawing the arm instead")
-    m = task.mj_model
     arm = d.xpos[[m.body(n).id for n in [f"link{i}" for i in range(8)] + ["hand"]]]
     tcp = d.site_xpos[m.site("tcp").id]
-    cube = d.xpos[m.body("cube").id]
     fig, (a, b_) = plt.subplots(1, 2, figsize=(9, 3.8))
     for ax, (i, j), name in ((a, (0, 2), "side (x-z)"), (b_, (0, 1), "top (x-y)")):
         ax.plot(arm[:, i], arm[:, j], "o-", ms=4, label="Panda links")
@@ -196,13 +205,14 @@ except Exception as e:  # no GL context on this machine
     new_markdown_cell("""## 2. Wave-teleoperated demonstrations
 
 The scripted operator moves a virtual master device; the master sends waves `u` to the robot's wave
-impedance controller, which sends `v` back. Only successful episodes are kept."""),
+impedance controller, which sends `v` back. Only successful episodes are kept. A batch of episodes is one
+jitted, vmapped program, run in two chunks (on CPU, one per core)."""),
     new_code_cell('''import time
 from wavejax import data, operators
 
 N_DEMOS = 4 if SMALL else 32
 t0 = time.perf_counter()
-arrays, stats = data.collect(task, operators.make("lift"), N_DEMOS, seed=0, batch=N_DEMOS, chunk=N_DEMOS)
+arrays, stats = data.collect(task, operators.make("lift"), N_DEMOS, seed=0, batch=N_DEMOS, chunk=N_DEMOS // 2)
 ds = data.save(OUT / "data", arrays, {"task": "lift", "kept": stats.kept, "attempted": stats.attempted})
 print(f"kept {stats.kept} of {stats.attempted} episodes in {time.perf_counter() - t0:.0f} s; mean length "
       f"{arrays['length'].mean():.0f} policy steps")'''),
@@ -225,50 +235,61 @@ axes[0, 0].legend(fontsize=8)
 for ax in axes[1]:
     ax.set_xlabel("t [s]")
 plt.suptitle(f"demonstration {i}: reach, grasp, lift", fontsize=10); plt.tight_layout()'''),
-    new_markdown_cell("## 3. Train a small WA policy (behaviour cloning of the waves `u`)"),
+    new_markdown_cell("""## 3. Train a small WA policy (behaviour cloning of the waves `u`)
+
+A checkpoint is written halfway through training and one at the end; the sweep below compares them."""),
     new_code_cell('''from wavejax import train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
 EPOCHS = 2 if SMALL else 20
 tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(OUT / "wa"), epochs=EPOCHS,
-                   eval_every=EPOCHS, eval_envs=0, lr_max=1e-3, lr_min=1e-4, period_epochs=EPOCHS,
+                   eval_every=EPOCHS // 2, eval_envs=0, lr_max=1e-3, lr_min=1e-4, period_epochs=EPOCHS,
                    batch=32 if SMALL else 128, passes=1.0)
-pcfg = (PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4) if SMALL else
+pcfg = (PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6) if SMALL else
         PolicyConfig(layers=2, heads=4, embed=64, hidden=128, context=10))
 summary = train.train(tcfg, pcfg, resume=False)
 h = summary["history"]
 plt.figure(figsize=(5, 3))
-plt.plot([r["epoch"] for r in h], [r["loss"] for r in h], label="train")
+plt.plot([r["epoch"] for r in h], [r["loss"] for r in h], "o-", label="train")
 if "val_loss" in h[0]:
-    plt.plot([r["epoch"] for r in h], [r["val_loss"] for r in h], label="validation")
+    plt.plot([r["epoch"] for r in h], [r["val_loss"] for r in h], "o-", label="validation")
 plt.xlabel("epoch"); plt.ylabel("MSE (normalised)"); plt.yscale("log"); plt.legend(); plt.tight_layout()
-print("checkpoint:", summary["checkpoint"])'''),
-    new_markdown_cell("""## 4. A small sweep: success against b and k
+checkpoints = [str(OUT / "wa" / f"epoch_{e:05d}.ckpt") for e in (EPOCHS // 2, EPOCHS)]
+print("checkpoints:", *checkpoints)'''),
+    new_markdown_cell("""## 4. A small sweep: success against b, halfway through training and at its end
 
-Every grid point runs the same environments; the whole grid is one jitted, batched computation."""),
-    new_code_cell('''from wavejax import sweep
+The two checkpoints have one network shape, so they are stacked on a `checkpoint` axis and the whole grid
+is one jitted, batched computation; every grid point runs the same environments. `wavejax sweep` does the
+same from the command line."""),
+    new_code_cell('''from IPython.display import Image, display
+from wavejax import sweep
 
 if SMALL:
     cfg = sweep.SweepConfig(axes=(("gains.b", (50.0, 75.0)),), seeds=2, envs=1, chunk=4, horizon=10)
 else:
-    cfg = sweep.SweepConfig(axes=(("gains.b", (25.0, 75.0, 150.0)), ("gains.k", (50.0, 150.0))),
-                            seeds=2, envs=5, chunk=30)
-_, pcfg_ck, pparams = train.load_policy(summary["checkpoint"])
-res = sweep.run(summary["task"], pcfg_ck, [pparams], cfg)
-print(f"{res['rollouts']} rollouts: compile {res['compile_seconds']} s, run {res['seconds']} s")
+    cfg = sweep.SweepConfig(axes=(("gains.b", (25.0, 75.0, 150.0)),), seeds=2, envs=5, chunk=30)
+res = sweep.sweep_checkpoints(checkpoints, cfg)
+run = res["runs"][0]
+print(f"{run['rollouts']} rollouts: compile {run['compile_seconds']} s, run {run['seconds']} s")
+for r in res["rows"]:
+    r["checkpoint"] = Path(r["checkpoint"]).stem
 print(sweep.to_csv(res["rows"]))
 sweep.plot(res["rows"], res["axes"], OUT / "sweep.png", "Lift WA (quickstart policy)")
-plt.imshow(plt.imread(OUT / "sweep.png")); plt.axis("off");'''),
+display(Image(filename=OUT / "sweep.png"))'''),
 ]
 
 
-def write(name, cells):
-    nb = new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
-                                                            "language": "python"}})
-    nbformat.write(nb, HERE / name)
+def notebook(cells):
+    """The notebook of ``cells``, with stable cell ids so that rebuilding changes only what was edited."""
+    for i, cell in enumerate(cells):
+        cell["id"] = f"cell-{i:02d}"
+    return new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
+                                                              "language": "python"}})
 
+
+NOTEBOOKS = {"wave_variables.ipynb": WAVE, "quickstart.ipynb": QUICK}
 
 if __name__ == "__main__":
-    write("wave_variables.ipynb", WAVE)
-    write("quickstart.ipynb", QUICK)
+    for name, cells in NOTEBOOKS.items():
+        nbformat.write(notebook(cells), HERE / name)

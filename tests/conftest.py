@@ -18,6 +18,9 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
+    # The notebooks run last: their kernels load from the persistent cache the programs that the tests
+    # compiled before them (the quickstart's collection, evaluation and sweep have test twins).
+    items.sort(key=lambda item: item.path.name == "test_notebooks.py")
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow; run with --runslow")
