@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import sys
@@ -290,6 +291,183 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _parse_hyper(text: str):
+    """``FIELD=V1,V2,...`` of a scanned hyperparameter (``train.SCAN_FIELDS``) -> (field, values)."""
+    from wavejax.train import SCAN_FIELDS
+
+    if "=" not in text:
+        raise ValueError(f"--hyper {text!r}: expected FIELD=V1,V2,...")
+    name, values = text.split("=", 1)
+    if name not in SCAN_FIELDS:
+        raise ValueError(f"--hyper {name}: cannot be scanned; allowed: {list(SCAN_FIELDS)} (sizes change "
+                         "shapes: run one scan per --size or --policy)")
+    kind = int if name == "seed" else float
+    out = []
+    for v in (v for v in values.split(",") if v):
+        try:
+            out.append(kind(v))
+        except ValueError:
+            raise ValueError(f"--hyper {name}={v!r}: not a valid {kind.__name__}") from None
+    if not out:
+        raise ValueError(f"--hyper {name}: no values")
+    return name, tuple(out)
+
+
+def scan_members(tcfg, hypers: list, lr_min_ratio: float | None = None) -> list[dict]:
+    """The members of a scan: the product of the ``--hyper`` axes (the first slowest), as dicts for
+    ``train.scan``; one member, the base config, if there are none.
+
+    With ``lr_min_ratio`` each member's ``lr_min`` is that fraction of its ``lr_max`` (the base's if
+    ``lr_max`` is not scanned).
+    """
+    names = [n for n, _ in hypers]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--hyper fields {names} repeat a field")
+    if lr_min_ratio is not None:
+        if "lr_min" in names:
+            raise ValueError("--lr-min-ratio and --hyper lr_min both set lr_min; give one of them")
+        if not 0 < lr_min_ratio <= 1:
+            raise ValueError(f"--lr-min-ratio = {lr_min_ratio}; allowed (0, 1]")
+    members = [dict(zip(names, combo)) for combo in itertools.product(*(v for _, v in hypers))]
+    if lr_min_ratio is not None:
+        for m in members:
+            m["lr_min"] = lr_min_ratio * m.get("lr_max", tcfg.lr_max)
+    return members
+
+
+SCAN_COLUMNS = ("member", "seed", "lr_max", "lr_min", "weight_decay", "dropout", "loss", "val_loss",
+                "rollout_success", "rollout_nan")
+
+
+def _point_label(point: dict) -> str:
+    """A grid point as a column name: ``gains.b=50,latency=3``."""
+    from wavejax.sweep import _plain
+
+    def text(value):
+        value = _plain(value)
+        if isinstance(value, list):
+            return ":".join(f"{x:g}" for x in value)
+        return f"{value:g}" if isinstance(value, float) else str(value)
+
+    return ",".join(f"{name}={text(value)}" for name, value in point.items())
+
+
+def scan_rows(result: dict, eval_cfg=None) -> list[dict]:
+    """One row per member of ``train.scan``'s result: its hyperparameters, final training and validation
+    loss, rollout success (the mean over the evaluation grid and seeds x environments; per grid point too
+    when the evaluation has axes), NaN episodes and checkpoint."""
+    import numpy as np
+
+    rows = []
+    for i, m in enumerate(result["members"]):
+        row = {"member": i, **m["hyper"], "loss": m["loss"], "val_loss": m["val_loss"]}
+        if "rollout_success" in m:
+            success = m["rollout_success"]
+            by_point = success if isinstance(success, list) else [success]
+            row["rollout_success"] = float(np.mean(by_point))
+            row["rollout_nan"] = m["rollout_nan"]
+            if eval_cfg is not None and eval_cfg.axes:
+                row["rollout_success_by_point"] = {_point_label(q): v for q, v in zip(eval_cfg.points, by_point)}
+        else:
+            row["rollout_success"] = row["rollout_nan"] = None
+        row["checkpoint"] = m.get("checkpoint")
+        rows.append(row)
+    return rows
+
+
+def scan_csv(rows: list[dict]) -> str:
+    """The scan table as CSV: ``SCAN_COLUMNS``, a ``rollout_success[<point>]`` column per evaluation grid
+    point if there are several, then ``checkpoint``."""
+    import csv
+    import io
+
+    points = list(rows[0].get("rollout_success_by_point", {})) if rows else []
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(SCAN_COLUMNS) + [f"rollout_success[{p}]" for p in points] + ["checkpoint"])
+    for r in rows:
+        cells = [r[c] for c in SCAN_COLUMNS] + [r["rollout_success_by_point"][p] for p in points]
+        w.writerow(["" if c is None else c for c in cells + [r["checkpoint"]]])
+    return buf.getvalue()
+
+
+def _scan_table(rows: list[dict]) -> str:
+    cell = lambda v, fmt: format("" if v is None else v, fmt)
+    lines = [f"{'member':>6} {'seed':>5} {'lr_max':>8} {'lr_min':>8} {'wd':>7} {'dropout':>7} {'loss':>9} "
+             f"{'val loss':>9} {'success':>9} {'NaN':>4}"]
+    for r in rows:
+        lines.append(f"{r['member']:>6} {r['seed']:>5} {r['lr_max']:>8.1e} {r['lr_min']:>8.1e} "
+                     f"{r['weight_decay']:>7.4f} {r['dropout']:>7.2f} {r['loss']:>9.4f} "
+                     f"{cell(r['val_loss'], '>9.4f')} {cell(r['rollout_success'], '>9.3f')} "
+                     f"{cell(r['rollout_nan'], '>4')}")
+    return "\n".join(lines)
+
+
+def cmd_scan(args) -> int:
+    """Train several members at once (one vmapped program), evaluate each, write the table."""
+    _setup_jax(not args.no_cache)
+    import jax
+
+    from wavejax import architectures, sweep, tasks, train
+    from wavejax.data import _atomic_write
+
+    architectures.get(args.arch)
+    if args.task not in tasks.REGISTRY:
+        raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
+    tcfg, pcfg = _train_configs(args)
+    members = scan_members(tcfg, [_parse_hyper(h) for h in args.hyper or []], args.lr_min_ratio)
+    train.scan_members(tcfg, pcfg, members)  # every member's configs are valid before anything runs
+    eval_cfg = None
+    axes = tuple(_parse_axis(a) for a in args.axis or [])
+    if args.envs:
+        if "checkpoint" in (name for name, _ in axes):
+            raise ValueError("--axis checkpoint: a scan's members are its checkpoint axis")
+        eval_cfg = sweep.SweepConfig(axes=axes, seeds=args.seeds, envs=args.envs,
+                                     chunk=args.chunk or args.envs, horizon=args.horizon)
+        total = len(members) * len(eval_cfg.points) * eval_cfg.seeds * eval_cfg.envs
+        if total % min(eval_cfg.chunk, total):
+            raise ValueError(f"--chunk = {eval_cfg.chunk} must divide members x points x seeds x envs = "
+                             f"{len(members)} x {len(eval_cfg.points)} x {eval_cfg.seeds} x {eval_cfg.envs} "
+                             f"= {total}")
+        sweep.make_grid(tasks.make(tcfg.task, arch=tcfg.arch), eval_cfg, checkpoints=len(members))
+    elif axes:
+        raise ValueError("--axis needs rollouts: --envs >= 1")
+    else:
+        tcfg = dataclasses.replace(tcfg, eval_envs=0)
+    print(f"scanning {len(members)} {tcfg.arch} member(s) on {tcfg.task} from {tcfg.dataset} -> {tcfg.out}: "
+          f"{tcfg.epochs} epochs on {jax.devices()[0]}", flush=True)
+    t_start = time.perf_counter()
+    clock = [t_start]
+
+    def progress(row):
+        now = time.perf_counter()
+        parts = [f"epoch {row['epoch']:5d}/{tcfg.epochs}", "loss " + " ".join(f"{x:.4f}" for x in row["loss"])]
+        if "val_loss" in row:
+            parts.append("val " + " ".join(f"{x:.4f}" for x in row["val_loss"]))
+        print("  ".join(parts + [f"{now - clock[0]:.2f} s"]), flush=True)
+        clock[0] = now
+
+    if eval_cfg is not None:
+        print(f"then {len(members) * len(eval_cfg.points) * eval_cfg.seeds * eval_cfg.envs} rollouts: "
+              f"{len(eval_cfg.points)} grid point(s) x {eval_cfg.seeds} seeds x {eval_cfg.envs} environments "
+              "per member", flush=True)
+    result = train.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, progress=progress)
+    rows = scan_rows(result, eval_cfg)
+    report = {"command": "wavejax " + " ".join(args.argv), "device": str(jax.devices()[0]),
+              "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "train": dataclasses.asdict(tcfg),
+              "policy": dataclasses.asdict(result["policy_config"]),
+              "evaluation": sweep.config_dict(eval_cfg) if eval_cfg else None, "members": rows,
+              "history": result["history"], "steps_per_epoch": result["steps_per_epoch"],
+              "train_seconds": result["seconds"], "total_seconds": round(time.perf_counter() - t_start, 2)}
+    out = Path(args.out)
+    paths = {"json": out / "scan.json", "csv": out / "scan.csv"}
+    _atomic_write(paths["json"], lambda f: f.write(json.dumps(report, indent=2).encode()))
+    _atomic_write(paths["csv"], lambda f: f.write(scan_csv(rows).encode()))
+    print(_scan_table(rows))
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
 def _positive(name):
     def parse(text):
         try:
@@ -298,6 +476,18 @@ def _positive(name):
             raise argparse.ArgumentTypeError(f"{name} = {text!r} is not an integer") from None
         if value < 1:
             raise argparse.ArgumentTypeError(f"{name} = {value}; must be >= 1")
+        return value
+    return parse
+
+
+def _nonnegative(name):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} is not an integer") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"{name} = {value}; must be >= 0")
         return value
     return parse
 
@@ -351,6 +541,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", default=None, help="plot title")
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("scan", help="train several members at once over seeds, learning rates, weight decay, "
+                                    "dropout; evaluate and tabulate them",
+                       description="Train the members of a hyperparameter scan as one vmapped program "
+                                   "(wavejax.train.scan), evaluate each member's rollout success with one "
+                                   "sweep over the stacked members, and write OUT/scan.json, OUT/scan.csv and "
+                                   "OUT/member_<i>/last.ckpt.")
+    p.add_argument("--task", default="lift")
+    p.add_argument("--arch", default="WA", help="MA, WA, WA_OSC, WA_INT or WA_FORCE")
+    p.add_argument("--dataset", default="data/lift")
+    p.add_argument("--out", default="runs/lift_scan", help="folder for scan.json, scan.csv, member_<i>/")
+    p.add_argument("--size", default="cpu", help=f"model size preset: {sorted(MODEL_SIZES)}")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override a field of the base TrainConfig (a scan runs all its epochs: no early stop)")
+    p.add_argument("--policy", action="append", metavar="FIELD=VALUE", help="override a PolicyConfig field")
+    p.add_argument("--hyper", action="append", metavar="FIELD=V1,V2",
+                   help="a scanned hyperparameter: seed, lr_max, lr_min, weight_decay or dropout; the members "
+                        "are the product of all --hyper axes")
+    p.add_argument("--lr-min-ratio", type=float, default=None, metavar="R",
+                   help="each member's lr_min = R x its lr_max")
+    p.add_argument("--axis", action="append", metavar="NAME=V1,V2",
+                   help="an evaluation grid axis, as for `wavejax sweep` (gains.<field>, ranges.<field>, latency, "
+                        "interpolate); success is then also reported per grid point")
+    p.add_argument("--seeds", type=_positive("--seeds"), default=1, help="evaluation seeds")
+    p.add_argument("--envs", type=_nonnegative("--envs"), default=10,
+                   help="evaluation environments per seed (0: no rollouts)")
+    p.add_argument("--chunk", type=_positive("--chunk"), default=None, help="rollouts vmapped at once (--envs)")
+    p.add_argument("--horizon", type=_positive("--horizon"), default=None, help="rollout policy steps")
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_scan)
 
     p = sub.add_parser("quickstart", help="collect, train and evaluate on Lift, small enough for a CPU")
     p.add_argument("--out", default="runs/quickstart")

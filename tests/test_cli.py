@@ -1,0 +1,100 @@
+"""The ``wavejax`` command: argument errors name the field, the value and what is allowed; a tiny ``wavejax
+scan`` writes its table, and ``wavejax sweep`` of the members' checkpoints gives the same success."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from wavejax import cli, train
+
+# The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
+# test_train.py's scan test, so the compiled programs are shared through the persistent cache.
+TINY = ["--size", "cpu", "--policy", "layers=1", "--policy", "heads=2", "--policy", "embed=32",
+        "--policy", "hidden=64", "--policy", "context=6", "--set", "epochs=2", "--set", "batch=32",
+        "--set", "passes=1.0", "--set", "lr_max=3e-3", "--set", "lr_min=3e-4", "--set", "period_epochs=4",
+        "--set", "eval_every=2", "--set", "eval_envs=0", "--no-cache"]
+# The evaluation of the small quickstart's sweep: 2 policies x 2 values of b x 2 seeds x 1 environment.
+EVAL = ["--axis", "gains.b=50,75", "--seeds", "2", "--envs", "1", "--chunk", "4", "--horizon", "10"]
+
+
+def _scan(synthetic, out, *extra):
+    return ["scan", "--task", "lift", "--arch", "WA", "--dataset", str(synthetic), "--out", str(out), *TINY,
+            *extra]
+
+
+ERRORS = [
+    (["--hyper", "embed=32"], "--hyper embed: cannot be scanned; allowed: ['seed', 'lr_max', 'lr_min', "
+                              "'weight_decay', 'dropout']"),
+    (["--hyper", "lr_max=fast"], "--hyper lr_max='fast': not a valid float"),
+    (["--hyper", "seed=0,1", "--hyper", "seed=2"], "repeat a field"),
+    (["--hyper", "lr_min=1e-2"], "TrainConfig.lr_min = 0.01, lr_max = 0.003; need 0 < min <= max"),
+    (["--lr-min-ratio", "2"], "--lr-min-ratio = 2.0; allowed (0, 1]"),
+    (["--set", "epochs=many"], "--set epochs='many': not a valid int"),
+    (["--set", "colour=red"], "--set colour: unknown field of TrainConfig"),
+    (["--policy", "embed=31"], "embed = 31 must be a multiple of heads = 2"),
+    (["--size", "huge"], "--size = 'huge'; allowed: ['cpu', 'door', 'lift', 'wipe']"),
+    (["--task", "pour"], "--task = 'pour' is unknown; allowed: ['door', 'lift', 'wipe']"),
+    (["--axis", "gains.q=1"], "sweep axis 'gains.q' is unknown; allowed:"),
+    (["--axis", "checkpoint=0"], "--axis checkpoint: a scan's members are its checkpoint axis"),
+    (["--hyper", "seed=0,1", *EVAL[:-4], "--chunk", "3"],
+     "--chunk = 3 must divide members x points x seeds x envs = 2 x 2 x 2 x 1 = 8"),
+    (["--envs", "0", "--axis", "gains.b=50"], "--axis needs rollouts: --envs >= 1"),
+]
+
+
+@pytest.mark.parametrize("extra,message", ERRORS, ids=[" ".join(e) for e, _ in ERRORS])
+def test_scan_errors_name_the_field_value_and_what_is_allowed(synthetic, tmp_path, capsys, extra, message):
+    out = tmp_path / "scan"
+    assert cli.main(_scan(synthetic, out, *extra)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wavejax: error: ") and message in err, err
+    assert not out.exists()  # checked before anything was trained or written
+
+
+def test_scan_argparse_errors_and_help(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["scan", "--seeds", "0"])
+    assert e.value.code == 2 and "--seeds = 0; must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli.main(["scan", "--help"])
+    assert e.value.code == 0 and "--hyper FIELD=V1,V2" in capsys.readouterr().out
+
+
+def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_path, capsys):
+    out = tmp_path / "scan"
+    assert cli.main(_scan(synthetic, out, "--hyper", "seed=0,1", *EVAL)) == 0
+    printed = capsys.readouterr().out
+    assert "scanning 2 WA member(s) on lift" in printed and "epoch     2/2  loss " in printed
+
+    report = json.loads((out / "scan.json").read_text())
+    assert report["command"].startswith("wavejax scan --task lift") and report["train"]["epochs"] == 2
+    assert report["policy"]["embed"] == 32 and report["evaluation"]["seeds"] == 2
+    rows = report["members"]
+    assert [r["seed"] for r in rows] == [0, 1] and len(report["history"]) == 2
+    points = ["gains.b=50", "gains.b=75"]
+    for r in rows:
+        assert (r["lr_max"], r["lr_min"], r["weight_decay"], r["dropout"]) == (3e-3, 3e-4, 0.01, 0.1)
+        assert np.isfinite(r["loss"]) and np.isfinite(r["val_loss"]) and r["rollout_nan"] == 0
+        assert list(r["rollout_success_by_point"]) == points
+        assert r["rollout_success"] == pytest.approx(np.mean(list(r["rollout_success_by_point"].values())))
+        tc, pc, _ = train.load_policy(r["checkpoint"])  # each member's checkpoint rebuilds it alone
+        assert tc.seed == r["seed"] and pc.embed == 32
+    assert rows[0]["val_loss"] != rows[1]["val_loss"]
+
+    with open(out / "scan.csv") as f:
+        table = list(csv.DictReader(f))
+    assert list(table[0]) == list(cli.SCAN_COLUMNS) + [f"rollout_success[{p}]" for p in points] + ["checkpoint"]
+    assert [int(t["seed"]) for t in table] == [0, 1]
+    assert [float(t["val_loss"]) for t in table] == [r["val_loss"] for r in rows]
+
+    # The members' checkpoints through `wavejax sweep` (stacked, the same grid and environments): the same
+    # success, point by point.
+    ckpts = [r["checkpoint"] for r in rows]
+    assert cli.main(["sweep", *ckpts, *EVAL, "--out", str(tmp_path / "sweep"), "--no-cache"]) == 0
+    swept = json.loads((tmp_path / "sweep" / "sweep.json").read_text())["rows"]
+    assert len(swept) == 4
+    for s in swept:
+        r = rows[ckpts.index(s["checkpoint"])]
+        assert s["mean"] == r["rollout_success_by_point"][f"gains.b={s['gains.b']:g}"], s
