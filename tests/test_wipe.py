@@ -64,14 +64,14 @@ def test_path_and_friction_sampling():
     assert 0.35 < at_base.mean() < 0.65 and f[:, 0].max() > 0.3
 
 
-def test_friction_differs_per_environment_and_reaches_the_contact(wipe_wa):
+def test_friction_differs_per_environment_and_reaches_the_contact(wipe_wa, reset):
     p = wipe_wa.default_params()
     keys = jax.random.split(jax.random.key(3), 8)
-    ts = jax.jit(jax.vmap(lambda k: wipe_wa.reset(p, k)))(keys)
-    sampled = np.asarray(ts.episode.friction)
+    states = [reset(p, k) for k in keys]  # the module's jitted reset, one environment at a time
+    sampled = np.stack([np.asarray(ts.episode.friction) for ts in states])
     assert len(np.unique(sampled[:, 0])) > 2 and len(np.unique(sampled[:, 2])) > 2
     # What the collision stage handed to the constraint solver: the pair's sampled friction, per env.
-    used = np.asarray(ts.data._impl.contact.friction)           # (8, ncon, 5)
+    used = np.stack([np.asarray(ts.data._impl.contact.friction) for ts in states])  # (8, ncon, 5)
     assert used.shape[1] >= 1
     np.testing.assert_allclose(used, np.broadcast_to(sampled[:, None, :], used.shape), rtol=1e-6)
 
