@@ -46,6 +46,22 @@ def lift_reset(lift_wa):
     return jax.jit(lift_wa.reset)
 
 
+VBATCH = 8  # environments of the vmapped reset and step below
+
+
+@pytest.fixture(scope="session")
+def lift_vreset(lift_wa):
+    """``jit(vmap(reset))`` over (params, keys): test_tasks and test_teleop both call it with VBATCH
+    environments, so one program serves both."""
+    return jax.jit(jax.vmap(lift_wa.reset))
+
+
+@pytest.fixture(scope="session")
+def lift_vstep(lift_wa):
+    """``jit(vmap(step))`` over (params, states, actions), VBATCH environments (see ``lift_vreset``)."""
+    return jax.jit(jax.vmap(lift_wa.step))
+
+
 BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training tests
 
 

@@ -34,24 +34,18 @@ def test_free_space_velocity_close_to_ideal(lift_wa, lift_reset, lift_step):
     assert 0.85 * ideal < vx < ideal
 
 
-def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa, lift_reset, lift_step):
+def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa, lift_reset, lift_step, lift_vreset, lift_vstep):
     p = lift_wa.default_params()
-    bs = jnp.array([50.0, 75.0, 100.0])
+    # 8 environments: the session's vmapped reset and step, which test_teleop uses at this width too
+    bs = jnp.array([50.0, 75.0, 100.0, 25.0, 125.0, 150.0, 200.0, 300.0])
     params = jax.vmap(lambda b: p._replace(gains=p.gains._replace(b=jnp.full(6, b), d=jnp.full(6, b))))(bs)
     action = jnp.array([1.0, 0, 0.5, 0, 0, 0, -1])
-
-    @jax.jit
-    def rollout(params):
-        s = lift_wa.reset(params, jax.random.key(0))
-        s = jax.lax.fori_loop(0, 20, lambda i, s: lift_wa.step(params, s, action), s)
-        return s.obs["ee_pos"]
-
-    pos = jax.vmap(rollout)(params)
-    assert pos.shape == (3, 3)
+    s = lift_vreset(params, jax.vmap(lambda _: jax.random.key(0))(bs))
+    pos = _run(lift_vstep, params, s, jnp.broadcast_to(action, (8, 7)), 20).obs["ee_pos"]
+    assert pos.shape == (8, 3)
     dists = [float(jnp.linalg.norm(pos[i] - pos[j])) for i, j in ((0, 1), (1, 2), (0, 2))]
     assert min(dists) > 3e-4
-    # The same steps at one value equal its batched row: vmap(step)[i] == step(i) (through the shared
-    # jitted reset and step, so nothing new is compiled for it).
+    # The same steps at one value equal its batched row: vmap(step)[i] == step(i).
     p1 = jax.tree.map(lambda x: x[1], params)
     single = _run(lift_step, p1, lift_reset(p1, jax.random.key(0)), action, 20).obs["ee_pos"]
     np.testing.assert_allclose(single, pos[1], atol=1e-6)

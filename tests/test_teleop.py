@@ -110,31 +110,35 @@ def test_dataset_round_trip_and_bad_input(tmp_path, collected):
 
 
 @pytest.mark.parametrize("arch", ["MA", "WA"])
-def test_20hz_labels_replay_to_success(collected, arch):
+def test_20hz_labels_replay_to_success(collected, lift_vreset, lift_vstep, arch):
     # The labels a policy learns (means over each 20 Hz step) are enough to redo the demo open loop
     # through the architecture's own controller and hold/ramp: perfect imitation would succeed. (MA's ramp
     # lags the executed reference by half a step, so an occasional grasp slips: 7 of 8 seen.)
     from wavejax import architectures
 
     _, (keys, ts, recs) = collected
-    keep = np.flatnonzero(np.asarray(ts.success))[:8]
+    keep = np.flatnonzero(np.asarray(ts.success))[:8]  # 8: the width of the session's vmapped WA step
     arrays = data.demo_arrays(recs, keep)
-    task = tasks.make("lift", arch=arch)
-    p = task.default_params()
+    if arch == "WA":
+        reset, step = lift_vreset, lift_vstep
+        p = tasks.make("lift", arch=arch).default_params()
+    else:
+        task = tasks.make("lift", arch=arch)
+        reset, step, p = jax.jit(jax.vmap(task.reset)), jax.jit(jax.vmap(task.step)), task.default_params()
     label = architectures.get(arch).label
     acts = np.concatenate([arrays[label], arrays["gripper"][..., None]], -1)
     for i, L in enumerate(arrays["length"]):
         acts[i, L:, :6] = 0.0
         acts[i, L:, 6] = acts[i, L - 1, 6]
 
-    def episode(key, a):
-        # run_episode resets with the first of three keys split from the episode key
-        s = task.reset(p, jax.random.split(key, 3)[0])
-        s, ee = jax.lax.scan(lambda s, x: (task.step(p, s, x), s.obs["ee_pos"]), s, a)
-        return s.success, ee
-
-    success, ee = jax.jit(jax.vmap(episode))(keys[keep], jnp.asarray(acts))
-    assert np.asarray(success).mean() >= 0.85
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(keep),) + x.shape), p)
+    # run_episode resets with the first of three keys split from the episode key
+    s = reset(params, jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys[keep]))
+    ee = []
+    for t in range(acts.shape[1]):
+        ee.append(s.obs["ee_pos"])
+        s = step(params, s, jnp.asarray(acts[:, t]))
+    assert np.asarray(s.success).mean() >= 0.85
     valid = np.arange(acts.shape[1])[None] < arrays["length"][:, None]
-    err = np.linalg.norm(np.asarray(ee) - arrays["obs/ee_pos"], axis=-1)[valid]
+    err = np.linalg.norm(np.asarray(jnp.stack(ee, 1)) - arrays["obs/ee_pos"], axis=-1)[valid]
     assert np.median(err) < 1e-3, np.median(err)
