@@ -1,6 +1,10 @@
-"""Shared fixtures. XLA's CPU flag for MJX must be set before jax is imported (see README)."""
+"""Shared fixtures, and the notebooks' background runs. XLA's CPU flag for MJX must be set before jax is
+imported (see README)."""
 
 import os
+import threading
+from concurrent.futures import Future
+from pathlib import Path
 
 from wavejax.cli import set_xla_flags
 
@@ -18,15 +22,86 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
-    # The notebooks run last: their kernels load from the persistent cache the programs that the tests
-    # compiled before them (the quickstart's collection, evaluation and sweep have test twins).
-    items.sort(key=lambda item: item.path.name == "test_notebooks.py")
+    # The notebook tests come last: they only wait for the notebooks started when collection finished.
+    items.sort(key=lambda item: item.get_closest_marker("notebook") is not None)
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow; run with --runslow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+# --- notebooks --------------------------------------------------------------------------------------
+# Each notebook runs top to bottom in a kernel of its own, started in a background thread as soon as
+# collection finishes: XLA compiles on one thread, so on a 2-core machine the kernel uses the core the
+# tests leave idle. The kernels share this session's persistent compilation cache, so a program already
+# compiled by a test (or by the kernel first, for a test) is loaded instead of compiled again.
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = pytest.StashKey[dict]()
+
+
+def execute_notebook(name: str, out: Path):
+    """Run ``notebooks/<name>`` small (``WAVEJAX_NOTEBOOK_SMALL=1``), writing under ``out``; returns
+    (executed notebook, seconds)."""
+    import time
+
+    import nbclient
+    import nbformat
+
+    out.mkdir(parents=True, exist_ok=True)
+    cache = jax.config
+    env = dict(os.environ, WAVEJAX_NOTEBOOK_SMALL="1", WAVEJAX_NOTEBOOK_OUT=str(out),
+               # this checkout's wavejax, whatever is installed
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+               # the same cache, named by the same string: the cache key depends on it
+               JAX_COMPILATION_CACHE_DIR=str(cache.jax_compilation_cache_dir),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(cache.jax_persistent_cache_min_compile_time_secs))
+    nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
+    t0 = time.perf_counter()
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(out)}}).execute(env=env)
+    return nb, time.perf_counter() - t0
+
+
+def pytest_collection_finish(session):
+    names = list(dict.fromkeys(m.args[0] for item in session.items for m in item.iter_markers("notebook")))
+    if not names or session.config.option.collectonly:
+        return
+    import tempfile
+
+    root = Path(tempfile.mkdtemp(prefix="wavejax_notebooks_"))
+    futures = {name: Future() for name in names}
+
+    def work():
+        for name, future in futures.items():
+            future.set_running_or_notify_cancel()
+            try:
+                future.set_result(execute_notebook(name, root / Path(name).stem))
+            except BaseException as e:  # handed to the test that waits for this notebook
+                future.set_exception(e)
+
+    threading.Thread(target=work, name="notebooks", daemon=True).start()
+    session.config.stash[NOTEBOOKS] = {"root": root, "futures": futures}
+
+
+def pytest_unconfigure(config):
+    runs = config.stash.get(NOTEBOOKS, None)
+    if runs is not None:
+        import shutil
+
+        shutil.rmtree(runs["root"], ignore_errors=True)
+
+
+@pytest.fixture
+def notebook(request):
+    """The run of the notebook named by the test's ``notebook`` mark: (executed notebook, its output folder,
+    seconds the run took)."""
+    name = request.node.get_closest_marker("notebook").args[0]
+    runs = request.config.stash[NOTEBOOKS]
+    nb, seconds = runs["futures"][name].result(timeout=1800)
+    return nb, runs["root"] / Path(name).stem, seconds
 
 
 @pytest.fixture(scope="session")

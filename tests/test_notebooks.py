@@ -1,34 +1,16 @@
 """The notebooks run top to bottom (tiny, via WAVEJAX_NOTEBOOK_SMALL=1), so a broken one fails the build, and
-they hold what notebooks/build.py writes."""
+they hold what notebooks/build.py writes. The runs start in the background when collection finishes
+(conftest.py); these tests wait for them and check what they printed and wrote."""
 
 import importlib.util
-import os
 from pathlib import Path
 
-import jax
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _execute(name, tmp_path, monkeypatch, timeout):
-    monkeypatch.setenv("WAVEJAX_NOTEBOOK_SMALL", "1")
-    monkeypatch.setenv("WAVEJAX_NOTEBOOK_OUT", str(tmp_path))
-    # The kernel imports this checkout's wavejax, whatever is installed.
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    # ...and shares this session's persistent compilation cache (conftest.py): a program the tests compiled
-    # (same task, shapes, XLA flags and devices, which the kernel inherits) is loaded instead of compiled.
-    if jax.config.jax_compilation_cache_dir:
-        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(jax.config.jax_compilation_cache_dir))
-        monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
-                           str(jax.config.jax_persistent_cache_min_compile_time_secs))
-    nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
-    nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                            resources={"metadata": {"path": str(tmp_path)}}).execute()
-    return nb
 
 
 def _stdout(nb) -> str:
@@ -51,19 +33,24 @@ def test_notebooks_are_what_build_py_writes():
         assert built == on_disk, f"notebooks/{name} differs from notebooks/build.py: run python notebooks/build.py"
 
 
-def test_wave_variables_notebook(tmp_path, monkeypatch):
-    out = _stdout(_execute("wave_variables.ipynb", tmp_path, monkeypatch, timeout=300))
+@pytest.mark.notebook("wave_variables.ipynb")
+def test_wave_variables_notebook(notebook):
+    nb, _, _ = notebook
+    out = _stdout(nb)
     assert "d =    1 b: echo v_r(0) +0.0000" in out  # the matched port echoes nothing
     assert "(>= 0: passive)" in out
 
 
-def test_quickstart_notebook(tmp_path, monkeypatch):
-    nb = _execute("quickstart.ipynb", tmp_path, monkeypatch, timeout=600)
+@pytest.mark.notebook("quickstart.ipynb")
+def test_quickstart_notebook(notebook, record_property):
+    nb, out_dir, seconds = notebook
+    record_property("notebook_seconds", round(seconds, 1))
     out = _stdout(nb)
     # The task is shown (a rendered frame, or a drawing where there is no OpenGL, saying so)...
     assert "rendered a 480x360 frame offscreen" in out or "offscreen rendering is unavailable here" in out
     # ...demonstrations are collected, trained on (two checkpoints) and swept over b.
     assert "kept 4 of" in out
-    assert all((tmp_path / "wa" / f"epoch_{e:05d}.ckpt").is_file() for e in (1, 2))
-    assert "8 rollouts: compile" in out and (tmp_path / "sweep.png").is_file()
+    assert all((out_dir / "wa" / f"epoch_{e:05d}.ckpt").is_file() for e in (1, 2))
+    assert "8 rollouts: compile" in out and (out_dir / "sweep.png").is_file()
     assert _images(nb) >= 4  # the frame (or drawing), the demo traces, the loss curve, the sweep
+    print(f"quickstart notebook: {seconds:.0f} s in its kernel")
