@@ -1,6 +1,10 @@
-"""Shared fixtures. XLA's CPU flag for MJX must be set before jax is imported (see README)."""
+"""Shared fixtures, and the notebooks' background runs. XLA's CPU flag for MJX must be set before jax is
+imported (see README)."""
 
 import os
+import threading
+from concurrent.futures import Future
+from pathlib import Path
 
 from wavejax.cli import set_xla_flags
 
@@ -18,12 +22,86 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
+    # The notebook tests come last: they only wait for the notebooks started when collection finished.
+    items.sort(key=lambda item: item.get_closest_marker("notebook") is not None)
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow; run with --runslow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+# --- notebooks --------------------------------------------------------------------------------------
+# Each notebook runs top to bottom in a kernel of its own, started in a background thread as soon as
+# collection finishes: XLA compiles on one thread, so on a 2-core machine the kernel uses the core the
+# tests leave idle. The kernels share this session's persistent compilation cache, so a program already
+# compiled by a test (or by the kernel first, for a test) is loaded instead of compiled again.
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = pytest.StashKey[dict]()
+
+
+def execute_notebook(name: str, out: Path):
+    """Run ``notebooks/<name>`` small (``WAVEJAX_NOTEBOOK_SMALL=1``), writing under ``out``; returns
+    (executed notebook, seconds)."""
+    import time
+
+    import nbclient
+    import nbformat
+
+    out.mkdir(parents=True, exist_ok=True)
+    cache = jax.config
+    env = dict(os.environ, WAVEJAX_NOTEBOOK_SMALL="1", WAVEJAX_NOTEBOOK_OUT=str(out),
+               # this checkout's wavejax, whatever is installed
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+               # the same cache, named by the same string: the cache key depends on it
+               JAX_COMPILATION_CACHE_DIR=str(cache.jax_compilation_cache_dir),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(cache.jax_persistent_cache_min_compile_time_secs))
+    nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
+    t0 = time.perf_counter()
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(out)}}).execute(env=env)
+    return nb, time.perf_counter() - t0
+
+
+def pytest_collection_finish(session):
+    names = list(dict.fromkeys(m.args[0] for item in session.items for m in item.iter_markers("notebook")))
+    if not names or session.config.option.collectonly:
+        return
+    import tempfile
+
+    root = Path(tempfile.mkdtemp(prefix="wavejax_notebooks_"))
+    futures = {name: Future() for name in names}
+
+    def work():
+        for name, future in futures.items():
+            future.set_running_or_notify_cancel()
+            try:
+                future.set_result(execute_notebook(name, root / Path(name).stem))
+            except BaseException as e:  # handed to the test that waits for this notebook
+                future.set_exception(e)
+
+    threading.Thread(target=work, name="notebooks", daemon=True).start()
+    session.config.stash[NOTEBOOKS] = {"root": root, "futures": futures}
+
+
+def pytest_unconfigure(config):
+    runs = config.stash.get(NOTEBOOKS, None)
+    if runs is not None:
+        import shutil
+
+        shutil.rmtree(runs["root"], ignore_errors=True)
+
+
+@pytest.fixture
+def notebook(request):
+    """The run of the notebook named by the test's ``notebook`` mark: (executed notebook, its output folder,
+    seconds the run took)."""
+    name = request.node.get_closest_marker("notebook").args[0]
+    runs = request.config.stash[NOTEBOOKS]
+    nb, seconds = runs["futures"][name].result(timeout=1800)
+    return nb, runs["root"] / Path(name).stem, seconds
 
 
 @pytest.fixture(scope="session")
@@ -43,22 +121,58 @@ def lift_reset(lift_wa):
     return jax.jit(lift_wa.reset)
 
 
+VBATCH = 8  # environments of the vmapped reset and step below
+
+
+@pytest.fixture(scope="session")
+def lift_vreset(lift_wa):
+    """``jit(vmap(reset))`` over (params, keys): test_tasks and test_teleop both call it with VBATCH
+    environments, so one program serves both."""
+    return jax.jit(jax.vmap(lift_wa.reset))
+
+
+@pytest.fixture(scope="session")
+def lift_vstep(lift_wa):
+    """``jit(vmap(step))`` over (params, states, actions), VBATCH environments (see ``lift_vreset``)."""
+    return jax.jit(jax.vmap(lift_wa.step))
+
+
 BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training tests
 
 
 @pytest.fixture(scope="session")
 def collected(lift_wa):
-    """100 seeds of teleoperated Lift, in two batches of 50 through one compiled function:
-    (the function, [(keys, final states, records)] * 2)."""
-    import jax.numpy as jnp
-
+    """50 seeds of teleoperated Lift through one compiled function (two chunks of 25, one per CPU device):
+    (the function, (keys, final states, records))."""
     from wavejax import data, operators
 
-    p = lift_wa.default_params()
-    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), CHUNK)
-    out = []
-    for start in (0, BATCH):
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + BATCH))
-        ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
-        out.append((keys, ts, recs))
-    return fn, out
+    fn = data.collect_batch_fn(lift_wa, lift_wa.default_params(), operators.make("lift"), CHUNK)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
+    ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
+    return fn, (keys, ts, recs)
+
+
+LIFT_OBS = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4,
+            "gripper_to_cube": 3, "prev_u": 6, "prev_v": 6, "prev_xd_r": 6, "force": 6}
+
+
+@pytest.fixture(scope="session")
+def synthetic(tmp_path_factory):
+    """A dataset of 12 demos with Lift's observations whose labels are a fixed function of the current
+    observation (so a policy can fit it), for fast training tests."""
+    import numpy as np
+
+    from wavejax import data
+
+    rng = np.random.default_rng(0)
+    N, T = 12, 16
+    arrays = {f"obs/{k}": rng.normal(size=(N, T, d)).astype(np.float32) for k, d in LIFT_OBS.items()}
+    length = rng.integers(8, T + 1, size=N).astype(np.int32)
+    arrays["u"] = np.tanh(arrays["obs/ee_pos"] @ rng.normal(size=(3, 6))).astype(np.float32)
+    arrays["xd_r"] = 0.1 * arrays["u"]
+    arrays["gripper"] = np.sign(arrays["obs/cube_pos"][..., 0]).astype(np.float32)
+    for k in ("v", "xd_e"):
+        arrays[k] = np.zeros((N, T, 6), np.float32)
+    arrays["u_ticks"] = np.zeros((N, T, 25, 6), np.float32)
+    arrays["length"] = length
+    return data.save(tmp_path_factory.mktemp("syn") / "ds", arrays, {"task": "lift"})
