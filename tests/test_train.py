@@ -136,7 +136,9 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
 def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
     """Two members of different seed, learning rate, weight decay and dropout trained at once equal the
     same two trained one by one with ``train``."""
-    base = _cfg(synthetic, tmp_path, epochs=2, eval_every=2, out=str(tmp_path / "scan"))
+    # One device: the equality under test is vmap against separate runs; 1 vs 2 devices is test_sharding's,
+    # and sharding's reduction order moves a rare Adam step by ~1e-3 relative.
+    base = _cfg(synthetic, tmp_path, epochs=2, eval_every=2, out=str(tmp_path / "scan"), devices=1)
     pcfg = dataclasses.replace(SMALL, dropout=0.1)
     members = [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "lr_min": 1e-4, "weight_decay": 0.05, "dropout": 0.2}]
     s = train.scan(base, pcfg, members)
