@@ -51,13 +51,13 @@ def execute_notebook(name: str, out: Path):
     import nbformat
 
     out.mkdir(parents=True, exist_ok=True)
-    cache = jax.config
+    cfg = jax.config
     env = dict(os.environ, WAVEJAX_NOTEBOOK_SMALL="1", WAVEJAX_NOTEBOOK_OUT=str(out),
                # this checkout's wavejax, whatever is installed
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
                # the same cache, named by the same string: the cache key depends on it
-               JAX_COMPILATION_CACHE_DIR=str(cache.jax_compilation_cache_dir),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(cache.jax_persistent_cache_min_compile_time_secs))
+               JAX_COMPILATION_CACHE_DIR=str(cfg.jax_compilation_cache_dir),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(cfg.jax_persistent_cache_min_compile_time_secs))
     nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
     t0 = time.perf_counter()
     nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",

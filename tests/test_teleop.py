@@ -110,7 +110,7 @@ def test_dataset_round_trip_and_bad_input(tmp_path, collected):
 
 
 @pytest.mark.parametrize("arch", ["MA", "WA"])
-def test_20hz_labels_replay_to_success(collected, lift_vreset, lift_vstep, arch):
+def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vstep, arch):
     # The labels a policy learns (means over each 20 Hz step) are enough to redo the demo open loop
     # through the architecture's own controller and hold/ramp: perfect imitation would succeed. (MA's ramp
     # lags the executed reference by half a step, so an occasional grasp slips: 7 of 8 seen.)
@@ -120,8 +120,7 @@ def test_20hz_labels_replay_to_success(collected, lift_vreset, lift_vstep, arch)
     keep = np.flatnonzero(np.asarray(ts.success))[:8]  # 8: the width of the session's vmapped WA step
     arrays = data.demo_arrays(recs, keep)
     if arch == "WA":
-        reset, step = lift_vreset, lift_vstep
-        p = tasks.make("lift", arch=arch).default_params()
+        reset, step, p = lift_vreset, lift_vstep, lift_wa.default_params()
     else:
         task = tasks.make("lift", arch=arch)
         reset, step, p = jax.jit(jax.vmap(task.reset)), jax.jit(jax.vmap(task.step)), task.default_params()
