@@ -237,15 +237,16 @@ for ax in axes[1]:
 plt.suptitle(f"demonstration {i}: reach, grasp, lift", fontsize=10); plt.tight_layout()'''),
     new_markdown_cell("""## 3. Train a small WA policy (behaviour cloning of the waves `u`)
 
-A checkpoint is written halfway through training and one at the end; the sweep below compares them."""),
+Halfway through training and at its end, the policy is rolled out on fresh environments and a checkpoint
+is written; the sweep below compares the two checkpoints."""),
     new_code_cell('''from wavejax import train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
 EPOCHS = 2 if SMALL else 20
 tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(OUT / "wa"), epochs=EPOCHS,
-                   eval_every=EPOCHS // 2, eval_envs=0, lr_max=1e-3, lr_min=1e-4, period_epochs=EPOCHS,
-                   batch=32 if SMALL else 128, passes=1.0)
+                   eval_every=EPOCHS // 2, eval_envs=2 if SMALL else 10, lr_max=1e-3, lr_min=1e-4,
+                   period_epochs=EPOCHS, batch=32 if SMALL else 128, passes=1.0)
 pcfg = (PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6) if SMALL else
         PolicyConfig(layers=2, heads=4, embed=64, hidden=128, context=10))
 summary = train.train(tcfg, pcfg, resume=False)
@@ -255,7 +256,8 @@ plt.plot([r["epoch"] for r in h], [r["loss"] for r in h], "o-", label="train")
 if "val_loss" in h[0]:
     plt.plot([r["epoch"] for r in h], [r["val_loss"] for r in h], "o-", label="validation")
 plt.xlabel("epoch"); plt.ylabel("MSE (normalised)"); plt.yscale("log"); plt.legend(); plt.tight_layout()
-checkpoints = [str(OUT / "wa" / f"epoch_{e:05d}.ckpt") for e in (EPOCHS // 2, EPOCHS)]
+print("rollout success by epoch:", {r["epoch"]: r["rollout_success"] for r in h if "rollout_success" in r})
+checkpoints = sorted(str(p) for p in (OUT / "wa").glob("epoch_*.ckpt"))  # one only if training stopped early
 print("checkpoints:", *checkpoints)'''),
     new_markdown_cell("""## 4. A small sweep: success against b, halfway through training and at its end
 

@@ -22,8 +22,10 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
-    # The notebook tests come last: they only wait for the notebooks started when collection finished.
-    items.sort(key=lambda item: item.get_closest_marker("notebook") is not None)
+    # The notebook tests come last, since they only wait for the notebooks started when collection
+    # finished; then the tests that compile a program a notebook compiled, which by then is in the cache.
+    items.sort(key=lambda item: 2 if item.get_closest_marker("after_notebooks") else
+               1 if item.get_closest_marker("notebook") else 0)
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow; run with --runslow")

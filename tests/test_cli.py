@@ -62,6 +62,7 @@ def test_scan_argparse_errors_and_help(capsys):
     assert e.value.code == 0 and "--hyper FIELD=V1,V2" in capsys.readouterr().out
 
 
+@pytest.mark.after_notebooks  # the quickstart's sweep program
 def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_path, capsys):
     out = tmp_path / "scan"
     assert cli.main(_scan(synthetic, out, "--hyper", "seed=0,1", *EVAL)) == 0

@@ -49,7 +49,7 @@ def test_quickstart_notebook(notebook, record_property):
     # The task is shown (a rendered frame, or a drawing where there is no OpenGL, saying so)...
     assert "rendered a 480x360 frame offscreen" in out or "offscreen rendering is unavailable here" in out
     # ...demonstrations are collected, trained on (two checkpoints) and swept over b.
-    assert "kept 4 of" in out
+    assert "kept 4 of" in out and "rollout success by epoch: {1: " in out
     assert all((out_dir / "wa" / f"epoch_{e:05d}.ckpt").is_file() for e in (1, 2))
     assert "8 rollouts: compile" in out and (out_dir / "sweep.png").is_file()
     assert _images(nb) >= 4  # the frame (or drawing), the demo traces, the loss curve, the sweep

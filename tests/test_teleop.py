@@ -10,7 +10,7 @@ import pytest
 from wavejax import data, operators, tasks, teleop
 
 # The small quickstart notebook's collection (4 episodes in two chunks of 2): the replay test uses this layout,
-# so the notebook and the test share one compiled program through the persistent compilation cache.
+# so it loads the notebook's compiled program from the persistent compilation cache.
 SMALL_BATCH, SMALL_CHUNK = 4, 2
 
 
@@ -36,6 +36,7 @@ def test_operator_succeeds_on_95_percent_of_100_seeds(lift_wa, collected):
     assert success.mean() >= 0.95, success.mean()
 
 
+@pytest.mark.after_notebooks  # the quickstart's collection program
 def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collected):
     p = lift_wa.default_params()
     fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), SMALL_CHUNK)

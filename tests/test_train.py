@@ -11,7 +11,8 @@ from wavejax import data, evaluate, train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
-# The small quickstart notebook's network shape too (the scan CLI test and the notebook share its sweep).
+# The small quickstart notebook's network too, so the notebook, the smoke test and the scan CLI test share
+# their rollout programs.
 SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
 
 
@@ -67,6 +68,7 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
 
 
+@pytest.mark.after_notebooks  # the small quickstart trains with the same rollouts
 def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     _, (keys, ts, recs) = collected
     arrays = data.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
@@ -77,8 +79,8 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
     assert s["best_checkpoint"].endswith("best.ckpt")
     _, pcfg, params = train.load_policy(s["checkpoint"])
-    # The protocol on 2 environments over the task's horizon: the program training compiled for its
-    # rollouts, which the persistent compilation cache hands back rather than compiling it again.
+    # The protocol on 2 environments over the task's horizon: the program of training's rollouts (here and
+    # in the small quickstart), which the persistent compilation cache hands back.
     cfg = evaluate.EvalConfig(seeds=1, envs=2, chunk=2)
     fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)
     a = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
