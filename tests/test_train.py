@@ -11,7 +11,8 @@ from wavejax import data, evaluate, train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
-# The small quickstart notebook's network shape too (the scan CLI test and the notebook share its sweep).
+# The small quickstart notebook's network too, so the notebook, the smoke test and the scan CLI test share
+# their rollout programs.
 SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
 
 
@@ -112,6 +113,7 @@ def test_policy_observes_its_own_previous_action():
     assert np.abs(ts2.command - ts1.command).max() > 1e-4                   # the ramp is not trivial
 
 
+@pytest.mark.after_notebooks  # the small quickstart trains with the same rollouts
 def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     _, (keys, ts, recs) = collected
     arrays = data.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
@@ -122,8 +124,8 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
     assert s["best_checkpoint"].endswith("best.ckpt")
     _, pcfg, params = train.load_policy(s["checkpoint"])
-    # The protocol on 2 environments over the task's horizon: the program training compiled for its
-    # rollouts, which the persistent compilation cache hands back rather than compiling it again.
+    # The protocol on 2 environments over the task's horizon: the program of training's rollouts (here and
+    # in the small quickstart), which the persistent compilation cache hands back.
     cfg = evaluate.EvalConfig(seeds=1, envs=2, chunk=2)
     fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)
     a = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
