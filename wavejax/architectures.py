@@ -52,6 +52,14 @@ def demo_controller(name: str) -> str | None:
     return None if a.controller not in WAVE_CONTROLLERS else a.controller
 
 
+def teleop_arch(name: str) -> str:
+    """The architecture whose slave a dataset for ``name`` is teleoperated through: ``name`` itself for a
+    wave architecture with its own controller (WA_OSC, WA_FORCE), else WA (the impedance slave, whose
+    demonstrations serve MA, WA and WA_INT)."""
+    need = demo_controller(name)
+    return "WA" if need in (None, "wave_impedance") else name
+
+
 def get(name: str) -> Architecture:
     """Look an architecture up by name, with an error that lists the allowed ones."""
     try:

@@ -80,38 +80,22 @@ def cmd_collect(args) -> int:
     _setup_jax(not args.no_cache)
     import jax
 
-    from wavejax import data, operators, tasks
+    from wavejax import architectures, data, tasks
 
-    from wavejax import architectures
-
-    controller = architectures.get(args.arch).controller
-    if controller not in architectures.WAVE_CONTROLLERS:
-        raise ValueError(f"--arch = {args.arch!r} runs {controller!r}, which takes no wave; teleoperate with "
-                         f"one whose slave is a wave controller {architectures.WAVE_CONTROLLERS} (MA trains on "
-                         f"the WA demonstrations)")
-    task = tasks.make(args.task, arch=args.arch, horizon=args.horizon)
-    operator = operators.make(args.task)
+    if args.task not in tasks.REGISTRY:
+        raise ValueError(f"task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation "
-          f"(slave {controller}, batch {args.batch}, horizon {task.horizon} steps, {jax.devices()[0].platform})")
-    arrays, stats = data.collect(task, operator, args.demos, seed=args.seed, batch=args.batch,
-                                 chunk=args.chunk,
-                                 progress=lambda k, a, s: _progress(k, a, s, args.demos))
+          f"(slave {architectures.get(args.arch).controller}, batch {args.batch}, {jax.devices()[0].platform})")
+    manifest, stats = data.collect_dataset(args.out, args.task, args.demos, arch=args.arch, seed=args.seed,
+                                           batch=args.batch, chunk=args.chunk, horizon=args.horizon,
+                                           progress=lambda k, a, s: _progress(k, a, s, args.demos))
     print()
     if stats.kept == 0:
         print("no successful demonstration; nothing written", file=sys.stderr)
         return 1
-    manifest = {
-        "task": args.task, "seed": args.seed, "horizon": task.horizon, "batch": args.batch,
-        "controller": controller, "arch": args.arch, "loop": task.loop,
-        "gains": {k: [float(x) for x in jax.numpy.ravel(v)] for k, v in task.default_params().gains._asdict().items()},
-        "kept": stats.kept, "succeeded": stats.succeeded, "attempted": stats.attempted, "nan": stats.nan,
-        "seconds": round(stats.seconds, 2), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "device": str(jax.devices()[0]),
-    }
-    out = data.save(args.out, arrays, manifest)
     summary = {"demos_kept": stats.kept, "operator_success_rate": round(stats.success_rate, 4),
                "attempted": stats.attempted, "nan_episodes": stats.nan, "seconds": round(stats.seconds, 1),
-               "mean_length_steps": float(arrays["length"].mean()), "out": str(out)}
+               "mean_length_steps": manifest["mean_length_steps"], "out": str(args.out)}
     print(json.dumps(summary, indent=2))
     return 0 if stats.kept >= args.demos else 2
 
@@ -220,7 +204,7 @@ def cmd_quickstart(args) -> int:
     _setup_jax(not args.no_cache)
     import jax
 
-    from wavejax import architectures, data, evaluate, operators, tasks, train
+    from wavejax import architectures, data, evaluate, train
     from wavejax.policy import PolicyConfig
     from wavejax.train import TrainConfig
 
@@ -229,23 +213,19 @@ def cmd_quickstart(args) -> int:
     rows, datasets = [], {}
     for arch in args.arch:
         # One dataset per slave controller: the impedance one serves MA, WA and WA_INT; WA_OSC gets its own.
-        teleop_arch = "WA" if architectures.demo_controller(arch) in (None, "wave_impedance") else arch
+        teleop_arch = architectures.teleop_arch(arch)
         ds = root / ("data" if teleop_arch == "WA" else f"data_{teleop_arch}")
         if teleop_arch in datasets:
             ds = datasets[teleop_arch]
         elif (ds / "manifest.json").is_file():
             print(f"[1/3] reusing the dataset in {ds}")
         else:
-            task = tasks.make("lift", arch=teleop_arch)
-            print(f"[1/3] collecting {args.demos} Lift demonstrations (slave {task.arch.controller})")
-            arrays, stats = data.collect(task, operators.make("lift"), args.demos, seed=args.seed,
-                                         batch=args.demos_batch, chunk=args.demos_batch,
-                                         progress=lambda k, a, s: _progress(k, a, s, args.demos))
+            print(f"[1/3] collecting {args.demos} Lift demonstrations (slave "
+                  f"{architectures.get(teleop_arch).controller})")
+            data.collect_dataset(ds, "lift", args.demos, arch=teleop_arch, seed=args.seed,
+                                 batch=args.demos_batch, chunk=args.demos_batch,
+                                 progress=lambda k, a, s: _progress(k, a, s, args.demos))
             print()
-            data.save(ds, arrays, {"task": "lift", "seed": args.seed, "horizon": task.horizon, "kept": stats.kept,
-                                   "succeeded": stats.succeeded, "attempted": stats.attempted,
-                                   "controller": task.arch.controller, "arch": teleop_arch,
-                                   "seconds": round(stats.seconds, 2), "loop": task.loop})
         datasets[teleop_arch] = ds
         tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / arch), epochs=args.epochs,
                            eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
@@ -514,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wavejax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("collect", help="collect wave-teleoperated demonstrations with a scripted operator")
-    p.add_argument("task", help="task name (lift, wipe)")
+    p.add_argument("task", help="task name (lift, door, wipe)")
     p.add_argument("--demos", type=_positive("--demos"), default=200, help="successful demos to keep")
     p.add_argument("--out", required=True, help="dataset folder to write")
     p.add_argument("--seed", type=int, default=0)

@@ -199,6 +199,38 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
     return arrays, CollectStats(kept=kept, succeeded=succeeded, attempted=attempted, nan=nan, seconds=time.perf_counter() - t0)
 
 
+def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: int = 0, batch: int = 64,
+                    chunk: int = 32, horizon: int | None = None, progress: Callable | None = None):
+    """Teleoperate ``n_demos`` demonstrations of ``task_name`` through ``arch``'s slave controller and write
+    them to the dataset folder ``out`` with their manifest (how, where and how well they were collected).
+
+    Returns (manifest, :class:`CollectStats`); nothing is written if no episode succeeded.
+    """
+    from wavejax import architectures, operators, tasks
+
+    controller = architectures.get(arch).controller
+    if controller not in architectures.WAVE_CONTROLLERS:
+        raise ValueError(f"arch = {arch!r} runs {controller!r}, which takes no wave; teleoperate with one whose "
+                         f"slave is a wave controller {architectures.WAVE_CONTROLLERS} (MA trains on the WA "
+                         "demonstrations)")
+    task = tasks.make(task_name, arch=arch, horizon=horizon)
+    arrays, stats = collect(task, operators.make(task_name), n_demos, seed=seed, batch=batch, chunk=chunk,
+                            progress=progress)
+    gains = {k: [float(x) for x in np.ravel(v)] for k, v in task.default_params().gains._asdict().items()}
+    manifest = {
+        "task": task_name, "seed": seed, "horizon": task.horizon, "batch": batch,
+        "controller": controller, "arch": arch, "loop": task.loop, "gains": gains,
+        "kept": stats.kept, "succeeded": stats.succeeded, "attempted": stats.attempted, "nan": stats.nan,
+        "seconds": round(stats.seconds, 2), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "device": str(jax.devices()[0]),
+    }
+    if stats.kept:
+        save(out, arrays, manifest)
+        manifest = json.loads((Path(out) / "manifest.json").read_text())
+    manifest["mean_length_steps"] = float(arrays["length"].mean()) if stats.kept else 0.0
+    return manifest, stats
+
+
 def _concat_padded(parts: list[dict]) -> dict:
     if not parts:
         return {}

@@ -1,0 +1,218 @@
+"""Reproduce a row of the paper's tables (SPEC §7): collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
+
+    python experiments/table.py --task lift --out runs/table_lift [--demos 200] [--size lift] [--epochs 500]
+        [--archs MA WA WA_OSC WA_INT] [--dataset DIR] [--osc-dataset DIR] [--max-train-seconds S]
+        [--checkpoint best|last] [--repeat] [--set FIELD=VALUE ...]
+    python experiments/table.py --combine runs/a runs/b ... --out runs/table_lift
+
+Architectures may run in separate processes (one ``--archs`` each, sharing one ``--dataset``), which on a GPU
+machine lets their compilations use the host's cores in parallel; ``--combine`` then joins their results.
+
+Writes ``<out>/results.json`` and ``<out>/results.md`` (the table beside the paper's row, with the command,
+configs, device and date). The defaults are the paper's sizes (SPEC §5-§7); on a CPU use ``--size cpu``,
+fewer demos and epochs, and a smaller protocol (``--seeds``, ``--envs``). The evaluated checkpoint is the one
+whose in-training rollouts succeeded most often (``best``; ``--set eval_every=N`` sets how often they run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from wavejax.cli import set_xla_flags  # noqa: E402
+
+set_xla_flags()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wavejax import architectures, checkpoint, data, evaluate, tasks, train  # noqa: E402
+from wavejax.cli import MODEL_SIZES, _override  # noqa: E402
+from wavejax.policy import PolicyConfig  # noqa: E402
+from wavejax.train import TrainConfig  # noqa: E402
+
+NAN = float("nan")
+#: SPEC §7: the paper's mean and sd per (task, demonstrations) and architecture.
+PAPER = {
+    ("lift", 200): {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)},
+    ("door", 300): {"MA": (0.836, 0.045), "WA": (0.694, 0.057), "WA_OSC": (0.786, 0.063), "WA_INT": (0.728, 0.074)},
+    ("door", 500): {"MA": (0.994, NAN), "WA": (0.946, NAN), "WA_OSC": (0.978, NAN), "WA_INT": (0.774, NAN)},
+    ("wipe", 500): {"MA": (0.346, 0.052), "WA": (0.546, 0.057), "WA_OSC": (0.702, 0.069), "WA_INT": (0.724, 0.046)},
+}
+DEFAULT_DEMOS = {"lift": 200, "door": 500, "wipe": 500}
+#: SPEC §6: training stops once the in-training rollouts succeed this often.
+THRESHOLD = {"lift": 0.9, "door": 0.9, "wipe": 0.5}
+
+
+def paper_row(task: str, demos: int) -> tuple[str, dict]:
+    """The paper's row for ``task`` with the nearest demonstration count it reports (and that count)."""
+    counts = [n for t, n in PAPER if t == task]
+    n = min(counts, key=lambda c: abs(c - demos))
+    return f"{task} ({n} demos)", PAPER[(task, n)]
+
+
+def write_results(out: Path, rows, runs, manifests, t0, task: str, demos: int):
+    meta = {"command": " ".join(["python"] + sys.argv), "device": str(jax.devices()[0]), "task": task,
+            "demos": demos,
+            "date": time.strftime("%Y-%m-%d"), "total_seconds": round(time.perf_counter() - t0, 1),
+            "datasets": {t: {k: m.get(k) for k in ("kept", "attempted", "seconds", "loop", "controller", "sha256")}
+                         for t, m in manifests.items()}}
+    _write(out, meta, rows, runs)
+
+
+def _write(out: Path, meta, rows, runs):
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "runs": runs}, indent=2))
+    name, paper = paper_row(meta.get("task", "lift"), meta.get("demos", 200))
+    lines = [f"# {meta.get('task', 'lift')}, {meta.get('demos', 200)} demos — {meta['date']} on {meta['device']}",
+             "", f"Command: `{meta['command']}`", "", f"Paper: SPEC §7, row {name}.", "",
+             "| arch | ours mean ± sd | paper mean ± sd | NaN | epochs | stop | checkpoint (epoch) | median s/epoch "
+             "| eval s | eval compile s | repeat agrees |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        pm, ps = paper.get(r["arch"], (NAN, NAN))
+        stop = "threshold" if r.get("stopped_early") else "time" if r.get("stopped_on_time") else "epochs"
+        lines.append(f"| {r['arch']} | {r['mean']:.3f} ± {r['sd']:.3f} | {pm:.3f} ± {ps:.3f} | {r['nan_episodes']} | "
+                     f"{r['epochs']} | {stop} | {r.get('checkpoint_kind', 'last')} ({r.get('checkpoint_epoch', r['epochs'])}) | "
+                     f"{r['median_epoch_seconds']:.2f} | {r['seconds']:.1f} | "
+                     f"{r.get('eval_compile_seconds', NAN):.1f} | {r.get('repeat_agreement', NAN):.3f} |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def combine(parts, out: Path):
+    """Join the results of runs made in separate processes into one table."""
+    rows, runs, metas = [], {}, []
+    for part in parts:
+        r = json.loads((Path(part) / "results.json").read_text())
+        rows += r["rows"]
+        runs.update(r["runs"])
+        metas.append(r["meta"])
+    meta = dict(metas[0], command=" ; ".join(m["command"] for m in metas),
+                total_seconds=max(m["total_seconds"] for m in metas))
+    _write(out, meta, rows, runs)
+
+
+def wait_for_training(run: Path, timeout: float = 3600.0) -> dict:
+    """The summary another process writes to ``run/trained.json`` once its training ends."""
+    t0 = time.perf_counter()
+    while not (run / "trained.json").is_file():
+        if time.perf_counter() - t0 > timeout:
+            raise TimeoutError(f"no {run / 'trained.json'} after {timeout:.0f} s")
+        time.sleep(2.0)
+    return json.loads((run / "trained.json").read_text())
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="lift", choices=sorted(DEFAULT_DEMOS))
+    ap.add_argument("--out", help="results folder (default: runs/table_<task>)")
+    ap.add_argument("--demos", type=int, help="demonstrations to collect (default: the paper's, 200/500/500)")
+    ap.add_argument("--demo-batch", type=int, default=128)
+    ap.add_argument("--size", choices=sorted(MODEL_SIZES), help="model size preset (default: the task's)")
+    ap.add_argument("--epochs", type=int, default=500)
+    ap.add_argument("--archs", nargs="+", default=["MA", "WA", "WA_OSC", "WA_INT"])
+    ap.add_argument("--chunk", type=int, default=500, help="evaluation chunk (500: all rollouts at once)")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--envs", type=int, default=50)
+    ap.add_argument("--dataset", help="dataset folder to use or create (default: <out>/data)")
+    ap.add_argument("--osc-dataset", help="WA_OSC's dataset, teleoperated through its own slave controller "
+                    "(default: <out>/data_WA_OSC)")
+    ap.add_argument("--max-train-seconds", type=float, default=0.0, help="wall-clock budget per training (0: none)")
+    ap.add_argument("--checkpoint", choices=("best", "last"), default="best",
+                    help="evaluate the checkpoint whose in-training rollouts did best, or the last one")
+    ap.add_argument("--repeat", action="store_true",
+                    help="evaluate twice and report the agreement of the two (GPU nondeterminism)")
+    ap.add_argument("--from-run", metavar="DIR",
+                    help="train nothing: wait for DIR/trained.json (written by another process's run when its "
+                    "training ends) and evaluate that run's checkpoint under each of --archs. WA_INT learns exactly "
+                    "what WA does (same demonstrations, observation and label; only execution differs), so this "
+                    "evaluates WA's training as WA_INT without repeating it")
+    ap.add_argument("--combine", nargs="+", metavar="DIR", help="join results.json of these runs into --out")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
+    args = ap.parse_args()
+
+    out = Path(args.out or f"runs/table_{args.task}")
+    if args.combine:
+        combine(args.combine, out)
+        return
+    demos = args.demos or DEFAULT_DEMOS[args.task]
+    size = args.size or args.task
+    t0 = time.perf_counter()
+    datasets = {}
+
+    def dataset_for(arch):
+        """The impedance-slave dataset (MA, WA, WA_INT) or WA_OSC's own, collected here if missing."""
+        teleop = architectures.teleop_arch(arch)
+        if teleop not in datasets:
+            given = args.dataset if teleop == "WA" else args.osc_dataset
+            ds = Path(given) if given else out / ("data" if teleop == "WA" else f"data_{teleop}")
+            if not (ds / "manifest.json").is_file():
+                _, stats = data.collect_dataset(ds, args.task, demos, arch=teleop, batch=args.demo_batch,
+                                                chunk=args.demo_batch)
+                print(f"collected {stats.kept}/{stats.attempted} ({teleop}) in {stats.seconds:.1f} s", flush=True)
+            datasets[teleop] = ds
+        return datasets[teleop]
+
+    rows, runs = [], {}
+    for arch in args.archs:
+        if args.from_run:
+            summary = wait_for_training(Path(args.from_run))
+            tcfg = TrainConfig(**summary["train"])
+            if architectures.get(tcfg.arch).label != architectures.get(arch).label or (
+                    architectures.teleop_arch(tcfg.arch) != architectures.teleop_arch(arch)):
+                raise ValueError(f"--from-run {args.from_run} trained arch = {tcfg.arch!r}, whose label or "
+                                 f"demonstrations differ from {arch!r}'s")
+            train_s = summary["train_seconds"]
+        else:
+            ds = dataset_for(arch)
+            base = TrainConfig(task=args.task, arch=arch, dataset=str(ds), out=str(out / arch), epochs=args.epochs,
+                               max_seconds=args.max_train_seconds, success_threshold=THRESHOLD[args.task])
+            tcfg = _override(TrainConfig, base, args.set)
+            t_train = time.perf_counter()
+            summary = train.train(tcfg, PolicyConfig(**MODEL_SIZES[size]), progress=lambda r: print(arch, r, flush=True))
+            train_s = time.perf_counter() - t_train
+            summary = {k: summary[k] for k in ("epochs", "history", "checkpoint", "best_checkpoint", "stopped_early",
+                                                "stopped_on_time")}
+            summary.update(train=dataclasses.asdict(tcfg), train_seconds=round(train_s, 1))
+            data._atomic_write(Path(tcfg.out) / "trained.json", lambda f: f.write(json.dumps(summary).encode()))
+        path = summary["best_checkpoint"] if args.checkpoint == "best" else summary["checkpoint"]
+        _, pcfg, params = train.load_policy(path)
+        ckpt_epoch = int(checkpoint.load(path)["metadata"]["epoch"])
+        task = tasks.make(args.task, arch=arch)
+        cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=min(args.chunk, args.seeds * args.envs))
+        keys = jax.device_put(evaluate.env_keys(cfg.seeds, cfg.envs))
+        t_c = time.perf_counter()
+        fn = evaluate.make_eval_fn(task, task.default_params(), pcfg, cfg.chunk).lower(keys, params).compile()
+        compile_s = time.perf_counter() - t_c
+        result = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
+        if args.repeat:
+            # On CPU two calls agree bitwise. On a GPU they need not: MJX's scatter-adds run as atomics in no
+            # fixed order, and contact dynamics amplify the rounding (seen on an H100, 2026-12-12). Report it.
+            again = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
+            result["repeat_agreement"] = float(np.mean(np.asarray(again["per_env_success"])
+                                                       == np.asarray(result["per_env_success"])))
+            result["repeat_mean"] = again["mean"]
+        epoch_s = [r["seconds"] for r in summary["history"]]
+        result.update(epochs=summary["epochs"], stopped_early=summary["stopped_early"],
+                      stopped_on_time=summary["stopped_on_time"], checkpoint_kind=args.checkpoint,
+                      checkpoint_epoch=ckpt_epoch, train_seconds=round(train_s, 1),
+                      median_epoch_seconds=float(sorted(epoch_s)[len(epoch_s) // 2]),
+                      eval_compile_seconds=round(compile_s, 1))
+        rows.append(result)
+        runs[arch] = {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg),
+                      "history": summary["history"], "trained_as": tcfg.arch}
+        print(evaluate.format_table([result]), flush=True)
+        manifests = {t: json.loads((d / "manifest.json").read_text()) for t, d in datasets.items()}
+        if args.from_run:
+            manifests[architectures.teleop_arch(tcfg.arch)] = json.loads(
+                (Path(tcfg.dataset) / "manifest.json").read_text())
+        write_results(out, rows, runs, manifests, t0, args.task, demos)
+
+
+if __name__ == "__main__":
+    main()
