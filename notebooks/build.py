@@ -208,12 +208,13 @@ The scripted operator moves a virtual master device; the master sends waves `u` 
 impedance controller, which sends `v` back. Only successful episodes are kept. A batch of episodes is one
 jitted, vmapped program, run in two chunks (on CPU, one per core)."""),
     new_code_cell('''import time
-from wavejax import data, operators
+from wavejax import data
 
 N_DEMOS = 4 if SMALL else 32
 t0 = time.perf_counter()
-arrays, stats = data.collect(task, operators.make("lift"), N_DEMOS, seed=0, batch=N_DEMOS, chunk=N_DEMOS // 2)
-ds = data.save(OUT / "data", arrays, {"task": "lift", "kept": stats.kept, "attempted": stats.attempted})
+ds = OUT / "data"
+manifest, stats = data.collect_dataset(ds, "lift", N_DEMOS, arch="WA", seed=0, batch=N_DEMOS, chunk=N_DEMOS // 2)
+arrays, _ = data.load(ds)
 print(f"kept {stats.kept} of {stats.attempted} episodes in {time.perf_counter() - t0:.0f} s; mean length "
       f"{arrays['length'].mean():.0f} policy steps")'''),
     new_code_cell('''i = 0

@@ -146,9 +146,14 @@ def _print_row(row):
 
 
 def _train_configs(args):
+    """(TrainConfig, PolicyConfig) of ``train``/``scan``: the task, architecture and size checked by name."""
+    from wavejax import architectures, tasks
     from wavejax.policy import PolicyConfig
     from wavejax.train import TrainConfig
 
+    architectures.get(args.arch)
+    if args.task not in tasks.REGISTRY:
+        raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
     if args.size not in MODEL_SIZES:
         raise ValueError(f"--size = {args.size!r}; allowed: {sorted(MODEL_SIZES)}")
     tcfg = TrainConfig(task=args.task, arch=args.arch, dataset=args.dataset, out=args.out)
@@ -159,11 +164,8 @@ def _train_configs(args):
 
 def cmd_train(args) -> int:
     _setup_jax(not args.no_cache)
-    from wavejax import architectures, tasks, train
+    from wavejax import train
 
-    architectures.get(args.arch)
-    if args.task not in tasks.REGISTRY:
-        raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
     tcfg, pcfg = _train_configs(args)
     import jax
 
@@ -406,12 +408,9 @@ def cmd_scan(args) -> int:
     _setup_jax(not args.no_cache)
     import jax
 
-    from wavejax import architectures, sweep, tasks, train
+    from wavejax import sweep, tasks, train
     from wavejax.data import _atomic_write
 
-    architectures.get(args.arch)
-    if args.task not in tasks.REGISTRY:
-        raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
     tcfg, pcfg = _train_configs(args)
     members = scan_members(tcfg, [_parse_hyper(h) for h in args.hyper or []], args.lr_min_ratio)
     train.scan_members(tcfg, pcfg, members)  # every member's configs are valid before anything runs

@@ -17,7 +17,6 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from mujoco import mjx
 
 from wavejax import architectures, controllers, robot as robot_lib, spatial
