@@ -163,10 +163,9 @@ def main():
         if args.from_run:
             summary = wait_for_training(Path(args.from_run))
             tcfg = TrainConfig(**summary["train"])
-            if architectures.get(tcfg.arch).label != architectures.get(arch).label or (
-                    architectures.teleop_arch(tcfg.arch) != architectures.teleop_arch(arch)):
-                raise ValueError(f"--from-run {args.from_run} trained arch = {tcfg.arch!r}, whose label or "
-                                 f"demonstrations differ from {arch!r}'s")
+            if not architectures.same_training(tcfg.arch, arch):
+                raise ValueError(f"--from-run {args.from_run} trained arch = {tcfg.arch!r}, whose demonstrations, "
+                                 f"observation or label differ from {arch!r}'s")
             train_s = summary["train_seconds"]
         else:
             ds = dataset_for(arch)

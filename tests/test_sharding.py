@@ -73,7 +73,7 @@ def training(workdir: Path) -> dict:
 
     rng = np.random.default_rng(0)
     N, T = 6, 8  # 6 demos of 8 steps: 5 train (40 windows), 1 validation
-    dims = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4, "gripper_to_cube": 3,
+    dims = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4, "cube_yaw_error": 1, "gripper_to_cube": 3,
             "prev_u": 6, "prev_v": 6, "prev_xd_r": 6}
     arrays = {f"obs/{k}": rng.normal(size=(N, T, d)).astype(np.float32) for k, d in dims.items()}
     arrays["u"] = np.tanh(arrays["obs/ee_pos"] @ rng.normal(size=(3, 6))).astype(np.float32)

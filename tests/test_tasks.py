@@ -70,9 +70,21 @@ def test_observation_layout_and_no_nan(lift_wa, lift_reset, lift_step):
     shapes = {k: v.shape for k, v in s.obs.items()}
     assert shapes == {"ee_pos": (3,), "ee_quat": (4,), "prev_u": (6,), "prev_v": (6,), "prev_xd_r": (6,),
                       "force": (6,), "gripper_qpos": (2,), "cube_pos": (3,), "cube_quat": (4,),
-                      "gripper_to_cube": (3,)}
+                      "cube_yaw_error": (1,), "gripper_to_cube": (3,)}
     assert all(bool(jnp.all(jnp.isfinite(v))) for v in s.obs.values())
     assert int(s.t) == 1 and not bool(s.done)
+
+
+def test_grasp_yaw_error_is_the_turn_to_the_nearest_face():
+    from wavejax import spatial
+
+    for yaw_e in (-0.6, 0.0, 0.4):
+        ee = spatial.quat_mul(spatial.yaw_quat(jnp.float32(yaw_e)), lift.Q_DOWN)
+        for rel in (-0.7, -0.2, 0.0, 0.5):  # within the cube's +-45 degrees
+            for turn in (0.0, np.pi / 2, np.pi, -np.pi / 2):  # a quarter turn shows the same cube
+                cube = spatial.yaw_quat(jnp.float32(yaw_e + rel + turn))
+                np.testing.assert_allclose(lift.grasp_yaw_error(ee, cube), rel, atol=1e-5)
+                np.testing.assert_allclose(lift.grasp_yaw_error(-ee, -cube), rel, atol=1e-5)  # either sign
 
 
 def test_nan_is_flagged_and_ends_the_episode(lift_wa, lift_reset, lift_step):

@@ -60,6 +60,14 @@ def teleop_arch(name: str) -> str:
     return "WA" if need in (None, "wave_impedance") else name
 
 
+def same_training(a: str, b: str) -> bool:
+    """Whether policies of ``a`` and ``b`` learn the same thing: the same demonstrations (slave controller),
+    the same previous-action observation and the same label, so that only how the output is executed
+    differs (WA and WA_INT: held or ramped waves). Training one serves both."""
+    x, y = get(a), get(b)
+    return (x.label, x.action_obs, teleop_arch(a)) == (y.label, y.action_obs, teleop_arch(b))
+
+
 def get(name: str) -> Architecture:
     """Look an architecture up by name, with an error that lists the allowed ones."""
     try:

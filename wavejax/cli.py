@@ -179,11 +179,13 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _evaluate(ckpt, seeds, envs, chunk, out_json=None):
+def _evaluate(ckpt, seeds, envs, chunk, out_json=None, arch=None):
+    """The protocol on a checkpoint, executed as its own architecture or as ``arch`` (one that learns the
+    same thing: see :func:`wavejax.architectures.same_training`)."""
     from wavejax import evaluate, tasks, train
 
     tcfg, pcfg, params = train.load_policy(ckpt)
-    task = tasks.make(tcfg.task, arch=tcfg.arch)
+    task = tasks.make(tcfg.task, arch=arch or tcfg.arch)
     cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)
     result = evaluate.evaluate(task, pcfg, params, cfg)
     result["checkpoint"] = str(ckpt)
@@ -212,7 +214,7 @@ def cmd_quickstart(args) -> int:
 
     root = Path(args.out)
     t_start = time.perf_counter()
-    rows, datasets = [], {}
+    rows, datasets, trained = [], {}, {}
     for arch in args.arch:
         # One dataset per slave controller: the impedance one serves MA, WA and WA_INT; WA_OSC gets its own.
         teleop_arch = architectures.teleop_arch(arch)
@@ -229,16 +231,22 @@ def cmd_quickstart(args) -> int:
                                  progress=lambda k, a, s: _progress(k, a, s, args.demos))
             print()
         datasets[teleop_arch] = ds
-        tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / arch), epochs=args.epochs,
-                           eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
-                           period_epochs=max(args.epochs, 1), batch=args.batch, passes=args.passes, seed=args.seed)
-        pcfg = PolicyConfig(**MODEL_SIZES["cpu"])
-        print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {MODEL_SIZES['cpu']}")
-        summary = train.train(tcfg, pcfg, resume=True,
-                              progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
+        twin = next((a for a in trained if architectures.same_training(a, arch)), None)
+        if twin is not None:  # WA_INT learns exactly what WA does: evaluate that training as this arch
+            print(f"[2/3] {arch} learns what {twin} learned (same demonstrations, observation and label); "
+                  f"evaluating {twin}'s checkpoint executed as {arch}")
+            ckpt = trained[twin]
+        else:
+            tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / arch), epochs=args.epochs,
+                               eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
+                               period_epochs=max(args.epochs, 1), batch=args.batch, passes=args.passes, seed=args.seed)
+            pcfg = PolicyConfig(**MODEL_SIZES["cpu"])
+            print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {MODEL_SIZES['cpu']}")
+            summary = train.train(tcfg, pcfg, resume=True,
+                                  progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
+            ckpt = trained[arch] = summary["checkpoint"]
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments")
-        result = _evaluate(summary["checkpoint"], args.seeds, args.envs, args.chunk,
-                           root / f"eval_{arch}.json")
+        result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch)
         rows.append(result)
         print(evaluate.format_table([result]))
     print()

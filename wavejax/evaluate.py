@@ -44,19 +44,24 @@ def env_keys(seeds: int, envs: int):
 
 
 def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None):
-    """Jitted ``(keys, policy params) -> (success, nan, steps)`` over a batch of environments."""
+    """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments.
+
+    ``reward`` is the task's final reward: its progress (Wipe: the proportion of blobs wiped), which says
+    more than success where success is all or nothing."""
     actor = rollout.policy_actor(task, params, policy_config)
 
     def one(key, pparams):
         ts = rollout.run_until_done(task, params, actor, key, pparams, horizon)
-        return ts.success, ts.nan, ts.t
+        return ts.success, ts.nan, ts.t, ts.reward
 
     return jax.jit(lambda keys, pparams: rollout.batched(lambda k: one(k, pparams), keys, chunk))
 
 
-def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int) -> dict:
+def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, reward: np.ndarray | None = None) -> dict:
     per_seed = success.reshape(seeds, envs).mean(1)
-    return {
+    extra = {} if reward is None else {"mean_reward": float(np.nanmean(np.where(nan, np.nan, reward)))
+                                       if not nan.all() else float("nan")}
+    return extra | {
         "mean": float(per_seed.mean()),
         "sd": float(per_seed.std(ddof=1)) if seeds > 1 else float("nan"),
         "per_seed": per_seed.round(4).tolist(),
@@ -76,19 +81,20 @@ def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn
     fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon)
     keys = jax.device_put(env_keys(cfg.seeds, cfg.envs))
     t0 = time.perf_counter()
-    success, nan, steps = jax.block_until_ready(fn(keys, pparams))
+    success, nan, steps, reward = jax.block_until_ready(fn(keys, pparams))
     seconds = time.perf_counter() - t0
-    out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs)
+    out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs, np.asarray(reward))
     out.update(seconds=round(seconds, 2), mean_steps=float(np.asarray(steps).mean()), rollouts=cfg.rollouts,
                task=task.name, arch=task.arch.name)
     return out
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'task':6} {'arch':8} {'success mean':>12} {'sd':>7} {'NaN':>4} {'rollouts':>8} {'seconds':>8}"]
+    lines = [f"{'task':6} {'arch':8} {'success mean':>12} {'sd':>7} {'reward':>7} {'NaN':>4} {'rollouts':>8} "
+             f"{'seconds':>8}"]
     for r in rows:
-        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {r['nan_episodes']:>4} "
-                     f"{r['rollouts']:>8} {r['seconds']:>8.1f}")
+        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {r.get('mean_reward', float('nan')):>7.3f} "
+                     f"{r['nan_episodes']:>4} {r['rollouts']:>8} {r['seconds']:>8.1f}")
     return "\n".join(lines)
 
 

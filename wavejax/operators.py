@@ -17,9 +17,8 @@ import jax.numpy as jnp
 
 from wavejax import spatial
 from wavejax.tasks import door as door_task
-from wavejax.tasks.lift import TABLE_TOP
+from wavejax.tasks.lift import Q_DOWN, TABLE_TOP, grasp_yaw_error
 
-Q_DOWN = jnp.array([0.0, 1.0, 0.0, 0.0])  # gripper pointing down, fingers along world y
 
 
 class Operator(NamedTuple):
@@ -30,15 +29,6 @@ class Operator(NamedTuple):
 def _clip_norm(x, limit):
     n = jnp.linalg.norm(x)
     return x * jnp.minimum(1.0, limit / jnp.maximum(n, 1e-9))
-
-
-def _yaw_of(quat):
-    w, x, y, z = quat
-    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _wrap(a, period):
-    return a - period * jnp.round(a / period)
 
 
 class LiftOperatorState(NamedTuple):
@@ -57,12 +47,19 @@ class LiftOperatorState(NamedTuple):
 
 
 def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6,
-                  hesitation: float = 0.03) -> Operator:
+                  hesitation: float = 0.03, close_xy: float = 0.012, close_z: float = 0.015,
+                  close_speed: float = 0.03) -> Operator:
     """Reach above the cube while turning to its nearest face, descend, close, lift; retry if it slips.
 
     The wave channel lags the device by about a second (master spring K_m against 2b, then the slave's
     impedance), so, as a person learns to, the operator steers by where the arm is heading: it aims the
     error at the position it expects the arm to reach ``lead`` seconds ahead at its current speed.
+
+    It closes once the gripper is within ``close_xy`` [m] of the grasp point sideways and ``close_z`` [m]
+    in height, moving slower than ``close_speed`` [m/s]. The open fingers clear the cube by about 2 cm a
+    side, so a person closes at about a centimetre. With a tighter rule (6 mm, 1 cm, 2 cm/s) cloned
+    policies hovered next to the cube and never closed, and the operator kept 0.98 of its attempts, not 1.00
+    (results/quickstart_cpu.md).
     """
 
     def init(key) -> LiftOperatorState:
@@ -84,8 +81,8 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         k_hes, k_len, k_trem = jax.random.split(key, 3)
         ee, cube = obs["ee_pos"], obs["cube_pos"]
         # Turn to the cube face nearest the current gripper yaw (the cube repeats every 90°).
-        yaw_e = _yaw_of(spatial.quat_mul(obs["ee_quat"], spatial.quat_conj(Q_DOWN)))
-        yaw_t = yaw_e + _wrap(_yaw_of(obs["cube_quat"]) - yaw_e, jnp.pi / 2)
+        yaw_e = spatial.quat_yaw(spatial.quat_mul(obs["ee_quat"], spatial.quat_conj(Q_DOWN)))
+        yaw_t = yaw_e + grasp_yaw_error(obs["ee_quat"], obs["cube_quat"])
         q_t = spatial.quat_mul(spatial.yaw_quat(yaw_t), Q_DOWN)
         rot_err = spatial.quat_log(spatial.quat_mul(q_t, spatial.quat_conj(obs["ee_quat"])))
 
@@ -96,14 +93,14 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
         err = target - ee
         steer = err - s.lead * ee_vel
-        aligned = jnp.abs(_wrap(yaw_t - yaw_e, 2 * jnp.pi)) < 0.06
+        aligned = jnp.abs(spatial.wrap(yaw_t - yaw_e, 2 * jnp.pi)) < 0.06
         dist = jnp.linalg.norm(err)
         slipped = jnp.linalg.norm(obs["gripper_to_cube"]) > 0.035
 
         phase = jnp.select(
             [(s.phase == 0) & (dist < 0.012) & aligned,
-             (s.phase == 1) & (jnp.linalg.norm(err[:2]) < 0.006) & (jnp.abs(err[2]) < 0.01)
-             & (jnp.linalg.norm(ee_vel) < 0.02),
+             (s.phase == 1) & (jnp.linalg.norm(err[:2]) < close_xy) & (jnp.abs(err[2]) < close_z)
+             & (jnp.linalg.norm(ee_vel) < close_speed),
              (s.phase == 2) & (s.timer >= s.dwell),
              (s.phase == 3) & slipped],
             [1, 2, 3, 0], s.phase).astype(jnp.int32)
@@ -196,7 +193,7 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         ahead = jnp.clip(first + jnp.arange(stamp_blobs), 0, n - 1)
         pts, w = ep.blobs[ahead], remaining[ahead].astype(jnp.float32)
         span = pts[-1] - pts[0]
-        psi = _wrap(jnp.arctan2(-span[0], span[1]), jnp.pi)
+        psi = spatial.wrap(jnp.arctan2(-span[0], span[1]), jnp.pi)
         along = jnp.stack([-jnp.sin(psi), jnp.cos(psi)])
         across = jnp.stack([jnp.cos(psi), jnp.sin(psi)])
         centres = jnp.cumsum(pts * w[:, None], 0) / jnp.maximum(jnp.cumsum(w), 1.0)[:, None]   # (K, 2)

@@ -81,3 +81,14 @@ def mat_to_quat(mat):
 def yaw_quat(yaw):
     """Quaternion of a rotation by ``yaw`` [rad] about world z."""
     return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
+
+
+def quat_yaw(q):
+    """Rotation about world z of a (w, x, y, z) quaternion's frame [rad], in (-pi, pi]."""
+    w, x, y, z = q
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def wrap(a, period):
+    """``a`` shifted by a whole number of ``period`` into [-period / 2, period / 2]."""
+    return a - period * jnp.round(a / period)

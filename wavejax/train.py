@@ -375,7 +375,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs or out_of_time:
             if eval_fn is not None:
                 keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
-                success, nan, _ = eval_fn(keys, unreplicate(params, mesh))
+                success, nan, _, _ = eval_fn(keys, unreplicate(params, mesh))
                 row["rollout_success"] = float(np.mean(np.asarray(success)))
                 row["rollout_nan"] = int(np.sum(np.asarray(nan)))
                 stopped = row["rollout_success"] >= tcfg.success_threshold

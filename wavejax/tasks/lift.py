@@ -21,6 +21,7 @@ from wavejax.tasks.base import TaskSpec
 
 TABLE_TOP = 0.8      # [m]
 LIFT_HEIGHT = 0.04   # success threshold over the table top [m]
+Q_DOWN = jnp.array([0.0, 1.0, 0.0, 0.0])  # gripper pointing down, fingers along world y
 SCENE = "lift.xml"
 
 
@@ -37,6 +38,20 @@ class Episode(NamedTuple):
     cube_half: jax.Array      # (3,) [m]
     cube_pos: jax.Array       # (3,) initial centre [m]
     cube_quat: jax.Array      # (4,)
+
+
+def grasp_yaw_error(ee_quat, cube_quat):
+    """The turn about z [rad] that brings the (pointing-down) gripper to the cube's nearest face, in
+    [-pi/4, pi/4]: the rotational counterpart of the gripper-to-cube vector.
+
+    Every face of the cube is as good to grasp, so only the yaw modulo 90° matters. A policy observing the
+    quaternions alone has to learn this saw-tooth of them (8 teeth over the cube's half-angle circle),
+    which a small network fits poorly: cloned Lift policies at CPU size closed on the cube up to 45° off
+    its faces while the operator aligns to 3° (results/quickstart_cpu.md). The scripted operator turns by
+    this same quantity.
+    """
+    yaw_e = spatial.quat_yaw(spatial.quat_mul(ee_quat, spatial.quat_conj(Q_DOWN)))
+    return spatial.wrap(spatial.quat_yaw(cube_quat) - yaw_e, jnp.pi / 2)
 
 
 def default_ranges() -> Ranges:
@@ -78,6 +93,7 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 250) -> TaskSpec:
         return {
             "cube_pos": d.xpos[cube_body],
             "cube_quat": quat * jnp.where(quat[0] < 0, -1.0, 1.0),
+            "cube_yaw_error": grasp_yaw_error(spatial.mat_to_quat(d.site_xmat[tcp].reshape(3, 3)), quat)[None],
             "gripper_to_cube": d.xpos[cube_body] - d.site_xpos[tcp],
         }
 
