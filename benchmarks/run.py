@@ -54,10 +54,9 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int) -> tuple[float, float
     import numpy as np
     from mujoco import rollout as mj_rollout
 
-    from wavejax.robot import load_model
-    from wavejax.tasks import REGISTRY
+    from wavejax.tasks import mj_model as task_model
 
-    mj_model = load_model(REGISTRY[task_name].SCENE)
+    mj_model = task_model(task_name)
     nthread = os.cpu_count() or 1
     data = [mujoco.MjData(mj_model) for _ in range(nthread)]
     kind = mujoco.mjtState.mjSTATE_FULLPHYSICS

@@ -13,6 +13,19 @@ from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 REGISTRY = {"lift": lift, "door": door, "wipe": wipe}
 
 
+def _module(name: str):
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"task = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
+
+
+def mj_model(name: str):
+    """The task's ``mujoco.MjModel``: its scene, with its tool in place of the gripper where it has one."""
+    module = _module(name)
+    return load_model(module.SCENE, tool=getattr(module, "TOOL", None))
+
+
 def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,
          controller_config: controllers.ControllerConfig | None = None) -> Task:
     """Build a registered task bound to an architecture.
@@ -24,19 +37,16 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
       horizon: policy steps per episode; the task's default if None.
       controller_config: gains; the published ones if None.
     """
-    try:
-        module = REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"task = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
-    mj_model = load_model(module.SCENE, tool=getattr(module, "TOOL", None))
+    module = _module(name)
+    model = mj_model(name)
     kwargs = {} if horizon is None else {"horizon": int(horizon)}
     if horizon is not None and horizon < 1:
         raise ValueError(f"horizon = {horizon}; must be >= 1")
-    spec = module.make_spec(mj_model, **kwargs)
+    spec = module.make_spec(model, **kwargs)
     config = controller_config or controllers.ControllerConfig()
     if loop is not None:
         config = dataclasses.replace(config, loop=loop)
-    return build(spec, mj_model, arch=arch, controller_config=config)
+    return build(spec, model, arch=arch, controller_config=config)
 
 
-__all__ = ["REGISTRY", "TICKS", "Task", "TaskParams", "TaskState", "make"]
+__all__ = ["REGISTRY", "TICKS", "Task", "TaskParams", "TaskState", "make", "mj_model"]
