@@ -99,3 +99,20 @@ def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_pa
     for s in swept:
         r = rows[ckpts.index(s["checkpoint"])]
         assert s["mean"] == r["rollout_success_by_point"][f"gains.b={s['gains.b']:g}"], s
+
+
+def test_set_xla_flags_warns_when_jax_came_first(monkeypatch):
+    """Called after jax is imported, the CPU flag can no longer take effect: say so, do not stay silent."""
+    import importlib.util
+
+    if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):
+        pytest.skip("with a CUDA plugin the CPU flags are not set at all")
+    monkeypatch.setenv("XLA_FLAGS", "")
+    with pytest.warns(RuntimeWarning, match="imported before"):
+        cli.set_xla_flags()
+    monkeypatch.setenv("XLA_FLAGS", cli.CPU_XLA_FLAGS)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cli.set_xla_flags()  # the flag is there (as the test session set it): nothing to say

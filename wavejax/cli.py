@@ -44,9 +44,17 @@ def set_xla_flags(devices: int | None = None) -> None:
     """
     import importlib.util
 
-    if "jax" in sys.modules:
-        return
     if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):
+        return
+    if "jax" in sys.modules:
+        if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+            # Too late to set it: a script that imported jax first runs MJX on CPU about 10x slower, with no
+            # other sign (a 40-environment Lift rollout took over 12 minutes instead of under one).
+            import warnings
+
+            warnings.warn(f"jax was imported before wavejax.cli.set_xla_flags(), so XLA_FLAGS lacks "
+                          f"{CPU_XLA_FLAGS} and MJX on CPU will run many times slower: call it (or import "
+                          "wavejax.cli and call it) before importing jax", RuntimeWarning, stacklevel=2)
         return
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" not in flags:
