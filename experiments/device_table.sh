@@ -28,7 +28,9 @@ mkdir -p "$OUT" "$WORK"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" .whl/*.whl
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" || true
-demos=${DEMOS:+--demos $DEMOS}
+case "$TASK" in lift) paper_demos=200 ;; *) paper_demos=500 ;; esac  # as experiments/table.py DEFAULT_DEMOS
+DEMOS=${DEMOS:-$paper_demos}
+demos="--demos $DEMOS"
 LOGS=$WORK/logs; mkdir -p "$LOGS"
 pack() { tar czf "$OUT/.bundle.tgz" -C "$WORK" --exclude='*.ckpt' --exclude='demos.npz' . 2>/dev/null \
            && mv "$OUT/.bundle.tgz" "$OUT/bundle.tgz"; }
@@ -36,7 +38,7 @@ pack() { tar czf "$OUT/.bundle.tgz" -C "$WORK" --exclude='*.ckpt' --exclude='dem
 DATA=${DATA:-$WORK/data}
 OSC_DATA=${OSC_DATA:-$WORK/data_WA_OSC}
 if [ ! -f "$DATA/manifest.json" ]; then
-  python3 -m wavejax collect "$TASK" --arch WA --demos "${DEMOS:-500}" --batch 512 --chunk 512 --out "$DATA" \
+  python3 -m wavejax collect "$TASK" --arch WA --demos "$DEMOS" --batch 512 --chunk 512 --out "$DATA" \
       > "$LOGS/collect_WA.log" 2>&1
 fi
 cp "$DATA/manifest.json" "$LOGS/manifest_WA.json"
