@@ -156,3 +156,13 @@ def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
     assert not np.allclose(s["members"][0]["val_loss"], s["members"][1]["val_loss"])
     with pytest.raises(ValueError, match="cannot be scanned"):
         train.scan_members(base, pcfg, [{"embed": 64}])
+
+
+def test_a_dataset_without_an_observation_the_policy_needs_is_refused_by_name(synthetic, tmp_path):
+    """An older dataset lacking an observation the task now has fails before training, naming it."""
+    arrays, _ = data.load(synthetic)
+    del arrays["obs/cube_yaw_error"]
+    old = data.save(tmp_path / "old", arrays, {"task": "lift"})
+    tcfg = TrainConfig(task="lift", arch="WA", dataset=str(old), out=str(tmp_path / "run"), epochs=1, eval_envs=0)
+    with pytest.raises(data.DatasetError, match="no observation 'cube_yaw_error'.*collected again"):
+        train.prepare(tcfg, SMALL)

@@ -271,7 +271,9 @@ def sequences(arrays: dict, obs_keys: tuple, arch: str, has_gripper: bool, demos
     for k in obs_keys:
         if f"obs/{k}" not in arrays:
             raise DatasetError(f"dataset has no observation {k!r}; it has "
-                               f"{sorted(n[4:] for n in arrays if n.startswith('obs/'))}")
+                               f"{sorted(n[4:] for n in arrays if n.startswith('obs/'))}. A dataset collected "
+                               "before the task observed it (Lift's cube_yaw_error is from 2026-12-12) must be "
+                               "collected again: `wavejax collect`")
     obs = np.concatenate([arrays[f"obs/{k}"][demos] for k in obs_keys], axis=-1)
     labels = []
     for ch in label_channels(arch, has_gripper):
