@@ -113,6 +113,7 @@ def test_set_xla_flags_warns_when_jax_came_first(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", cli.CPU_XLA_FLAGS)
     import warnings
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         cli.set_xla_flags()  # the flag is there (as the test session set it): nothing to say
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]

@@ -90,8 +90,7 @@ def cmd_collect(args) -> int:
 
     from wavejax import architectures, data, tasks
 
-    if args.task not in tasks.REGISTRY:
-        raise ValueError(f"task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
+    tasks.get(args.task, "task")
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation "
           f"(slave {architectures.get(args.arch).controller}, batch {args.batch}, {jax.devices()[0].platform})")
     manifest, stats = data.collect_dataset(args.out, args.task, args.demos, arch=args.arch, seed=args.seed,
@@ -160,8 +159,7 @@ def _train_configs(args):
     from wavejax.train import TrainConfig
 
     architectures.get(args.arch)
-    if args.task not in tasks.REGISTRY:
-        raise ValueError(f"--task = {args.task!r} is unknown; allowed: {sorted(tasks.REGISTRY)}")
+    tasks.get(args.task, "--task")
     if args.size not in MODEL_SIZES:
         raise ValueError(f"--size = {args.size!r}; allowed: {sorted(MODEL_SIZES)}")
     tcfg = TrainConfig(task=args.task, arch=args.arch, dataset=args.dataset, out=args.out)
@@ -481,28 +479,25 @@ def cmd_scan(args) -> int:
     return 0
 
 
-def _positive(name):
+def _int_at_least(name, low):
+    """An argparse type: an integer >= ``low``, with an error naming the option, the value and the bound."""
     def parse(text):
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} = {text!r} is not an integer") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} = {value}; must be >= 1")
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{name} = {value}; must be >= {low}")
         return value
     return parse
+
+
+def _positive(name):
+    return _int_at_least(name, 1)
 
 
 def _nonnegative(name):
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} = {text!r} is not an integer") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"{name} = {value}; must be >= 0")
-        return value
-    return parse
+    return _int_at_least(name, 0)
 
 
 def build_parser() -> argparse.ArgumentParser:

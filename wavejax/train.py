@@ -326,7 +326,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     """Train, checkpointing every ``eval_every`` epochs into ``tcfg.out``; returns a summary.
 
     ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts succeeded most often
-    (rollouts need ``eval_envs`` > 0); ``epoch_XXXXX.ckpt`` keeps each of them.
+    (rollouts need ``eval_envs`` > 0); ``epoch_<epoch, 5 digits>.ckpt`` keeps each of them.
 
     With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it
     (``epochs``, ``max_seconds`` and ``devices`` may differ).

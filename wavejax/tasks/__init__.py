@@ -13,16 +13,18 @@ from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 REGISTRY = {"lift": lift, "door": door, "wipe": wipe}
 
 
-def _module(name: str):
+def get(name: str, field: str = "task"):
+    """The registered task module ``name``; an unknown one is a ValueError naming ``field``, the value and
+    the allowed names."""
     try:
         return REGISTRY[name]
     except KeyError:
-        raise ValueError(f"task = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
+        raise ValueError(f"{field} = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
 
 
 def mj_model(name: str):
     """The task's ``mujoco.MjModel``: its scene, with its tool in place of the gripper where it has one."""
-    module = _module(name)
+    module = get(name)
     return load_model(module.SCENE, tool=getattr(module, "TOOL", None))
 
 
@@ -37,7 +39,7 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
       horizon: policy steps per episode; the task's default if None.
       controller_config: gains; the published ones if None.
     """
-    module = _module(name)
+    module = get(name)
     model = mj_model(name)
     kwargs = {} if horizon is None else {"horizon": int(horizon)}
     if horizon is not None and horizon < 1:
@@ -49,4 +51,4 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
     return build(spec, model, arch=arch, controller_config=config)
 
 
-__all__ = ["REGISTRY", "TICKS", "Task", "TaskParams", "TaskState", "make", "mj_model"]
+__all__ = ["REGISTRY", "TICKS", "Task", "TaskParams", "TaskState", "get", "make", "mj_model"]
