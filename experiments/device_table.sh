@@ -7,7 +7,8 @@
 #
 # env: TASK (lift), DEMOS (the paper's), DATA / OSC_DATA (datasets to use; collected here when missing),
 #      ARCHS ("MA WA WA_OSC"; WA_INT is always evaluated from WA's training, which is the same computation),
-#      EPOCHS (300), BUDGET (training seconds per architecture), EVAL_EVERY (3), SIZE (the task's), OUT, SITE.
+#      EPOCHS (300), BUDGET (training seconds per architecture), EVAL_EVERY (3), SIZE (the task's),
+#      TRAIN_SET (more TrainConfig overrides, "FIELD=VALUE ..."), OUT, SITE.
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). One process per trained architecture, sharing the card,
 # so that their XLA compilations use the host's cores at the same time; WA_INT's process waits for WA's
@@ -38,8 +39,10 @@ pack() { tar czf "$OUT/.bundle.tgz" -C "$WORK" --exclude='*.ckpt' --exclude='dem
 DATA=${DATA:-$WORK/data}
 OSC_DATA=${OSC_DATA:-$WORK/data_WA_OSC}
 if [ ! -f "$DATA/manifest.json" ]; then
+  echo "collect start $(date +%s)" >> "$LOGS/times.txt"
   python3 -m wavejax collect "$TASK" --arch WA --demos "$DEMOS" --batch 512 --chunk 512 --out "$DATA" \
       > "$LOGS/collect_WA.log" 2>&1
+  echo "collect end $(date +%s)" >> "$LOGS/times.txt"
 fi
 cp "$DATA/manifest.json" "$LOGS/manifest_WA.json"
 run() {  # run NAME ARGS...: one experiments/table.py process
@@ -49,7 +52,8 @@ run() {  # run NAME ARGS...: one experiments/table.py process
       > "$LOGS/table_$name.log" 2>&1
 }
 for a in $ARCHS; do
-  run "$a" --archs "$a" --epochs "$EPOCHS" --max-train-seconds "$BUDGET" --set eval_every="$EVAL_EVERY" &
+  run "$a" --archs "$a" --epochs "$EPOCHS" --max-train-seconds "$BUDGET" --set eval_every="$EVAL_EVERY" \
+      $(for kv in ${TRAIN_SET:-}; do echo --set "$kv"; done) &
 done
 case " $ARCHS " in *" WA "*) run WA_INT --archs WA_INT --from-run "$WORK/WA/WA" & ;; esac
 wait $(jobs -p | grep -v "^$packer\$") || true

@@ -172,12 +172,14 @@ def main():
             base = TrainConfig(task=args.task, arch=arch, dataset=str(ds), out=str(out / arch), epochs=args.epochs,
                                max_seconds=args.max_train_seconds, success_threshold=THRESHOLD[args.task])
             tcfg = _override(TrainConfig, base, args.set)
-            t_train = time.perf_counter()
-            summary = train.train(tcfg, PolicyConfig(**MODEL_SIZES[size]), progress=lambda r: print(arch, r, flush=True))
+            t_train, started = time.perf_counter(), time.time()
+            summary = train.train(tcfg, PolicyConfig(**MODEL_SIZES[size]),
+                                  progress=lambda r: print(arch, time.strftime("%H:%M:%S"), r, flush=True))
             train_s = time.perf_counter() - t_train
             summary = {k: summary[k] for k in ("epochs", "history", "checkpoint", "best_checkpoint", "stopped_early",
                                                 "stopped_on_time")}
-            summary.update(train=dataclasses.asdict(tcfg), train_seconds=round(train_s, 1))
+            summary.update(train=dataclasses.asdict(tcfg), train_seconds=round(train_s, 1),
+                           train_wall=[round(started, 1), round(time.time(), 1)])
             data._atomic_write(Path(tcfg.out) / "trained.json", lambda f: f.write(json.dumps(summary).encode()))
         path = summary["best_checkpoint"] if args.checkpoint == "best" else summary["checkpoint"]
         _, pcfg, params = train.load_policy(path)
@@ -185,7 +187,7 @@ def main():
         task = tasks.make(args.task, arch=arch)
         cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=min(args.chunk, args.seeds * args.envs))
         keys = jax.device_put(evaluate.env_keys(cfg.seeds, cfg.envs))
-        t_c = time.perf_counter()
+        t_c, eval_started = time.perf_counter(), time.time()
         fn = evaluate.make_eval_fn(task, task.default_params(), pcfg, cfg.chunk).lower(keys, params).compile()
         compile_s = time.perf_counter() - t_c
         result = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
@@ -201,7 +203,10 @@ def main():
                       stopped_on_time=summary["stopped_on_time"], checkpoint_kind=args.checkpoint,
                       checkpoint_epoch=ckpt_epoch, train_seconds=round(train_s, 1),
                       median_epoch_seconds=float(sorted(epoch_s)[len(epoch_s) // 2]),
-                      eval_compile_seconds=round(compile_s, 1))
+                      eval_compile_seconds=round(compile_s, 1),
+                      # unix times [start, end] of this training and evaluation, to tell which processes
+                      # shared the card when (results/lift_gpu.md, run 3)
+                      train_wall=summary.get("train_wall"), eval_wall=[round(eval_started, 1), round(time.time(), 1)])
         rows.append(result)
         runs[arch] = {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg),
                       "history": summary["history"], "trained_as": tcfg.arch}

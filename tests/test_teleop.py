@@ -59,6 +59,34 @@ def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collecte
     assert np.asarray(ts_o.success).all()
 
 
+def test_lift_operator_descends_only_when_lined_up_and_turns_to_the_face():
+    """The approach funnel (operators.lift_operator): just over the grasp point, the operator descends when
+    the gripper is on a face of the cube and rises, turning towards the face, when it is 20° off."""
+    from wavejax import spatial
+    from wavejax.tasks.lift import Q_DOWN
+
+    op = operators.lift_operator(hesitation=0.0)
+    s = op.init(jax.random.key(0))
+    cube = jnp.array([0.0, 0.0, 0.821])
+    ee = cube + jnp.array([0.0, 0.0, 0.025])  # too high to close, under every approach height drawn
+    s = s._replace(prev_ee=ee, timer=jnp.int32(30))  # at rest, the initial sideways offset decayed
+
+    def command(yaw):
+        quat = spatial.quat_mul(spatial.yaw_quat(jnp.float32(yaw)), Q_DOWN)
+        s_q = s._replace(prev_quat=quat)
+        obs = {"ee_pos": ee, "ee_quat": quat, "cube_pos": cube, "cube_quat": jnp.array([1.0, 0, 0, 0]),
+               "gripper_to_cube": cube - ee}
+        vel, grip, _ = op.step(s_q, obs, jax.random.key(1))
+        return np.asarray(vel), float(grip)
+
+    vel, grip = command(0.0)
+    assert vel[2] < 0 and abs(vel[5]) < 0.2 and grip < 0  # lined up: down, still open
+    vel, grip = command(np.radians(20.0))
+    assert vel[2] > 0 and vel[5] < -0.2 and grip < 0      # 20° off: up, turning back
+    vel, _ = command(np.radians(-20.0) + np.pi / 2)       # the next face is 20° the other way
+    assert vel[2] > 0 and vel[5] > 0.2
+
+
 def test_master_tracks_operator_velocity_in_free_space(lift_wa, lift_reset):
     # Through the matched channel the slave settles at the device velocity.
     p = lift_wa.default_params()

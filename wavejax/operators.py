@@ -32,91 +32,120 @@ def _clip_norm(x, limit):
 
 
 class LiftOperatorState(NamedTuple):
-    phase: jax.Array       # 0 reach above, 1 descend, 2 close, 3 lift
+    phase: jax.Array       # 0 approach (reach and descend through the funnel), 1 close, 2 lift
     timer: jax.Array       # steps spent in the phase
     pause: jax.Array       # hesitation steps left
     speed: jax.Array       # max linear speed [m/s]
-    height: jax.Array      # approach height over the cube [m]
+    height: jax.Array      # approach height over the cube while far or misaligned [m]
     offset: jax.Array      # (2,) initial lateral offset of the approach [m]
     grasp_dz: jax.Array    # grasp depth relative to the cube centre [m]
-    dwell: jax.Array       # steps to settle on the paddle before pushing
+    dwell: jax.Array       # steps holding still while the fingers close
     tremor: jax.Array      # sd of the hand tremor [m/s]
+    turn_tremor: jax.Array  # sd of the wrist tremor [rad/s]
     attempts: jax.Array    # grasp attempts so far
     prev_ee: jax.Array     # (3,) end-effector position seen last step, to judge how fast it moves [m]
+    prev_quat: jax.Array   # (4,) end-effector orientation seen last step, to judge how fast it turns
     lead: jax.Array        # how far ahead the operator anticipates the arm's motion [s]
 
 
 def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0.6,
                   hesitation: float = 0.03, close_xy: float = 0.012, close_z: float = 0.015,
-                  close_speed: float = 0.03) -> Operator:
-    """Reach above the cube while turning to its nearest face, descend, close, lift; retry if it slips.
+                  close_speed: float = 0.03, close_yaw: float = 0.1, funnel_xy: tuple = (0.008, 0.028),
+                  funnel_yaw: tuple = (0.04, 0.2), tremor: tuple = (0.04, 0.08),
+                  turn_tremor: tuple = (0.1, 0.25)) -> Operator:
+    """Reach for the cube while turning to its nearest face, descending as the gripper lines up; close; lift;
+    retry if it slips.
 
     The wave channel lags the device by about a second (master spring K_m against 2b, then the slave's
     impedance), so, as a person learns to, the operator steers by where the arm is heading: it aims the
-    error at the position it expects the arm to reach ``lead`` seconds ahead at its current speed.
+    error at the position (and yaw) it expects the arm to reach ``lead`` seconds ahead at its current speed.
+    Without the lead on the turn, the wrist overshot the face by about 15° and swung for seconds.
 
-    It closes once the gripper is within ``close_xy`` [m] of the grasp point sideways and ``close_z`` [m]
-    in height, moving slower than ``close_speed`` [m/s]. The open fingers clear the cube by about 2 cm a
-    side, so a person closes at about a centimetre. With a tighter rule (6 mm, 1 cm, 2 cm/s) cloned
-    policies hovered next to the cube and never closed, and the operator kept 0.98 of its attempts, not 1.00
-    (results/quickstart_cpu.md).
+    *The approach is a funnel, not a sequence of gated phases.* The height it aims for over the grasp point
+    grows from 0 to ``height`` as the gripper's sideways offset goes from ``funnel_xy[0]`` to
+    ``funnel_xy[1]`` [m], or its yaw off the cube's face from ``funnel_yaw[0]`` to ``funnel_yaw[1]`` [rad],
+    so it descends as it lines up and rises again if it drifts. Its command is then a smooth function of
+    what it sees, which a cloned policy can follow from states near the demonstrations. With "align above,
+    then descend" (gated at 3°), no demonstration showed a gripper near the cube and off its face, and
+    cloned policies that arrived there 10–40° off pushed the cube about instead of turning
+    (results/quickstart_cpu.md, session 5).
+
+    *Tremor.* Each step the hand adds white noise of sd ``tremor`` [m/s] and ``turn_tremor`` [rad/s], drawn
+    per episode from those ranges. Through the wave channel it knocks the arm off the operator's path, and
+    the demonstrations show the operator bringing it back: the states a cloned policy drifts into, with the
+    correction to take there (the noise injection of DART, Laskey et al. 2017). The label carries the noise
+    too, but it is unpredictable, so the regression averages it out. What it changed on the CPU
+    quickstart: results/quickstart_cpu.md, session 5.
+
+    It closes once the gripper is within ``close_xy`` [m] of the grasp point sideways, ``close_z`` [m] in
+    height and ``close_yaw`` [rad] of the face, moving slower than ``close_speed`` [m/s]; the open fingers
+    clear the cube by about 2 cm a side. It holds still for ``dwell`` steps while the fingers close, then
+    lifts.
     """
 
     def init(key) -> LiftOperatorState:
-        ks = jax.random.split(key, 6)
+        ks = jax.random.split(key, 8)
         return LiftOperatorState(
             phase=jnp.int32(0), timer=jnp.int32(0), pause=jnp.int32(0),
             speed=jax.random.uniform(ks[0], (), minval=0.18, maxval=0.3),
             height=jax.random.uniform(ks[1], (), minval=0.04, maxval=0.09),
             offset=jax.random.uniform(ks[2], (2,), minval=-0.03, maxval=0.03),
             grasp_dz=jax.random.uniform(ks[3], (), minval=-0.002, maxval=0.006),
-            dwell=jax.random.randint(ks[4], (), 6, 11),
-            tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.01),
+            dwell=jax.random.randint(ks[4], (), 4, 7),
+            tremor=jax.random.uniform(ks[5], (), minval=tremor[0], maxval=tremor[1]),
+            turn_tremor=jax.random.uniform(ks[6], (), minval=turn_tremor[0], maxval=turn_tremor[1]),
             attempts=jnp.int32(0),
             prev_ee=jnp.full((3,), jnp.nan),
-            lead=jax.random.uniform(ks[4], (), minval=0.9, maxval=1.2),
+            prev_quat=jnp.full((4,), jnp.nan),
+            lead=jax.random.uniform(ks[7], (), minval=0.9, maxval=1.2),
         )
 
     def step(s: LiftOperatorState, obs: dict, key):
         k_hes, k_len, k_trem = jax.random.split(key, 3)
-        ee, cube = obs["ee_pos"], obs["cube_pos"]
-        # Turn to the cube face nearest the current gripper yaw (the cube repeats every 90°).
-        yaw_e = spatial.quat_yaw(spatial.quat_mul(obs["ee_quat"], spatial.quat_conj(Q_DOWN)))
-        yaw_t = yaw_e + grasp_yaw_error(obs["ee_quat"], obs["cube_quat"])
-        q_t = spatial.quat_mul(spatial.yaw_quat(yaw_t), Q_DOWN)
-        rot_err = spatial.quat_log(spatial.quat_mul(q_t, spatial.quat_conj(obs["ee_quat"])))
+        ee, cube, quat = obs["ee_pos"], obs["cube_pos"], obs["ee_quat"]
+        # Turn to the cube face nearest the current gripper yaw (the cube repeats every 90°), steering by
+        # where the wrist is heading too: without the lead it overshoots by 15° and swings for seconds.
+        yaw_e = spatial.quat_yaw(spatial.quat_mul(quat, spatial.quat_conj(Q_DOWN)))
+        yaw_err = grasp_yaw_error(quat, obs["cube_quat"])
+        q_t = spatial.quat_mul(spatial.yaw_quat(yaw_e + yaw_err), Q_DOWN)
+        rot_err = spatial.quat_log(spatial.quat_mul(q_t, spatial.quat_conj(quat)))
+        ee_w = jnp.where(jnp.isnan(s.prev_quat[0]), 0.0,
+                         spatial.quat_log(spatial.quat_mul(quat, spatial.quat_conj(s.prev_quat))) / 0.05)
 
-        above = cube + jnp.concatenate([s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0), s.height[None]])
         grasp = cube + jnp.array([0.0, 0.0, 1.0]) * s.grasp_dz
+        off_xy = jnp.linalg.norm((grasp - ee)[:2])
+        lined_up = jnp.clip(jnp.maximum((off_xy - funnel_xy[0]) / (funnel_xy[1] - funnel_xy[0]),
+                                        (jnp.abs(yaw_err) - funnel_yaw[0]) / (funnel_yaw[1] - funnel_yaw[0])),
+                            0.0, 1.0)
+        approach = grasp + jnp.concatenate([s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0),
+                                            (s.height * lined_up)[None]])
         lifted = jnp.concatenate([cube[:2], jnp.array([TABLE_TOP + 0.15])])
-        target = jnp.select([s.phase == 0, s.phase == 1, s.phase == 2], [above, grasp, ee], lifted)
+        target = jnp.select([s.phase == 0, s.phase == 1], [approach, ee], lifted)
         ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
         err = target - ee
         steer = err - s.lead * ee_vel
-        aligned = jnp.abs(spatial.wrap(yaw_t - yaw_e, 2 * jnp.pi)) < 0.06
-        dist = jnp.linalg.norm(err)
+        at_grasp = ((off_xy < close_xy) & (jnp.abs((grasp - ee)[2]) < close_z) & (jnp.abs(yaw_err) < close_yaw)
+                    & (jnp.linalg.norm(ee_vel) < close_speed))
         slipped = jnp.linalg.norm(obs["gripper_to_cube"]) > 0.035
 
         phase = jnp.select(
-            [(s.phase == 0) & (dist < 0.012) & aligned,
-             (s.phase == 1) & (jnp.linalg.norm(err[:2]) < close_xy) & (jnp.abs(err[2]) < close_z)
-             & (jnp.linalg.norm(ee_vel) < close_speed),
-             (s.phase == 2) & (s.timer >= s.dwell),
-             (s.phase == 3) & slipped],
-            [1, 2, 3, 0], s.phase).astype(jnp.int32)
+            [(s.phase == 0) & at_grasp, (s.phase == 1) & (s.timer >= s.dwell), (s.phase == 2) & slipped],
+            [1, 2, 0], s.phase).astype(jnp.int32)
         changed = phase != s.phase
         timer = jnp.where(changed, 0, s.timer + 1)
         # Hesitations only while moving freely; a person pauses, looks, then carries on.
-        start_pause = (s.pause == 0) & (phase <= 1) & (jax.random.uniform(k_hes) < hesitation)
+        start_pause = (s.pause == 0) & (phase == 0) & (jax.random.uniform(k_hes) < hesitation)
         pause = jnp.where(start_pause, jax.random.randint(k_len, (), 2, 6), jnp.maximum(s.pause - 1, 0))
 
-        lin = _clip_norm(gain * steer, s.speed) + s.tremor * jax.random.normal(k_trem, (3,))
-        lin = jnp.where(phase == 2, jnp.zeros(3), lin)
-        ang = _clip_norm(turn_gain * rot_err, max_turn)
+        k_lin, k_ang = jax.random.split(k_trem)
+        lin = _clip_norm(gain * steer, s.speed) + s.tremor * jax.random.normal(k_lin, (3,))
+        lin = jnp.where(phase == 1, jnp.zeros(3), lin)
+        ang = (_clip_norm(turn_gain * (rot_err - s.lead * ee_w), max_turn)
+               + s.turn_tremor * jax.random.normal(k_ang, (3,)))
         vel = jnp.where(pause > 0, jnp.zeros(6), jnp.concatenate([lin, ang]))
-        grip = jnp.where(phase >= 2, 1.0, -1.0)
-        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee,
-                         attempts=s.attempts + ((phase == 2) & changed).astype(jnp.int32))
+        grip = jnp.where(phase >= 1, 1.0, -1.0)
+        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, prev_quat=quat,
+                         attempts=s.attempts + ((phase == 1) & changed).astype(jnp.int32))
         return vel, grip, new
 
     return Operator(init=init, step=step)
