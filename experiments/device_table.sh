@@ -31,8 +31,8 @@ mkdir -p "$OUT" "$WORK"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" .whl/*.whl
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" || true
-case "$TASK" in lift) paper_demos=200 ;; *) paper_demos=500 ;; esac  # as experiments/table.py DEFAULT_DEMOS
-DEMOS=${DEMOS:-$paper_demos}
+# The paper's count for the task, from table.py (last line: mujoco-mjx prints notices on stdout).
+DEMOS=${DEMOS:-$(cd experiments && python3 -c "from table import DEFAULT_DEMOS; print(DEFAULT_DEMOS['$TASK'])" | tail -n 1)}
 demos="--demos $DEMOS"
 LOGS=$WORK/logs; mkdir -p "$LOGS"
 pack() { tar czf "$OUT/.bundle.tgz" -C "$WORK" --exclude='*.ckpt' --exclude='demos.npz' . 2>/dev/null \

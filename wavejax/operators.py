@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from wavejax import spatial
 from wavejax.tasks import door as door_task
+from wavejax.tasks.base import POLICY_DT
 from wavejax.tasks.lift import Q_DOWN, TABLE_TOP, grasp_yaw_error
 
 
@@ -24,6 +25,12 @@ from wavejax.tasks.lift import Q_DOWN, TABLE_TOP, grasp_yaw_error
 class Operator(NamedTuple):
     init: Callable[[jax.Array], NamedTuple]                    # key -> operator state
     step: Callable[[NamedTuple, dict, jax.Array], tuple]       # (state, obs, key) -> (vel6, grip, state)
+
+
+def _velocity(now, before):
+    """Rate of change over the last policy step, as the operator judges it from what it saw; 0 on the first
+    step (``before`` is NaN until then)."""
+    return jnp.where(jnp.isnan(before), 0.0, (now - before) / POLICY_DT)
 
 
 def _clip_norm(x, limit):
@@ -103,14 +110,13 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     def step(s: LiftOperatorState, obs: dict, key):
         k_hes, k_len, k_trem = jax.random.split(key, 3)
         ee, cube, quat = obs["ee_pos"], obs["cube_pos"], obs["ee_quat"]
-        # Turn to the cube face nearest the current gripper yaw (the cube repeats every 90°), steering by
-        # where the wrist is heading too: without the lead it overshoots by 15° and swings for seconds.
+        # Turn to the cube face nearest the current gripper yaw (the cube repeats every 90°).
         yaw_e = spatial.quat_yaw(spatial.quat_mul(quat, spatial.quat_conj(Q_DOWN)))
         yaw_err = grasp_yaw_error(quat, obs["cube_quat"])
         q_t = spatial.quat_mul(spatial.yaw_quat(yaw_e + yaw_err), Q_DOWN)
         rot_err = spatial.quat_log(spatial.quat_mul(q_t, spatial.quat_conj(quat)))
         ee_w = jnp.where(jnp.isnan(s.prev_quat[0]), 0.0,
-                         spatial.quat_log(spatial.quat_mul(quat, spatial.quat_conj(s.prev_quat))) / 0.05)
+                         spatial.quat_log(spatial.quat_mul(quat, spatial.quat_conj(s.prev_quat))) / POLICY_DT)
 
         grasp = cube + jnp.array([0.0, 0.0, 1.0]) * s.grasp_dz
         off_xy = jnp.linalg.norm((grasp - ee)[:2])
@@ -121,7 +127,7 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
                                             (s.height * lined_up)[None]])
         lifted = jnp.concatenate([cube[:2], jnp.array([TABLE_TOP + 0.15])])
         target = jnp.select([s.phase == 0, s.phase == 1], [approach, ee], lifted)
-        ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
+        ee_vel = _velocity(ee, s.prev_ee)
         err = target - ee
         steer = err - s.lead * ee_vel
         at_grasp = ((off_xy < close_xy) & (jnp.abs((grasp - ee)[2]) < close_z) & (jnp.abs(yaw_err) < close_yaw)
@@ -234,7 +240,7 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         stamp, stamp_last = centres[k], first + k
         drag_to = ep.blobs[jnp.minimum(first + 3, n - 1)]
         ee = obs["ee_pos"]
-        ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
+        ee_vel = _velocity(ee, s.prev_ee)
         fz = obs["force"][2]
         touching = obs["contact"][0] > 0.5
 
@@ -286,7 +292,7 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         lin = jnp.concatenate([lat, vz[None]]) + s.tremor * jax.random.normal(k_trem, (3,))
         ang = _clip_norm(turn_gain * rot_err, max_turn)
         # Only a push made while touching the table counts towards being stuck.
-        pushed = jnp.where(restart, 0.0, s.pushed + jnp.linalg.norm(lat) * 0.05 * touching)
+        pushed = jnp.where(restart, 0.0, s.pushed + jnp.linalg.norm(lat) * POLICY_DT * touching)
         new = s._replace(phase=phase, timer=timer, hop=hop, anchor=anchor, pushed=pushed, goal=goal,
                          goal_last=goal_last, goal_yaw=goal_yaw, prev_ee=ee)
         return jnp.concatenate([lin, ang]), jnp.float32(0.0), new
@@ -391,7 +397,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
         target = jnp.select([s.phase == 0, s.phase == 1], [front, grasp], ee)
         rot_err = grip_err(yaw, obs["ee_quat"])
 
-        ee_vel = jnp.where(jnp.isnan(s.prev_ee), 0.0, (ee - s.prev_ee) / 0.05)
+        ee_vel = _velocity(ee, s.prev_ee)
         err = target - ee
         steer = err - s.lead * ee_vel
         dist = jnp.linalg.norm(err)
@@ -428,7 +434,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
         vel = jnp.where(pause > 0, jnp.zeros(6), jnp.concatenate([lin, ang]))
         grip = jnp.where(phase >= 1, 1.0, -1.0)
         moved = jnp.where(jnp.isnan(s.prev_ee), 0.0, ee - s.prev_ee)
-        ahead = jnp.where(phase >= 3, s.ahead + vel[:3] * 0.05 - moved, jnp.zeros(3))
+        ahead = jnp.where(phase >= 3, s.ahead + vel[:3] * POLICY_DT - moved, jnp.zeros(3))
         new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, ahead=ahead,
                          attempts=s.attempts + ((phase == 2) & changed).astype(jnp.int32))
         return vel, grip, new
