@@ -81,7 +81,7 @@ def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int,
     def loss_fn(p, key):
         keys = jax.random.split(key, batch)
         pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, p, o, m, k, True))(obs, mask, keys)
-        return train.masked_mse(pred, policy.normalize_actions(p, act), mask.astype(jnp.float32))
+        return train.masked_mse(pred, policy.normalize_actions(p, act, obs), mask.astype(jnp.float32))
 
     @jax.jit
     def step(params, opt, key):

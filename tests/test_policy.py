@@ -77,3 +77,22 @@ def test_config_errors_name_the_field():
         PolicyConfig(arch="XX")
     with pytest.raises(ValueError, match="embed = 30 must be a multiple of heads = 8"):
         PolicyConfig(embed=30, heads=8)
+
+
+def test_residual_policy_predicts_the_change_from_the_previous_action():
+    cfg = PolicyConfig(arch="MA", obs_keys=("ee_pos", "prev_xd_r", "cube_pos"), action_dim=7, residual=True)
+    base = policy.action_base(cfg, {"ee_pos": 3, "prev_xd_r": 6, "cube_pos": 3})
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(400, 12)).astype(np.float32)
+    act = rng.normal(size=(400, 7)).astype(np.float32)
+    act[:, :6] = obs[:, 3:9] + 0.01 * act[:, :6]  # labels that mostly repeat the previous action
+    np.testing.assert_array_equal(obs @ base, np.concatenate([obs[:, 3:9], np.zeros((400, 1))], 1))
+    params = {"norm": policy.fit_norm(obs, act, base)}
+    target = np.asarray(policy.normalize_actions(params, act, obs))
+    np.testing.assert_allclose(target.std(0), 1.0, rtol=1e-3)   # the change, at unit scale
+    np.testing.assert_allclose(policy.denormalize(params, target, obs), act, atol=1e-5)
+    outright = policy.action_base(PolicyConfig(**{**cfg.__dict__, "residual": False}),
+                                  {"ee_pos": 3, "prev_xd_r": 6, "cube_pos": 3})
+    assert not outright.any()
+    with pytest.raises(ValueError, match="previous action 'prev_xd_r'"):
+        policy.action_base(PolicyConfig(arch="MA", obs_keys=("ee_pos",)), {"ee_pos": 3})

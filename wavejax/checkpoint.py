@@ -2,7 +2,7 @@
 
 A checkpoint is one msgpack map::
 
-    {"format": "wavejax-checkpoint", "schema_version": 1, "config": {...}, "params": tree,
+    {"format": "wavejax-checkpoint", "schema_version": 2, "config": {...}, "params": tree,
      "opt_state": tree, "dataset": fingerprint, "metadata": {...}}
 
 Arrays are stored as {"__nd__": true, "dtype", "shape", "data": bytes}. Written to a temporary file and
@@ -17,7 +17,7 @@ import msgpack
 import numpy as np
 
 FORMAT = "wavejax-checkpoint"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the policy's norm holds act_base (policy.action_base)
 
 
 class CheckpointError(ValueError):

@@ -587,7 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", nargs="+", default=["MA"])
     p.add_argument("--demos", type=_positive("--demos"), default=200)
     p.add_argument("--demos-batch", type=_positive("--demos-batch"), default=64)
-    p.add_argument("--epochs", type=_positive("--epochs"), default=20)
+    p.add_argument("--epochs", type=_positive("--epochs"), default=10)
     p.add_argument("--batch", type=_positive("--batch"), default=128)
     p.add_argument("--passes", type=float, default=1.0)
     p.add_argument("--lr", type=float, default=1e-3)

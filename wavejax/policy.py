@@ -3,10 +3,19 @@
 Params are a plain dict::
 
     {"encoder": mlp, "pos": (context, D), "transformer": stacked blocks, "ln_f": ..., "head": mlp,
-     "norm": {"obs_mean", "obs_std", "act_mean", "act_std"}}
+     "norm": {"obs_mean", "obs_std", "act_mean", "act_std", "act_base"}}
 
 The normalisation statistics live with the params (and are not trained). Written for one sequence;
 vmap at the call site.
+
+The network predicts the action relative to a fixed linear function of the raw observation,
+``action = obs @ act_base + act_mean + act_std * output``. With ``PolicyConfig.residual`` (the default)
+``act_base`` picks the previous action out of the observation, so the network predicts the change of the
+motion channel from one policy step to the next; otherwise it is zero and the network predicts the action
+itself. The change is what carries the decision: the labels are the waves (or motions) that reached the
+robot through a channel that low-passes the operator's commands, so consecutive labels differ by 6–25% of
+their spread on Lift. Predicting them outright, the network's error (about 0.14 of the spread at the CPU
+size) was as large as that change, and the cloned policy mostly repeated its last output.
 """
 
 from __future__ import annotations
@@ -36,6 +45,8 @@ class PolicyConfig:
       hidden: width of the encoder and head MLPs' hidden layer.
       dropout: dropout rate inside the transformer.
       activation: name of the activation function.
+      residual: predict the motion channel as a change from the previous action the policy observes
+        (see the module docstring); the gripper channel is always predicted outright.
     """
 
     arch: str = "WA"
@@ -48,6 +59,7 @@ class PolicyConfig:
     hidden: int = 256
     dropout: float = 0.1
     activation: str = "gelu"
+    residual: bool = True
 
     def __post_init__(self):
         architectures.get(self.arch)
@@ -104,15 +116,36 @@ def init(config: PolicyConfig, key, obs_dim: int, norm: dict | None = None) -> d
 
 def identity_norm(obs_dim: int, action_dim: int) -> dict:
     return {"obs_mean": jnp.zeros(obs_dim), "obs_std": jnp.ones(obs_dim),
-            "act_mean": jnp.zeros(action_dim), "act_std": jnp.ones(action_dim)}
+            "act_mean": jnp.zeros(action_dim), "act_std": jnp.ones(action_dim),
+            "act_base": jnp.zeros((obs_dim, action_dim))}
 
 
-def fit_norm(obs: np.ndarray, actions: np.ndarray, eps: float = 1e-3) -> dict:
-    """Normalisation statistics from (N, obs_dim) observations and (N, action_dim) labels."""
+def action_base(config: PolicyConfig, sizes: dict) -> np.ndarray:
+    """The (obs_dim, action_dim) matrix that maps a raw observation to the action the network's output is
+    added to: the previous action (the architecture's first action observation) on the motion channel with
+    ``config.residual``, zero otherwise. ``sizes``: the width of each of ``config.obs_keys``."""
+    widths = [int(sizes[k]) for k in config.obs_keys]
+    base = np.zeros((sum(widths), config.action_dim), np.float32)
+    if config.residual:
+        key = architectures.get(config.arch).action_obs[0]
+        if key not in config.obs_keys:
+            raise ValueError(f"PolicyConfig.residual = True needs the previous action {key!r} among obs_keys "
+                             f"{config.obs_keys}")
+        at = sum(widths[:config.obs_keys.index(key)])
+        base[at:at + 6, :6] = np.eye(6, dtype=np.float32)
+    return base
+
+
+def fit_norm(obs: np.ndarray, actions: np.ndarray, base: np.ndarray | None = None, eps: float = 1e-3) -> dict:
+    """Normalisation statistics from (N, obs_dim) observations and (N, action_dim) labels; the action
+    statistics are those of what the network predicts, ``actions - obs @ base`` (``base`` zero if None)."""
+    base = np.zeros((obs.shape[1], actions.shape[1]), np.float32) if base is None else base
+    target = actions - obs @ base
     return {"obs_mean": jnp.asarray(obs.mean(0), jnp.float32),
             "obs_std": jnp.asarray(np.maximum(obs.std(0), eps), jnp.float32),
-            "act_mean": jnp.asarray(actions.mean(0), jnp.float32),
-            "act_std": jnp.asarray(np.maximum(actions.std(0), eps), jnp.float32)}
+            "act_mean": jnp.asarray(target.mean(0), jnp.float32),
+            "act_std": jnp.asarray(np.maximum(target.std(0), eps), jnp.float32),
+            "act_base": jnp.asarray(base, jnp.float32)}
 
 
 def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: bool = False, dropout=None):
@@ -135,14 +168,20 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
     return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
 
 
-def denormalize(params: dict, act_norm):
-    return act_norm * params["norm"]["act_std"] + params["norm"]["act_mean"]
+def denormalize(params: dict, act_norm, obs):
+    """Actions from the network's outputs ``act_norm`` (..., action_dim) and the raw observations ``obs``
+    (..., obs_dim) they were computed at."""
+    n = params["norm"]
+    return act_norm * n["act_std"] + n["act_mean"] + obs @ n["act_base"]
 
 
-def normalize_actions(params: dict, act):
-    return (act - params["norm"]["act_mean"]) / params["norm"]["act_std"]
+def normalize_actions(params: dict, act, obs):
+    """The network's target for actions ``act`` at raw observations ``obs``: the inverse of
+    :func:`denormalize`."""
+    n = params["norm"]
+    return (act - obs @ n["act_base"] - n["act_mean"]) / n["act_std"]
 
 
 def act(config: PolicyConfig, params: dict, obs_TxO, mask_T):
     """The action to take now: the de-normalised output at the last position of the window."""
-    return denormalize(params, apply(config, params, obs_TxO, mask_T)[-1])
+    return denormalize(params, apply(config, params, obs_TxO, mask_T)[-1], obs_TxO[-1])

@@ -139,7 +139,7 @@ def window_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, trai
     pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
     m = mask.astype(jnp.float32)
     count = None if axis is None else jax.lax.psum(jnp.sum(m), axis)
-    return masked_mse(pred, policy.normalize_actions(params, act), m, count)
+    return masked_mse(pred, policy.normalize_actions(params, act, obs), m, count)
 
 
 def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None):
@@ -279,7 +279,7 @@ def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
             obs, act, mask = jax.vmap(lambda j: data.window(seq, j[0], j[1], pcfg.context))(i)
             pred = jax.vmap(lambda o, m: policy.apply(pcfg, params, o, m))(obs, mask)
             m = mask.astype(jnp.float32) * w[:, None]
-            err = jnp.sum(jnp.square(pred - policy.normalize_actions(params, act)), -1) * m
+            err = jnp.sum(jnp.square(pred - policy.normalize_actions(params, act, obs)), -1) * m
             return jnp.sum(err), jnp.sum(m) * pred.shape[-1]
 
         num, den = jax.lax.map(one, (jnp.asarray(idx), jnp.asarray(weight)))
@@ -308,7 +308,9 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
     seq_train = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, train_ids)
     seq_val = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, val_ids) if len(val_ids) else None
     i = np.asarray(seq_train.index)
-    norm = policy.fit_norm(np.asarray(seq_train.obs)[i[:, 0], i[:, 1]], np.asarray(seq_train.act)[i[:, 0], i[:, 1]])
+    base = policy.action_base(pcfg, {k: arrays[f"obs/{k}"].shape[-1] for k in pcfg.obs_keys})
+    norm = policy.fit_norm(np.asarray(seq_train.obs)[i[:, 0], i[:, 1]], np.asarray(seq_train.act)[i[:, 0], i[:, 1]],
+                           base)
     return task, pcfg, seq_train, seq_val, norm, manifest
 
 
