@@ -122,6 +122,7 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
                        passes=0.2, eval_every=2, eval_envs=2, seed=0)
     s = train.train(tcfg, SMALL)
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
+    assert 0.0 <= s["history"][-1]["rollout_reward"] <= 1.0
     assert s["best_checkpoint"].endswith("best.ckpt")
     _, pcfg, params = train.load_policy(s["checkpoint"])
     # The protocol on 2 environments over the task's horizon: the program of training's rollouts (here and
@@ -166,3 +167,11 @@ def test_a_dataset_without_an_observation_the_policy_needs_is_refused_by_name(sy
     tcfg = TrainConfig(task="lift", arch="WA", dataset=str(old), out=str(tmp_path / "run"), epochs=1, eval_envs=0)
     with pytest.raises(data.DatasetError, match="no observation 'cube_yaw_error'.*collected again"):
         train.prepare(tcfg, SMALL)
+
+
+def test_best_checkpoint_ranks_success_then_progress():
+    rows = [{"rollout_success": 0.0, "rollout_reward": 0.3}, {"rollout_success": 0.0, "rollout_reward": 0.5},
+            {"rollout_success": 0.0, "rollout_reward": float("nan")}, {"rollout_success": 0.0}]
+    ranked = sorted(rows, key=train._rollout_score, reverse=True)
+    assert ranked[0] is rows[1] and ranked[1] is rows[0]      # Wipe-like: no success, more blobs wiped wins
+    assert train._rollout_score({"rollout_success": 0.1, "rollout_reward": 0.0}) > train._rollout_score(rows[1])

@@ -323,12 +323,20 @@ def _opt_from_dict(d: dict) -> optim.AdamState:
                            nu=jax.tree.map(jnp.asarray, d["nu"]))
 
 
+def _rollout_score(row: dict) -> tuple:
+    """How a checkpoint's rollout check ranks: success, then mean reward (NaN, when every episode went
+    NaN, ranks lowest). Rows from before the reward was recorded rank by success alone."""
+    reward = row.get("rollout_reward", -np.inf)
+    return (row["rollout_success"], -np.inf if reward is None or np.isnan(reward) else reward)
+
+
 def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
           progress: Callable[[dict], None] | None = None) -> dict:
     """Train, checkpointing every ``eval_every`` epochs into ``tcfg.out``; returns a summary.
 
-    ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts succeeded most often
-    (rollouts need ``eval_envs`` > 0); ``epoch_<epoch, 5 digits>.ckpt`` keeps each of them.
+    ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts did best: succeeded
+    most often, then, on ties, made the most progress (the task's mean reward); rollouts need
+    ``eval_envs`` > 0. ``epoch_<epoch, 5 digits>.ckpt`` keeps each of them.
 
     With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it
     (``epochs``, ``max_seconds`` and ``devices`` may differ).
@@ -362,8 +370,10 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                if tcfg.eval_envs else None)
     fingerprint = manifest["sha256"]
     stopped = out_of_time = False
-    # The checkpoint with the highest rollout success so far (the earliest on ties) is also best.ckpt.
-    best_success = max((r["rollout_success"] for r in history if "rollout_success" in r), default=-1.0)
+    # The checkpoint whose rollouts did best so far is also best.ckpt: the highest success, then on ties the
+    # highest mean reward (the task's progress: Wipe's proportion wiped, where success is all or nothing),
+    # then the earliest.
+    best = max((_rollout_score(r) for r in history if "rollout_success" in r), default=(-1.0, -np.inf))
     t_start = time.perf_counter()
     for epoch in range(start, tcfg.epochs):
         t0 = time.perf_counter()
@@ -377,17 +387,19 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs or out_of_time:
             if eval_fn is not None:
                 keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
-                success, nan, _, _ = eval_fn(keys, unreplicate(params, mesh))
+                success, nan, _, reward = eval_fn(keys, unreplicate(params, mesh))
                 row["rollout_success"] = float(np.mean(np.asarray(success)))
                 row["rollout_nan"] = int(np.sum(np.asarray(nan)))
+                row["rollout_reward"] = evaluate.summarize(np.asarray(success), np.asarray(nan), 1,
+                                                           tcfg.eval_envs, np.asarray(reward))["mean_reward"]
                 stopped = row["rollout_success"] >= tcfg.success_threshold
             history.append(row)
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),
                     "data_devices": devices}
             paths = [last, out / f"epoch_{epoch + 1:05d}.ckpt"]
-            if "rollout_success" in row and row["rollout_success"] > best_success:
-                best_success = row["rollout_success"]
+            if "rollout_success" in row and _rollout_score(row) > best:
+                best = _rollout_score(row)
                 paths.append(out / "best.ckpt")
             for path in paths:
                 checkpoint.save(path, config=config, params=params, opt_state=_opt_to_dict(opt),
