@@ -326,8 +326,8 @@ def _opt_from_dict(d: dict) -> optim.AdamState:
 def _rollout_score(row: dict) -> tuple:
     """How a checkpoint's rollout check ranks: success, then mean reward (NaN, when every episode went
     NaN, ranks lowest). Rows from before the reward was recorded rank by success alone."""
-    reward = row.get("rollout_reward", -np.inf)
-    return (row["rollout_success"], -np.inf if reward is None or np.isnan(reward) else reward)
+    reward = row.get("rollout_reward", np.nan)
+    return (row["rollout_success"], -np.inf if np.isnan(reward) else reward)
 
 
 def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
