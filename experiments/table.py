@@ -107,6 +107,26 @@ def wait_for_training(run: Path, timeout: float = 3600.0) -> dict:
     return json.loads((run / "trained.json").read_text())
 
 
+def wait_for_first_checkpoint(run: Path, timeout: float = 3600.0) -> Path | None:
+    """``run/last.ckpt`` once another process's training has written one; None if it ended without
+    (then ``run/trained.json`` names what to evaluate)."""
+    t0 = time.perf_counter()
+    while not (run / "last.ckpt").is_file():
+        if (run / "trained.json").is_file():
+            return None
+        if time.perf_counter() - t0 > timeout:
+            raise TimeoutError(f"no {run / 'last.ckpt'} after {timeout:.0f} s")
+        time.sleep(2.0)
+    return run / "last.ckpt"
+
+
+def compile_eval(task, pcfg, params, cfg, keys):
+    """The evaluation of ``cfg`` compiled for this policy's shapes; returns (function, seconds)."""
+    t = time.perf_counter()
+    fn = evaluate.make_eval_fn(task, task.default_params(), pcfg, cfg.chunk).lower(keys, params).compile()
+    return fn, time.perf_counter() - t
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--task", default="lift", choices=sorted(DEFAULT_DEMOS))
@@ -160,7 +180,17 @@ def main():
 
     rows, runs = [], {}
     for arch in args.archs:
+        task = tasks.make(args.task, arch=arch)
+        cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=min(args.chunk, args.seeds * args.envs))
+        keys = jax.device_put(evaluate.env_keys(cfg.seeds, cfg.envs))
+        compiled = None
         if args.from_run:
+            # Compile the evaluation for the policy's shapes from the run's first checkpoint while it trains,
+            # rather than after (the compile is most of a minute on a GPU host).
+            first = wait_for_first_checkpoint(Path(args.from_run))
+            if first is not None:
+                _, pcfg, params = train.load_policy(first)
+                compiled = (pcfg, *compile_eval(task, pcfg, params, cfg, keys))
             summary = wait_for_training(Path(args.from_run))
             tcfg = TrainConfig(**summary["train"])
             if not architectures.same_training(tcfg.arch, arch):
@@ -184,12 +214,11 @@ def main():
         path = summary["best_checkpoint"] if args.checkpoint == "best" else summary["checkpoint"]
         _, pcfg, params = train.load_policy(path)
         ckpt_epoch = int(checkpoint.load(path)["metadata"]["epoch"])
-        task = tasks.make(args.task, arch=arch)
-        cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=min(args.chunk, args.seeds * args.envs))
-        keys = jax.device_put(evaluate.env_keys(cfg.seeds, cfg.envs))
-        t_c, eval_started = time.perf_counter(), time.time()
-        fn = evaluate.make_eval_fn(task, task.default_params(), pcfg, cfg.chunk).lower(keys, params).compile()
-        compile_s = time.perf_counter() - t_c
+        eval_started = time.time()
+        if compiled is not None and compiled[0] == pcfg:
+            _, fn, compile_s = compiled
+        else:
+            fn, compile_s = compile_eval(task, pcfg, params, cfg, keys)
         result = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
         if args.repeat:
             # On CPU two calls agree bitwise. On a GPU they need not: MJX's scatter-adds run as atomics in no
@@ -200,7 +229,7 @@ def main():
             result["repeat_mean"] = again["mean"]
         epoch_s = [r["seconds"] for r in summary["history"]]
         result.update(epochs=summary["epochs"], stopped_early=summary["stopped_early"],
-                      stopped_on_time=summary["stopped_on_time"], checkpoint_kind=args.checkpoint,
+                      stopped_on_time=summary["stopped_on_time"], checkpoint_kind=Path(path).stem,
                       checkpoint_epoch=ckpt_epoch, train_seconds=round(train_s, 1),
                       median_epoch_seconds=float(sorted(epoch_s)[len(epoch_s) // 2]),
                       eval_compile_seconds=round(compile_s, 1),

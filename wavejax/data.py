@@ -299,6 +299,28 @@ def window(seq: Sequences, demo, end, context: int):
     return obs, act, mask
 
 
+def training_subset(src, out, task_name: str, archs) -> dict:
+    """Copy the dataset ``src`` to ``out`` with only the arrays that training ``archs`` on ``task_name``
+    reads (their observations and labels, the gripper command and the per-demo arrays): no ``u_ticks``, so
+    the copy cannot be replayed. For moving a dataset where size matters (the device's carry limit).
+    Returns the new manifest, which records where it came from."""
+    from wavejax import policy, tasks
+
+    arrays, manifest = load(src)
+    task = tasks.make(task_name)
+    keep = set(PER_DEMO) | {"gripper"}
+    for arch in archs:
+        keep |= {f"obs/{k}" for k in policy.obs_keys_for(task, arch)} | set(label_channels(arch, False))
+    missing = sorted(keep - set(arrays))
+    if missing:
+        raise DatasetError(f"dataset {src}: training {list(archs)} on {task_name!r} needs {missing}, which it lacks")
+    kept = {k: arrays[k] for k in sorted(keep)}
+    meta = {k: v for k, v in manifest.items() if k not in ("sha256", "schema_version", "arrays")}
+    meta.update(subset_of=str(src), subset_of_sha256=manifest["sha256"], subset_for=list(archs))
+    save(out, kept, meta)
+    return json.loads((Path(out) / "manifest.json").read_text())
+
+
 def split_demos(n: int, seed: int, val_fraction: float = 0.1):
     """A 90/10 split by demonstration (never by step); at least one validation demo when n > 1."""
     if not 0.0 <= val_fraction < 1.0:
