@@ -10,8 +10,9 @@ figure that other load on a shared machine disturbs far less than wall time: com
 
 * ``teleop``: the collection loop, a scripted operator moving the wave master, physics and the
   controller fused in every 2 ms tick (``rollout.teleop_actor``); tasks with no operator are skipped;
-* ``policy``: the evaluation loop, a randomly initialised policy of the ``cpu`` size
-  (``rollout.policy_actor``) deciding every 20 Hz step, then the same 25 fused ticks.
+* ``policy``: the evaluation loop, a randomly initialised policy (``--policy-size``: the ``cpu`` size, or
+  ``paper``, the task's size in SPEC §5) (``rollout.policy_actor``) deciding every 20 Hz step, then the
+  same 25 fused ticks. Next to ``teleop`` (no network) it shows what the policy costs.
 
 Both run ``rollout.run_episode`` for ``--steps`` policy steps through ``rollout.batched`` (the function
 evaluation and collection use), so what is measured is what they get. Each ``--devices`` value runs in its
@@ -73,7 +74,7 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int) -> tuple[float, float
     return batch * nstep / dt, batch * nstep / cpu
 
 
-def episode_fn(task, mode: str, steps: int):
+def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
     """(key -> final ee position) running ``steps`` policy steps of ``mode``; None if the task lacks it."""
     import jax
 
@@ -88,7 +89,8 @@ def episode_fn(task, mode: str, steps: int):
     elif mode == "policy":
         keys = policy.obs_keys_for(task, task.arch.name)
         pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0,
-                                   action_dim=7 if task.has_gripper else 6, **cli.MODEL_SIZES["cpu"])
+                                   action_dim=7 if task.has_gripper else 6,
+                                   **cli.MODEL_SIZES[task.name if policy_size == "paper" else policy_size])
         obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
         obs_dim = sum(obs[k].shape[-1] for k in keys)
         actor = rollout.policy_actor(task, p, pcfg)
@@ -103,12 +105,12 @@ def episode_fn(task, mode: str, steps: int):
     return episode
 
 
-def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int):
+def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu"):
     import jax
 
     from wavejax import rollout
 
-    episode = episode_fn(task, mode, steps)
+    episode = episode_fn(task, mode, steps, policy_size)
     if episode is None:
         return None
     chunk = max(c for c in range(1, min(chunk, batch) + 1) if batch % c == 0)  # widest that divides
@@ -142,11 +144,12 @@ def worker(args) -> list[dict]:
         task = tasks.make(name, arch=args.arch)
         for mode in args.modes:
             for batch in args.batches:
-                r = bench_wavejax(task, mode, batch, args.steps, args.chunk)
+                r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size)
                 if r is None:
                     print(f"# {name}: no scripted operator; {mode} mode skipped", file=sys.stderr)
                     break
-                r.update(task=name, mode=mode, backend=f"mjx {mode}", batch=batch,
+                r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size,
+                         backend=f"mjx {mode}" + (f" ({args.policy_size} net)" if mode == "policy" else ""),
                          devices=jax.local_device_count(), device=f"{jax.devices()[0].platform} x{r['shards']}")
                 rows.append(r)
                 print(f"# {name} {mode} batch {batch} devices {r['shards']}: "
@@ -161,7 +164,7 @@ def run_workers(args) -> list[dict]:
             out = os.path.join(tmp, "rows.json")
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
-                   "--chunk", str(args.chunk), "--arch", args.arch] + (["--cache"] if args.cache else [])
+                   "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size] + (["--cache"] if args.cache else [])
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             subprocess.run(cmd, env=env, check=True)
             with open(out) as f:
@@ -204,6 +207,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=4, help="policy steps per timed call (x25 ticks)")
     ap.add_argument("--chunk", type=int, default=50, help="vmap width inside rollout.batched")
     ap.add_argument("--arch", default="WA")
+    ap.add_argument("--policy-size", default="cpu", choices=["cpu", "paper"],
+                    help="policy mode's network: the cpu preset, or the task's paper size (SPEC §5)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
     ap.add_argument("--cache", action="store_true",

@@ -4,6 +4,8 @@
 #   bash experiments/device_bench.sh loop       # benchmarks/run.py: Lift at batch 1k/4k/16k, Door and Wipe at 4k
 #   bash experiments/device_bench.sh train      # benchmarks/bench_train.py, Wipe and Lift sizes, with PyTorch
 #   bash experiments/device_bench.sh protocol   # benchmarks/protocol.py: 12 evaluations x 500 rollouts
+#   bash experiments/device_bench.sh netcost    # benchmarks/run.py at the protocol's batch (500): the loop
+#                                               # without a network (teleop) and with the paper-size policy
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes.
 set -uo pipefail
@@ -24,7 +26,12 @@ case "$1" in
       python3 benchmarks/bench_train.py --size "$size" --batch 300 --steps 20 --torch \
           --json "$OUT/train_$size.json" 2>&1 | tee "$OUT/train_$size.txt"
     done ;;
+  netcost)
+    for t in ${TASKS:-wipe lift door}; do
+      python3 benchmarks/run.py --tasks "$t" --modes teleop policy --policy-size paper --batches 500 --devices 1 \
+          --steps 20 --chunk 500 --json "$OUT/netcost_$t.json" 2>&1 | tee "$OUT/netcost_$t.txt"
+    done ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
-  *) echo "stage = $1; allowed: loop, train, protocol" >&2; exit 2 ;;
+  *) echo "stage = $1; allowed: loop, train, netcost, protocol" >&2; exit 2 ;;
 esac

@@ -8,8 +8,9 @@
 # env: TASK (lift), DEMOS (the paper's), DATA / OSC_DATA (datasets to use; collected here when missing),
 #      ARCHS ("MA WA WA_OSC"; WA_INT is always evaluated from WA's training, which is the same computation),
 #      EPOCHS (300), BUDGET (training seconds per architecture), EVAL_EVERY (3), SIZE (the task's),
-#      TRAIN_SET (more TrainConfig overrides, "FIELD=VALUE ..."), COLLECT_BATCH (512; episodes per collection
-#      call: a 512-wide Door collection did not finish one batch in 585 s on an H100, results/door.md), OUT, SITE.
+#      TRAIN_SET (more TrainConfig overrides, "FIELD=VALUE ..."), MEM_FRACTION (0.2: of the card's memory, per
+#      process), COLLECT_BATCH (512; episodes per collection call: a 512-wide Door collection did not finish
+#      one batch in 585 s on an H100, results/door.md), OUT, SITE.
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). One process per trained architecture, sharing the card,
 # so that their XLA compilations use the host's cores at the same time; WA_INT's process waits for WA's
@@ -49,7 +50,7 @@ fi
 cp "$DATA/manifest.json" "$LOGS/manifest_WA.json"
 run() {  # run NAME ARGS...: one experiments/table.py process
   local name=$1; shift
-  XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 python3 experiments/table.py --task "$TASK" --out "$WORK/$name" \
+  XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.2} python3 experiments/table.py --task "$TASK" --out "$WORK/$name" \
       --dataset "$DATA" --osc-dataset "$OSC_DATA" --demo-batch "$COLLECT_BATCH" ${SIZE:+--size $SIZE} $demos "$@" \
       > "$LOGS/table_$name.log" 2>&1
 }
