@@ -308,12 +308,13 @@ def training_subset(src, out, task_name: str, archs) -> dict:
 
     arrays, manifest = load(src)
     task = tasks.make(task_name)
-    keep = set(PER_DEMO) | {"gripper"}
+    need = {"length"}
     for arch in archs:
-        keep |= {f"obs/{k}" for k in policy.obs_keys_for(task, arch)} | set(label_channels(arch, False))
-    missing = sorted(keep - set(arrays))
+        need |= {f"obs/{k}" for k in policy.obs_keys_for(task, arch)} | set(label_channels(arch, task.has_gripper))
+    missing = sorted(need - set(arrays))
     if missing:
         raise DatasetError(f"dataset {src}: training {list(archs)} on {task_name!r} needs {missing}, which it lacks")
+    keep = need | ({"gripper", *PER_DEMO} & set(arrays))  # and where each demo came from, if recorded
     kept = {k: arrays[k] for k in sorted(keep)}
     meta = {k: v for k, v in manifest.items() if k not in ("sha256", "schema_version", "arrays")}
     meta.update(subset_of=str(src), subset_of_sha256=manifest["sha256"], subset_for=list(archs))
