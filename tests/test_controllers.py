@@ -230,3 +230,94 @@ def test_same_training_pairs_only_architectures_that_learn_the_same_thing():
     assert not architectures.same_training("MA", "WA")  # another label
     assert not architectures.same_training("WA", "WA_OSC")  # demos through another slave
     assert architectures.teleop_arch("MA") == "WA" and architectures.teleop_arch("WA_OSC") == "WA_OSC"
+
+
+# --- kinematic singularities -----------------------------------------------------------------------
+
+def _kin_with_jacobian(jac):
+    """The point mass, moving, with Jacobian ``jac``."""
+    q = jnp.array([0.01, -0.02, 0.03, 0.0, 0.01, 0.0, 0.2])
+    qd = jnp.array([0.1, 0.0, -0.1, 0.05, 0.0, 0.02, -0.3])
+    return Kinematics(pos=jnp.zeros(3), quat=jnp.array([1.0, 0, 0, 0]), twist=jac @ qd, jac=jac, mass=M_PM,
+                      bias=jnp.zeros(7), q=q, qd=qd)
+
+
+def _posture_gain(kin):
+    """Largest gain of the nullspace map ``p -> N^T p`` in the kinetic metric ``|p|_{M^-1}``: at most 1 for
+    an exact projector, and for a damped one."""
+    lam, minv_jt = controllers.task_inertia(kin)
+    n_t = np.eye(7) - np.asarray(kin.jac.T @ (minv_jt @ lam).T, np.float64)
+    w = np.linalg.cholesky(np.linalg.inv(np.asarray(kin.mass, np.float64)))  # M^-1 = W W^T
+    return np.linalg.norm(w.T @ n_t @ np.linalg.inv(w.T), 2)
+
+
+def test_task_inertia_is_the_inverse_away_from_singularities():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        jac = rng.normal(size=(6, 7))
+        a = rng.normal(size=(7, 7))
+        mass = a @ a.T + 7 * np.eye(7)
+        kin = _kin_with_jacobian(jnp.asarray(jac, jnp.float32))._replace(mass=jnp.asarray(mass, jnp.float32))
+        lam, minv_jt = controllers.task_inertia(kin)
+        np.testing.assert_allclose(lam, np.linalg.inv(jac @ np.linalg.solve(mass, jac.T)), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(minv_jt, np.linalg.solve(mass, jac.T), rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(controllers.CONTROLLERS))
+def test_torques_stay_finite_through_a_singularity(name):
+    # The point mass with its first task row scaled by s: at s = 0 the Jacobian loses rank, as the arm's does
+    # at its reach boundary. An undamped inverse of J M^-1 J^T gave NaN torques there (a clip keeps NaN).
+    limit = jnp.full(7, 50.0)
+    ctrl = jax.jit(functools.partial(controllers.CONTROLLERS[name], tau_limit=limit))
+    command = jnp.array([1.0, -0.5, 0.3, 0.1, -0.2, 0.05])
+    taus = {}
+    for s in (1.0, 1e-3, 1e-7, 0.0):
+        kin = _kin_with_jacobian(J_PM.at[0].multiply(s))
+        cs = controllers.init_state(kin)._replace(pos_r=jnp.array([0.3, -0.1, 0.05]), q_posture=kin.q + 0.1)
+        tau, cs = ctrl(GAINS, cs, command, kin)
+        assert np.all(np.isfinite(tau)) and np.all(np.isfinite(cs.wrench)), (s, tau)
+        assert _posture_gain(kin) <= 1.0 + 1e-5, s
+        taus[s] = np.asarray(tau)
+    if name != "wave_osc":  # the OSC wrench is Lambda times an error: large (but bounded) next to a singularity
+        # no jump as the singularity is crossed: just short of it the torques are those at it
+        np.testing.assert_allclose(taus[1e-7], taus[0.0], atol=1e-4)
+
+
+#: a Panda configuration at the reach singularity (sigma_min(J) = 2e-5), met when a Wipe evaluation's runaway
+#: reference stretched the arm; float32 jnp.linalg.inv of J M^-1 J^T is non-finite here (CPU).
+Q_REACH_SINGULAR = [-0.13063108921051025, 1.2415738105773926, -0.11608699709177017, -0.4668973386287689,
+                    0.005112374667078257, 2.1452598571777344, 2.038734197616577]
+
+
+def test_panda_torques_finite_at_its_reach_singularity():
+    import mujoco
+
+    from wavejax import robot, tasks
+
+    mj_model = tasks.mj_model("wipe")
+    rb = robot.make_robot(mj_model)
+    d = mujoco.MjData(mj_model)
+    d.qpos[rb.arm_qpos] = Q_REACH_SINGULAR
+    d.qvel[rb.arm_dof] = 0.05
+    mujoco.mj_forward(mj_model, d)
+    jacp, jacr = np.zeros((3, mj_model.nv)), np.zeros((3, mj_model.nv))
+    mujoco.mj_jacSite(mj_model, d, jacp, jacr, rb.tcp_site)
+    full = np.zeros((mj_model.nv, mj_model.nv))
+    mujoco.mj_fullM(mj_model, d, full)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, d.site_xmat[rb.tcp_site])
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    jac = np.concatenate([jacp, jacr])[:, rb.arm_dof]
+    assert np.linalg.svd(jac, compute_uv=False)[-1] < 1e-4  # the configuration is still the singular one
+    kin = Kinematics(pos=f32(d.site_xpos[rb.tcp_site]), quat=f32(quat), twist=f32(jac @ d.qvel[rb.arm_dof]),
+                     jac=f32(jac), mass=f32(full[np.ix_(rb.arm_dof, rb.arm_dof)]), bias=f32(d.qfrc_bias[rb.arm_dof]),
+                     q=f32(d.qpos[rb.arm_qpos]), qd=f32(d.qvel[rb.arm_dof]))
+    lam, _ = controllers.task_inertia(kin)
+    assert np.all(np.isfinite(lam))
+    assert _posture_gain(kin) <= 1.0 + 1e-3
+    limit = jnp.asarray(rb.tau_limit, jnp.float32)
+    # the reference 4.7 m away along +x, as in the episode (a 700 N spring force)
+    cs = controllers.init_state(kin)._replace(pos_r=kin.pos + jnp.array([4.6, -0.75, 0.34]))
+    for name, ctrl in controllers.CONTROLLERS.items():
+        tau, _ = ctrl(GAINS, cs, jnp.array([1.0, -0.18, 0.08, 0.0, 0.1, -0.1]), kin, tau_limit=limit)
+        assert np.all(np.isfinite(tau)), (name, tau)

@@ -24,6 +24,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.linalg import solve_triangular
 
 from wavejax import spatial, wave
 from wavejax.robot import Kinematics
@@ -31,6 +32,11 @@ from wavejax.robot import Kinematics
 DT = 0.002  # physics and controller period [s]
 
 LOOPS = ("delayed", "published", "closed_form")
+
+#: damping of the task-space inertia inverse, relative to the largest singular value of the mass-weighted
+#: Jacobian ``L^-1 J^T`` (see task_inertia). Its condition number was 12 (median) and at most 173 over Panda
+#: states of Wipe episodes with sigma_min(J) > 0.01, so there the damping changes Lambda by 1e-6 to 3e-4.
+SINGULAR_DAMPING = 1e-4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,9 +152,25 @@ def integrate_reference(state: ControllerState, xd_r: jax.Array, dt: float) -> C
 
 
 def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
-    """End-effector inertia ``Lambda = (J M^-1 J^T)^-1`` (6, 6) and ``M^-1 J^T`` (7, 6)."""
-    minv_jt = jnp.linalg.solve(kin.mass, kin.jac.T)
-    lam = jnp.linalg.inv(kin.jac @ minv_jt)
+    """End-effector inertia ``Lambda = (J M^-1 J^T)^-1`` (6, 6), damped at singularities, and ``M^-1 J^T`` (7, 6).
+
+    With ``M = L L^T`` and ``B = L^-1 J^T = U S V^T`` (7, 6), ``J M^-1 J^T = V S^2 V^T``, so
+    ``Lambda = V diag(1 / (s^2 + delta^2)) V^T`` with ``delta = SINGULAR_DAMPING * s_max``: the exact inverse
+    away from a singularity, and bounded (by ``1 / delta^2``) at one. Decomposing ``B`` rather than inverting
+    ``J M^-1 J^T`` keeps float32 from squaring the condition number first.
+
+    Why: at the arm's reach boundary (a runaway reference stretching it, as in a Wipe evaluation) ``J`` loses
+    rank; there ``J M^-1 J^T`` is singular to float32 (condition 1e8 to 1e10 seen), and ``jnp.linalg.inv``
+    returned garbage (entries of 1e9, a nullspace "projector" amplifying 100-fold) and, on a zero pivot, NaN,
+    which the torque clip passes through. robosuite's ``opspace_matrices`` uses a pseudo-inverse here for the
+    same reason.
+    """
+    chol = jnp.linalg.cholesky(kin.mass)
+    b = solve_triangular(chol, kin.jac.T, lower=True)         # (7, 6)
+    _, s, vt = jnp.linalg.svd(b, full_matrices=False)
+    inv_s2 = 1.0 / (s**2 + (SINGULAR_DAMPING * s[0]) ** 2)
+    lam = (vt.T * inv_s2) @ vt
+    minv_jt = solve_triangular(chol.T, b, lower=False)        # L^-T L^-1 J^T
     return 0.5 * (lam + lam.T), minv_jt
 
 
