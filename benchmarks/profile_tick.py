@@ -12,10 +12,14 @@ The state comes from a few policy steps of the Lift task (gripper closing on the
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
-from wavejax.cli import set_xla_flags
+from wavejax.cli import CPU_DEVICES_ENV, set_xla_flags
 
+# One XLA device: the stages are timed on states that rollout.batched would otherwise spread over several
+# host devices, next to a model batch on one, which jit refuses to mix.
+os.environ.setdefault(CPU_DEVICES_ENV, "1")
 set_xla_flags()
 
 import jax  # noqa: E402
