@@ -1,7 +1,7 @@
 """Time the paper's evaluation protocol: every task x architecture, 10 seeds x 50 environments each.
 
     python benchmarks/protocol.py [--tasks lift door wipe] [--archs MA WA WA_OSC WA_INT]
-                                  [--seeds 10] [--envs 50] [--chunk 500] [--size paper|cpu]
+                                  [--seeds 10] [--envs 50] [--chunk N] [--size paper|cpu]
                                   [--horizon-scale 1.0] [--json out.json]
 
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
@@ -68,7 +68,10 @@ def main(argv=None) -> int:
     ap.add_argument("--archs", nargs="+", default=["MA", "WA", "WA_OSC", "WA_INT"])
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--envs", type=int, default=50)
-    ap.add_argument("--chunk", type=int, default=500, help="vmap width (the batch runs in chunks of this)")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="vmap width (the batch runs in chunks of this; default 500 on an accelerator, and on CPU "
+                    "evaluate's default 50: a 500-wide rollout on the CPU stopped using it and hung, "
+                    "benchmarks/NOTES.md section 3)")
     ap.add_argument("--size", default="paper", choices=["paper", "cpu"])
     ap.add_argument("--horizon-scale", type=float, default=1.0, help="fraction of each task's horizon")
     ap.add_argument("--json", default=None)
@@ -78,6 +81,11 @@ def main(argv=None) -> int:
 
     _setup_jax(cache=False)
     import jax
+
+    from wavejax import evaluate
+
+    if args.chunk is None:
+        args.chunk = evaluate.EvalConfig.chunk if jax.default_backend() == "cpu" else 500
 
     rows = []
     header = f"{'task':5} {'arch':7} {'rollouts':>8} {'horizon':>7} {'steps':>7} {'compile s':>9} " \
