@@ -164,7 +164,8 @@ def run_workers(args) -> list[dict]:
             out = os.path.join(tmp, "rows.json")
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
-                   "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size] + (["--cache"] if args.cache else [])
+                   "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size]
+            cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             subprocess.run(cmd, env=env, check=True)
             with open(out) as f:
