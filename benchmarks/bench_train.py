@@ -1,6 +1,7 @@
 """Behaviour-cloning train-step throughput and model-FLOPs utilisation, for a policy size.
 
-    python benchmarks/bench_train.py [--size wipe] [--batch 300] [--steps 20] [--peak-tflops X]
+    python benchmarks/bench_train.py [--size wipe] [--batch 300] [--steps 20] [--dtypes float32 bfloat16]
+                                     [--peak-tflops X]
                                      [--torch] [--torch-compile] [--devices 1 2 4 8 [--weak]] [--json out.json]
 
 Times wavejax's train step (policy forward over windows, masked MSE, backward, global-norm clipping and
@@ -20,7 +21,8 @@ the first count. ``--batch`` is the global batch (strong scaling); ``--weak`` ma
 On CPU, the process gets as many XLA host devices as the largest N (unless ``WAVEJAX_CPU_DEVICES`` is set).
 
 MFU is reported against ``--peak-tflops`` if given, else against a table of known dense peaks for the
-device name (float32 inputs: TF32 tensor-core peak on NVIDIA; unknown devices report none).
+device name and the row's compute dtype (``--dtypes``: float32 matmuls against the TF32 tensor-core peak,
+bfloat16 ones against the BF16 peak, twice as high; unknown devices report none).
 """
 
 from __future__ import annotations
@@ -34,8 +36,10 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-#: dense TF32 tensor-core peaks [TFLOP/s] for float32 matmuls (vendor data sheets, SXM parts).
-PEAK_TF32 = {"H100": 494.7, "H200": 494.7, "A100": 156.0}
+#: dense tensor-core peaks [TFLOP/s] (vendor data sheets, SXM parts), by compute dtype: TF32 for float32
+#: matmuls, BF16 for bfloat16 ones.
+PEAKS = {"float32": {"H100": 494.7, "H200": 494.7, "A100": 156.0},
+         "bfloat16": {"H100": 989.4, "H200": 989.4, "A100": 312.0}}
 
 
 def model_flops_per_window(layers: int, embed: int, hidden: int, context: int, obs_dim: int,
@@ -50,25 +54,23 @@ def model_flops_per_window(layers: int, embed: int, hidden: int, context: int, o
     return float(T * per_token)
 
 
-def peak_for(device_name: str, override: float | None) -> float | None:
+def peak_for(device_name: str, override: float | None, dtype: str = "float32") -> float | None:
     if override:
         return override
-    for name, peak in PEAK_TF32.items():
+    for name, peak in PEAKS[dtype].items():
         if name in device_name:
             return peak
     return None
 
 
-def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float):
-    from wavejax.cli import set_xla_flags
-
-    set_xla_flags()
+def make_step(size: dict, batch: int, obs_dim: int, action_dim: int, dropout: float, dtype: str = "float32"):
+    """(jitted ``step(params, opt, key) -> (params, opt, loss)``, (params, opt)) on fixed synthetic windows."""
     import jax
     import jax.numpy as jnp
 
     from wavejax import optim, policy, train
 
-    pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, **size)
+    pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, compute_dtype=dtype, **size)
     params = policy.init(pcfg, jax.random.key(0), obs_dim)
     opt = optim.init(params)
     adam = optim.AdamWConfig()
@@ -89,6 +91,17 @@ def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int,
         params, opt, _ = optim.update(adam, opt, params, grads, 1e-4)
         return params, opt, loss
 
+    return step, (params, opt)
+
+
+def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float,
+              dtype: str = "float32"):
+    from wavejax.cli import set_xla_flags
+
+    set_xla_flags()
+    import jax
+
+    step, (params, opt) = make_step(size, batch, obs_dim, action_dim, dropout, dtype)
     t0 = time.perf_counter()
     params, opt, loss = jax.block_until_ready(step(params, opt, jax.random.key(2)))
     compile_s = time.perf_counter() - t0
@@ -97,7 +110,8 @@ def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int,
         params, opt, loss = step(params, opt, jax.random.key(3 + i))
     jax.block_until_ready(loss)
     run_s = time.perf_counter() - t0
-    return {"framework": f"jax {jax.__version__}", "device": str(jax.devices()[0].device_kind),
+    return {"framework": f"jax {jax.__version__}" + ("" if dtype == "float32" else f" {dtype}"),
+            "device": str(jax.devices()[0].device_kind), "dtype": dtype,
             "step_s": run_s / steps, "compile_s": compile_s - run_s / steps, "loss": float(loss)}
 
 
@@ -135,8 +149,9 @@ def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action
 
 
 def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float,
-                compile_: bool):
-    """The same policy and train step in PyTorch; None if torch is not importable."""
+                compile_: bool, dtype: str = "float32"):
+    """The same policy and train step in PyTorch; None if torch is not importable. ``dtype`` bfloat16
+    runs the forward and loss under ``torch.autocast`` (float32 params and optimiser, bf16 matmuls)."""
     try:
         import torch
         from torch import nn
@@ -191,8 +206,11 @@ def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: in
     mask = torch.ones(batch, C, dtype=torch.bool, device=dev)
     mask[: batch // 2, : C // 3] = False
 
+    autocast = torch.autocast(dev, dtype=torch.bfloat16, enabled=dtype == "bfloat16")
+
     def step():
-        pred = model(obs, mask)
+        with autocast:
+            pred = model(obs, mask).float()
         m = mask.float()
         loss = ((pred - act).square().sum(-1) * m).sum() / (m.sum().clamp(min=1) * action_dim)
         opt.zero_grad(set_to_none=True)
@@ -213,7 +231,8 @@ def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: in
     sync()
     run_s = time.perf_counter() - t0
     name = torch.cuda.get_device_name() if dev == "cuda" else "cpu"
-    return {"framework": f"torch {torch.__version__}" + (" compiled" if compile_ else ""), "device": name,
+    return {"framework": f"torch {torch.__version__}" + (" compiled" if compile_ else "")
+            + ("" if dtype == "float32" else f" {dtype}"), "device": name, "dtype": dtype,
             "step_s": run_s / steps, "compile_s": first - run_s / steps, "loss": float(loss)}
 
 
@@ -227,6 +246,8 @@ def main(argv=None):
     ap.add_argument("--obs-dim", type=int, default=40, help="observation width (Lift WA: 41)")
     ap.add_argument("--action-dim", type=int, default=7)
     ap.add_argument("--dropout", type=float, default=0.1)
+    ap.add_argument("--dtypes", nargs="+", default=["float32"], choices=("float32", "bfloat16"),
+                    help="compute dtypes of the matmuls (PolicyConfig.compute_dtype); a row each")
     ap.add_argument("--peak-tflops", type=float, default=None)
     ap.add_argument("--torch", action="store_true", help="also time the PyTorch baseline, if importable")
     ap.add_argument("--torch-compile", action="store_true")
@@ -244,20 +265,21 @@ def main(argv=None):
     size = MODEL_SIZES[args.size]
     flops = 3 * args.batch * model_flops_per_window(size["layers"], size["embed"], size["hidden"],
                                                     size["context"], args.obs_dim, args.action_dim)
-    rows = [bench_jax(size, args.batch, args.steps, args.obs_dim, args.action_dim, args.dropout)]
-    if args.torch:
+    rows = [bench_jax(size, args.batch, args.steps, args.obs_dim, args.action_dim, args.dropout, dtype)
+            for dtype in args.dtypes]
+    for dtype in args.dtypes if args.torch else ():
         r = bench_torch(size, args.batch, args.steps, args.obs_dim, args.action_dim, args.dropout,
-                        args.torch_compile)
+                        args.torch_compile, dtype)
         if r is None:
             print("torch is not importable; no PyTorch baseline", file=sys.stderr)
-        else:
-            rows.append(r)
+            break
+        rows.append(r)
     print(f"size {args.size} {size}, batch {args.batch}, {flops / 1e9:.1f} GFLOP per train step (model FLOPs)")
     print(f"{'framework':24} {'device':28} {'step ms':>9} {'windows/s':>10} {'TFLOP/s':>8} {'MFU':>6} {'compile s':>9}")
     for r in rows:
         r["windows_per_s"] = args.batch / r["step_s"]
         r["tflops"] = flops / r["step_s"] / 1e12
-        peak = peak_for(r["device"], args.peak_tflops)
+        peak = peak_for(r["device"], args.peak_tflops, r["dtype"])
         r["mfu"] = r["tflops"] / peak if peak else None
         mfu = f"{r['mfu']:.3f}" if r["mfu"] is not None else "n/a"
         print(f"{r['framework'][:24]:24} {r['device'][:28]:28} {1e3 * r['step_s']:>9.2f} {r['windows_per_s']:>10,.0f} "

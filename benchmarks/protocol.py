@@ -2,7 +2,7 @@
 
     python benchmarks/protocol.py [--tasks lift door wipe] [--archs MA WA WA_OSC WA_INT]
                                   [--seeds 10] [--envs 50] [--chunk N] [--size paper|cpu]
-                                  [--horizon-scale 1.0] [--json out.json]
+                                  [--horizon-scale 1.0] [--physics iterations=4 ...] [--json out.json]
 
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
 initialised policy of the paper's size for that task (SPEC §5; ``--size cpu`` for the small one), at the
@@ -35,12 +35,12 @@ def device_name() -> str:
 
 
 def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int, chunk: int,
-                    horizon_scale: float) -> dict:
+                    horizon_scale: float, physics: dict | None = None) -> dict:
     import jax
 
     from wavejax import cli, evaluate, policy, tasks
 
-    task = tasks.make(task_name, arch=arch)
+    task = tasks.make(task_name, arch=arch, physics=physics)
     p = task.default_params()
     keys = policy.obs_keys_for(task, arch)
     sizes = cli.MODEL_SIZES[task_name if size == "paper" else "cpu"]
@@ -74,6 +74,8 @@ def main(argv=None) -> int:
                     "benchmarks/NOTES.md section 3)")
     ap.add_argument("--size", default="paper", choices=["paper", "cpu"])
     ap.add_argument("--horizon-scale", type=float, default=1.0, help="fraction of each task's horizon")
+    ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=4 ls_iterations=4")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -82,8 +84,9 @@ def main(argv=None) -> int:
     _setup_jax(cache=False)
     import jax
 
-    from wavejax import evaluate
+    from wavejax import evaluate, tasks
 
+    physics = tasks.parse_physics(args.physics)
     if args.chunk is None:
         args.chunk = evaluate.EvalConfig.chunk if jax.default_backend() == "cpu" else 500
 
@@ -94,7 +97,8 @@ def main(argv=None) -> int:
     print(header, flush=True)
     for t in args.tasks:
         for a in args.archs:
-            r = evaluate_random(t, a, args.size, args.seeds, args.envs, args.chunk, args.horizon_scale)
+            r = evaluate_random(t, a, args.size, args.seeds, args.envs, args.chunk, args.horizon_scale, physics)
+            r["physics"] = physics
             rows.append(r)
             print(f"{t:5} {a:7} {r['rollouts']:>8} {r['horizon']:>7} {r['mean_steps']:>7.0f} {r['compile_s']:>9.1f} "
                   f"{r['steady_s']:>8.1f} {r['physics_steps_per_s']:>15,.0f}", flush=True)

@@ -48,7 +48,7 @@ def cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def bench_mujoco_c(task_name: str, batch: int, nstep: int) -> tuple[float, float]:
+def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None = None) -> tuple[float, float]:
     """(physics steps per wall second, per CPU second) of mujoco C stepping the task's model from its keyframe-free initial state, zero
     control, on ``os.cpu_count()`` threads."""
     import mujoco
@@ -57,7 +57,7 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int) -> tuple[float, float
 
     from wavejax.tasks import mj_model as task_model
 
-    mj_model = task_model(task_name)
+    mj_model = task_model(task_name, physics)
     nthread = os.cpu_count() or 1
     data = [mujoco.MjData(mj_model) for _ in range(nthread)]
     kind = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -141,7 +141,7 @@ def worker(args) -> list[dict]:
 
     rows = []
     for name in args.tasks:
-        task = tasks.make(name, arch=args.arch)
+        task = tasks.make(name, arch=args.arch, physics=tasks.parse_physics(args.physics))
         for mode in args.modes:
             for batch in args.batches:
                 r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size)
@@ -164,7 +164,8 @@ def run_workers(args) -> list[dict]:
             out = os.path.join(tmp, "rows.json")
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
-                   "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size]
+                   "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size,
+                   "--physics", *args.physics]
             cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             subprocess.run(cmd, env=env, check=True)
@@ -210,6 +211,8 @@ def main(argv=None):
     ap.add_argument("--arch", default="WA")
     ap.add_argument("--policy-size", default="cpu", choices=["cpu", "paper"],
                     help="policy mode's network: the cpu preset, or the task's paper size (SPEC §5)")
+    ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=3 ls_iterations=4")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
     ap.add_argument("--cache", action="store_true",
@@ -223,8 +226,10 @@ def main(argv=None):
             json.dump(rows, f)
         return 0
 
+    from wavejax import tasks
     from wavejax.tasks import REGISTRY
 
+    tasks.parse_physics(args.physics)  # a bad option fails here, before any worker starts
     for name in args.tasks:
         if name not in REGISTRY:
             raise SystemExit(f"--tasks {name!r} is unknown; allowed: {sorted(REGISTRY)}")
@@ -232,7 +237,7 @@ def main(argv=None):
     nthread = os.cpu_count() or 1
     baselines = {}
     for name in args.tasks:
-        rate, per_cpu = bench_mujoco_c(name, 64, 500)
+        rate, per_cpu = bench_mujoco_c(name, 64, 500, tasks.parse_physics(args.physics))
         baselines[name] = rate
         rows.append({"task": name, "mode": "physics", "backend": f"mujoco C rollout {nthread}t, physics only",
                      "device": "cpu", "batch": 64, "devices": 1, "shards": 1, "physics_steps_per_s": rate,
@@ -245,7 +250,8 @@ def main(argv=None):
 
     machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "mujoco": mujoco.__version__,
                "date": time.strftime("%Y-%m-%d"), "load_avg_1m_at_end": os.getloadavg()[0],
-               "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch}
+               "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch,
+               "physics": tasks.parse_physics(args.physics)}
     print(f"machine: {machine}")
     print(f"{'task':6} {'backend':36} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
           f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}")

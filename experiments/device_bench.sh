@@ -6,6 +6,11 @@
 #   bash experiments/device_bench.sh protocol   # benchmarks/protocol.py: 12 evaluations x 500 rollouts
 #   bash experiments/device_bench.sh netcost    # benchmarks/run.py at the protocol's batch (500): the loop
 #                                               # without a network (teleop) and with the paper-size policy
+#   bash experiments/device_bench.sh profile    # benchmarks/kernels.py: where the Wipe-size train step
+#                                               # (float32, bfloat16) and the Lift loop spend device time,
+#                                               # then bench_train.py in both dtypes next to PyTorch
+#   bash experiments/device_bench.sh lift3m     # benchmarks/run.py: Lift's policy loop at 16k and 64k, with
+#                                               # the scene's solver settings and with 4 + 4 iterations
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes.
 set -uo pipefail
@@ -31,7 +36,25 @@ case "$1" in
       python3 benchmarks/run.py --tasks "$t" --modes teleop policy --policy-size paper --batches 500 --devices 1 \
           --steps 20 --chunk 500 --json "$OUT/netcost_$t.json" 2>&1 | tee "$OUT/netcost_$t.txt"
     done ;;
+  profile)
+    for dtype in ${DTYPES:-float32 bfloat16}; do
+      for p in ${DROPOUTS:-0.1}; do
+        python3 benchmarks/kernels.py train --size wipe --batch 300 --dtype "$dtype" --dropout "$p" --reps 3 \
+            --json "$OUT/kernels_train_wipe_${dtype}_p$p.json" > "$OUT/kernels_train_wipe_${dtype}_p$p.txt" 2>&1
+      done
+    done
+    [ -n "${NO_BENCH:-}" ] || python3 benchmarks/bench_train.py --size wipe --batch 300 --steps 20 \
+        --dtypes float32 bfloat16 --torch --json "$OUT/train_wipe.json" > "$OUT/train_wipe.txt" 2>&1
+    python3 benchmarks/kernels.py loop --task lift --batch 16384 --steps 4 --reps 3 \
+        --json "$OUT/kernels_loop_lift.json" > "$OUT/kernels_loop_lift.txt" 2>&1 ;;
+  lift3m)
+    # the 3M target: Lift's policy loop at the widest batches, the scene's solver and a cheaper one
+    for phys in "" "iterations=4 ls_iterations=4"; do
+      tag=${phys:+_it44}
+      python3 benchmarks/run.py --tasks lift --modes policy --batches ${BATCHES:-16384 65536} --devices 1 \
+          --steps 20 --chunk 65536 ${phys:+--physics $phys} --json "$OUT/lift3m$tag.json" > "$OUT/lift3m$tag.txt" 2>&1
+    done ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
-  *) echo "stage = $1; allowed: loop, train, netcost, protocol" >&2; exit 2 ;;
+  *) echo "stage = $1; allowed: loop, train, netcost, profile, lift3m, protocol" >&2; exit 2 ;;
 esac

@@ -321,3 +321,20 @@ def test_panda_torques_finite_at_its_reach_singularity():
     for name, ctrl in controllers.CONTROLLERS.items():
         tau, _ = ctrl(GAINS, cs, jnp.array([1.0, -0.18, 0.08, 0.0, 0.1, -0.1]), kin, tau_limit=limit)
         assert np.all(np.isfinite(tau)), (name, tau)
+
+
+@pytest.mark.parametrize("cond", [1.0, 1e3, 1e6, np.inf])
+def test_damped_triangular_factors_the_damped_normal_matrix(cond):
+    # R^T R = B^T B + delta^2 I, upper triangular, from well conditioned to rank deficient (cond = inf: one
+    # singular value exactly zero), and R's inverse by back substitution
+    rng = np.random.default_rng(int(min(cond, 1e9)))
+    u, _ = np.linalg.qr(rng.normal(size=(7, 6)))
+    v, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    s = np.geomspace(1.0, 1.0 / cond, 6) if np.isfinite(cond) else np.r_[np.geomspace(1.0, 0.1, 5), 0.0]
+    b = (u * s) @ v.T
+    delta = 1e-3
+    r = np.asarray(controllers.damped_triangular(jnp.asarray(b, jnp.float32), jnp.float32(delta)), np.float64)
+    assert np.all(np.tril(r, -1) == 0.0)
+    np.testing.assert_allclose(r.T @ r, b.T @ b + delta**2 * np.eye(6), atol=2e-6)
+    r_inv = np.asarray(controllers.triangular_inverse(jnp.asarray(r, jnp.float32)), np.float64)
+    np.testing.assert_allclose(r_inv @ r, np.eye(6), atol=1e-6 * np.abs(r_inv).max() * np.abs(r).max())

@@ -77,6 +77,20 @@ def test_config_errors_name_the_field():
         PolicyConfig(arch="XX")
     with pytest.raises(ValueError, match="embed = 30 must be a multiple of heads = 8"):
         PolicyConfig(embed=30, heads=8)
+    with pytest.raises(ValueError, match="compute_dtype = 'float16' is unknown"):
+        PolicyConfig(compute_dtype="float16")
+
+
+def test_bfloat16_matmuls_track_float32_and_keep_float32_outputs_and_grads(params):
+    cfg16 = PolicyConfig(**{**CFG.__dict__, "compute_dtype": "bfloat16"})
+    obs = jax.random.normal(jax.random.key(4), (CFG.context, OBS))
+    mask = jnp.arange(CFG.context) >= 2
+    a = policy.apply(CFG, params, obs, mask)
+    b = policy.apply(cfg16, params, obs, mask)
+    assert b.dtype == jnp.float32
+    assert 0.0 < float(jnp.abs(a - b).max()) < 0.05 * float(jnp.abs(a).max())  # bf16 has 8 mantissa bits
+    g = jax.grad(lambda p: jnp.sum(policy.apply(cfg16, p, obs, mask) ** 2))(params)
+    assert all(x.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
 
 
 def test_residual_policy_predicts_the_change_from_the_previous_action():

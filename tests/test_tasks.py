@@ -97,6 +97,20 @@ def test_nan_is_flagged_and_ends_the_episode(lift_wa, lift_reset, lift_step):
     assert int(lift_step(p, s, jnp.zeros(7)).t) == int(s.t)
 
 
+def test_physics_overrides_reach_the_model_and_bad_ones_name_the_field():
+    m = tasks.mj_model("lift", {"iterations": 3, "ls_iterations": 4, "solver": "cg", "tolerance": 1e-6})
+    assert (m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance) == (3, 4, 1e-6)
+    assert m.opt.solver == tasks.SOLVERS["cg"]
+    assert tasks.mj_model("lift").opt.iterations == 6  # the scene file's, untouched by the override above
+    assert tasks.parse_physics(["iterations=3", "solver=newton"]) == {"iterations": 3, "solver": "newton"}
+    with pytest.raises(ValueError, match=r"physics\['iterations'\] = 0"):
+        tasks.mj_model("lift", {"iterations": 0})
+    with pytest.raises(ValueError, match=r"physics\['solvr'\] is unknown"):
+        tasks.mj_model("lift", {"solvr": "cg"})
+    with pytest.raises(ValueError, match="not KEY=VALUE"):
+        tasks.parse_physics(["iterations"])
+
+
 def test_registry_errors_name_the_field():
     with pytest.raises(ValueError, match="task = 'pour'"):
         tasks.make("pour")

@@ -33,9 +33,11 @@ DT = 0.002  # physics and controller period [s]
 
 LOOPS = ("delayed", "published", "closed_form")
 
-#: damping of the task-space inertia inverse, relative to the largest singular value of the mass-weighted
-#: Jacobian ``L^-1 J^T`` (see task_inertia). Its condition number was 12 (median) and at most 173 over Panda
-#: states of Wipe episodes with sigma_min(J) > 0.01, so there the damping changes Lambda by 1e-6 to 3e-4.
+#: damping of the task-space inertia inverse, relative to the Frobenius norm of the mass-weighted Jacobian
+#: ``B = L^-1 J^T`` (see task_inertia), which lies between its largest singular value and sqrt(6) times it.
+#: B's condition number was 12 (median) and at most 173 over Panda states of Wipe episodes with
+#: sigma_min(J) > 0.01; there the damping changes Lambda by at most 6 * (173 * 1e-4)^2 = 2e-3, and by
+#: about 1e-5 at the median.
 SINGULAR_DAMPING = 1e-4
 
 
@@ -151,13 +153,47 @@ def integrate_reference(state: ControllerState, xd_r: jax.Array, dt: float) -> C
                           quat_r=spatial.quat_integrate_world(state.quat_r, xd_r[3:], dt))
 
 
+def damped_triangular(b: jax.Array, delta) -> jax.Array:
+    """Upper-triangular ``R`` (n, n) with ``R^T R = b^T b + delta^2 I``, for ``b`` (m, n), by Householder QR
+    of ``[b; delta I]``: the damped normal matrix without forming ``b^T b``, which would square the
+    condition number in float32.
+
+    Written out (n reflections over static slices) rather than through ``jnp.linalg.qr`` or ``svd``, so
+    that under ``vmap`` it is a few fused elementwise kernels: on a GPU a batched SVD here took 38% of a
+    Lift tick (``benchmarks/NOTES.md`` §7). ``delta > 0`` keeps every column nonzero.
+    """
+    m, n = b.shape
+    x = jnp.concatenate([b, delta * jnp.eye(n, dtype=b.dtype)])           # (m + n, n)
+    for k in range(n):
+        col = x[k:, k]
+        norm = jnp.sqrt(jnp.sum(col * col))
+        alpha = -jnp.where(col[0] >= 0, 1.0, -1.0) * norm                    # reflect away from col[0]
+        v = col.at[0].add(-alpha)
+        v = v / jnp.sqrt(jnp.maximum(jnp.sum(v * v), jnp.finfo(b.dtype).tiny))
+        x = x.at[k:, k:].add(-2.0 * jnp.outer(v, v @ x[k:, k:]))
+    return jnp.triu(x[:n])
+
+
+def triangular_inverse(r: jax.Array) -> jax.Array:
+    """Inverse of an upper-triangular ``r`` (n, n) by back substitution, one row at a time (unrolled)."""
+    n = r.shape[0]
+    eye = jnp.eye(n, dtype=r.dtype)
+    inv = jnp.zeros_like(r)
+    for i in range(n - 1, -1, -1):
+        inv = inv.at[i].set((eye[i] - r[i, i + 1:] @ inv[i + 1:]) / r[i, i])
+    return inv
+
+
+@jax.named_scope("task_inertia")
 def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
     """End-effector inertia ``Lambda = (J M^-1 J^T)^-1`` (6, 6), damped at singularities, and ``M^-1 J^T`` (7, 6).
 
-    With ``M = L L^T`` and ``B = L^-1 J^T = U S V^T`` (7, 6), ``J M^-1 J^T = V S^2 V^T``, so
-    ``Lambda = V diag(1 / (s^2 + delta^2)) V^T`` with ``delta = SINGULAR_DAMPING * s_max``: the exact inverse
-    away from a singularity, and bounded (by ``1 / delta^2``) at one. Decomposing ``B`` rather than inverting
-    ``J M^-1 J^T`` keeps float32 from squaring the condition number first.
+    With ``M = L L^T`` and ``B = L^-1 J^T`` (7, 6), ``J M^-1 J^T = B^T B``. The damped inertia is
+    ``Lambda = (B^T B + delta^2 I)^-1`` with ``delta = SINGULAR_DAMPING * |B|_F``: in terms of the singular
+    values ``s`` of ``B`` (``B = U S V^T``), ``V diag(1 / (s^2 + delta^2)) V^T``, the exact inverse away from
+    a singularity and bounded (by ``1 / delta^2``) at one. It is computed as ``R^-1 R^-T`` from the QR factor
+    of ``[B; delta I]`` (:func:`damped_triangular`), so ``B^T B`` is never formed: float32 does not square
+    the condition number first.
 
     Why: at the arm's reach boundary (a runaway reference stretching it, as in a Wipe evaluation) ``J`` loses
     rank; there ``J M^-1 J^T`` is singular to float32 (condition 1e8 to 1e10 seen), and ``jnp.linalg.inv``
@@ -167,9 +203,9 @@ def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
     """
     chol = jnp.linalg.cholesky(kin.mass)
     b = solve_triangular(chol, kin.jac.T, lower=True)         # (7, 6)
-    _, s, vt = jnp.linalg.svd(b, full_matrices=False)
-    inv_s2 = 1.0 / (s**2 + (SINGULAR_DAMPING * s[0]) ** 2)
-    lam = (vt.T * inv_s2) @ vt
+    delta = SINGULAR_DAMPING * jnp.sqrt(jnp.sum(b * b))
+    r_inv = triangular_inverse(damped_triangular(b, jnp.maximum(delta, jnp.finfo(b.dtype).tiny)))
+    lam = r_inv @ r_inv.T
     minv_jt = solve_triangular(chol.T, b, lower=False)        # L^-T L^-1 J^T
     return 0.5 * (lam + lam.T), minv_jt
 

@@ -1,5 +1,5 @@
 """Neural-network building blocks over plain dict params: dense, LayerNorm, GELU, dropout, and a causal
-pre-LayerNorm transformer whose layers are stacked on a leading axis and run with ``lax.scan``.
+pre-LayerNorm transformer whose layers are stacked on a leading axis and run with an unrolled ``lax.scan``.
 
 Everything is written for one sequence (T, D); batch with ``vmap``.
 """
@@ -34,12 +34,14 @@ def layer_norm_init(d: int) -> dict:
     return {"scale": jnp.ones(d), "bias": jnp.zeros(d)}
 
 
+@jax.named_scope("layer_norm")
 def layer_norm(p: dict, x, eps: float = 1e-5):
     mean = jnp.mean(x, -1, keepdims=True)
     var = jnp.var(x, -1, keepdims=True)
     return (x - mean) * jax.lax.rsqrt(var + eps) * p["scale"] + p["bias"]
 
 
+@jax.named_scope("dropout")
 def dropout(key, x, rate: float, train: bool):
     """Inverted dropout; identity when not training, or rate is 0 (``rate`` may be traced)."""
     if not train:
@@ -85,7 +87,23 @@ def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 
     return jax.vmap(block)(jax.random.split(key, layers))
 
 
-def transformer(p: dict, x, mask, *, act, rate, key, train: bool):
+#: compute dtypes of the transformer's matmuls (inputs and weights are cast to it; products accumulate and
+#: return in float32, and the residual stream, LayerNorm and softmax stay float32).
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
+def compute_dtype(name: str):
+    try:
+        return COMPUTE_DTYPES[name]
+    except KeyError:
+        raise ValueError(f"compute_dtype = {name!r} is unknown; allowed: {sorted(COMPUTE_DTYPES)}") from None
+
+
+def _matmul(spec: str, a, b, dtype):
+    return jnp.einsum(spec, a.astype(dtype), b.astype(dtype), preferred_element_type=jnp.float32)
+
+
+def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.float32):
     """Causal transformer over one sequence.
 
     Args:
@@ -96,6 +114,7 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool):
       rate: dropout rate.
       key: PRNG key for dropout (ignored when not training).
       train: whether dropout is on.
+      dtype: compute dtype of the matmuls (see :data:`COMPUTE_DTYPES`).
 
     Returns:
       (T, D) outputs; output t depends only on inputs at positions <= t.
@@ -111,17 +130,24 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool):
         bp, k = args
         k1, k2, k3 = jax.random.split(k, 3)
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
-        q = jnp.einsum("td,dhk->thk", h, bp["wq"])                          # (T, H, hd)
-        kk = jnp.einsum("td,dhk->thk", h, bp["wk"])
-        v = jnp.einsum("td,dhk->thk", h, bp["wv"])
-        logits = jnp.einsum("thk,shk->hts", q, kk) / math.sqrt(q.shape[-1])  # (H, T, T)
-        logits = jnp.where(allowed[None], logits, -1e30)
-        att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
-        o = jnp.einsum("hts,shk->thk", att, v)
-        x = x + dropout(k2, jnp.einsum("thk,hkd->td", o, bp["wo"]) + bp["bo"], rate, train)
-        h = act(dense(bp["fc1"], layer_norm(bp["ln2"], x)))
-        x = x + dropout(k3, dense(bp["fc2"], h), rate, train)
+        with jax.named_scope("attention"):
+            q = _matmul("td,dhk->thk", h, bp["wq"], dtype)                  # (T, H, hd)
+            kk = _matmul("td,dhk->thk", h, bp["wk"], dtype)
+            v = _matmul("td,dhk->thk", h, bp["wv"], dtype)
+            logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, T, T)
+            logits = jnp.where(allowed[None], logits, -1e30)
+            att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
+            o = _matmul("hts,shk->thk", att, v, dtype)
+            o = _matmul("thk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
+        x = x + dropout(k2, o, rate, train)
+        with jax.named_scope("mlp"):
+            h = act(_matmul("td,df->tf", layer_norm(bp["ln2"], x), bp["fc1"]["w"], dtype) + bp["fc1"]["b"])
+            h = _matmul("tf,fd->td", h, bp["fc2"]["w"], dtype) + bp["fc2"]["b"]
+        x = x + dropout(k3, h, rate, train)
         return x, None
 
-    x, _ = jax.lax.scan(block, x, (p, keys))
+    # Unrolled: a rolled scan over layers stacks every layer's saved activations into (layers, ...) buffers
+    # and slices them back out in the backward pass; on an H100 those copies took a fifth of a Wipe-size
+    # train step (benchmarks/NOTES.md §7).
+    x, _ = jax.lax.scan(block, x, (p, keys), unroll=True)
     return x

@@ -40,6 +40,7 @@ def global_norm(tree) -> jax.Array:
     return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
 
 
+@jax.named_scope("adamw")
 def update(cfg: AdamWConfig, state: AdamState, params, grads, lr, weight_decay=None):
     """One AdamW step. ``lr`` and ``weight_decay`` may be traced (for vmapped scans).
 

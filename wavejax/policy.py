@@ -60,10 +60,12 @@ class PolicyConfig:
     dropout: float = 0.1
     activation: str = "gelu"
     residual: bool = True
+    compute_dtype: str = "float32"
 
     def __post_init__(self):
         architectures.get(self.arch)
         nn.activation(self.activation)
+        nn.compute_dtype(self.compute_dtype)
         if not 1 <= self.context <= MAX_CONTEXT:
             raise ValueError(f"PolicyConfig.context = {self.context}; allowed 1..{MAX_CONTEXT}")
         for name in ("layers", "heads", "embed", "hidden"):
@@ -161,11 +163,13 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
     n = params["norm"]
     x = (obs_TxO - n["obs_mean"]) / n["obs_std"]
     act = nn.activation(config.activation)
-    h = nn.mlp(params["encoder"], x, act) + params["pos"][:T]
+    with jax.named_scope("encoder"):
+        h = nn.mlp(params["encoder"], x, act) + params["pos"][:T]
     key = jax.random.key(0) if key is None else key
     h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout if dropout is None else dropout,
-                       key=key, train=train)
-    return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
+                       key=key, train=train, dtype=nn.compute_dtype(config.compute_dtype))
+    with jax.named_scope("head"):
+        return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
 
 
 def denormalize(params: dict, act_norm, obs):

@@ -184,7 +184,8 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
         obs = policy.flatten_obs(ts.obs, config.obs_keys)
         buf = jnp.concatenate([buf[1:], obs[None]], axis=0)
         mask = jnp.concatenate([mask[1:], jnp.ones((1,), bool)])
-        action = policy.act(config, pparams, buf, mask)
+        with jax.named_scope("policy"):
+            action = policy.act(config, pparams, buf, mask)
         if action.shape[0] == 6:
             action = jnp.concatenate([action, jnp.zeros(1)])
         source = hold_or_ramp(task.arch.interpolate if interpolate is None else interpolate, latency)

@@ -121,7 +121,8 @@ def physics_tick(m: mjx.Model, d: mjx.Data, control: Callable[[mjx.Data], tuple]
     if d._impl.efc_J.size == 0:
         d = d.replace(qacc=d.qacc_smooth)
     else:
-        d = mjx.solve(m, d)
+        with jax.named_scope("solve"):
+            d = mjx.solve(m, d)
     return mjx.euler(m, d), aux
 
 
@@ -237,6 +238,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
             d, cs, ss, task = carry
             command, ss = source(ss, cs, k)
 
+            @jax.named_scope("controller")
             def control(d):
                 kin = robot_lib.kinematics(m_ep, rb, d)
                 tau, cs_new = controller(params.gains, cs, command, kin, tau_limit=tau_limit, loop=loop)
@@ -246,7 +248,8 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
                 return ctrl, (cs_new, kin.twist)
 
             d, (cs, xd_e) = physics_tick(m_ep, d, control)
-            task = spec.update_task(m_ep, d, state.episode, task)
+            with jax.named_scope("task_update"):
+                task = spec.update_task(m_ep, d, state.episode, task)
             return (d, cs, ss, task), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r, "xd_e": xd_e}
 
         (d, cs, source_state, task), ticks = jax.lax.scan(
