@@ -2,9 +2,11 @@
 teleoperation loop (the loop that collects demonstrations: scripted operator, wave master, WA slave).
 
     python experiments/solver_accuracy.py [--task lift] [--envs 50] [--chunk 50]
-        [--settings 6,8 4,4 3,4 2,4 1,4] [--reference 30,30] [--floor 40,40] [--json out.json]
+        [--settings 6,8 4,4 3,4 2,4 1,4 iterations=4,ls_iterations=4,guard_condim=1]
+        [--reference 30,30] [--floor 40,40] [--json out.json]
 
-A setting is ``iterations,ls_iterations`` (``tasks.make(physics=...)``; the scene files use 6,8). Each runs
+A setting is ``iterations,ls_iterations``, or any ``tasks.make(physics=...)`` override written
+``key=value,...`` (``tasks.physics_text``; the scene files use 6,8 and friction on every pair). Each runs
 the same ``--envs`` episodes (same keys, the task's horizon) and is compared with the ``--reference``
 setting, solved far tighter:
 
@@ -44,8 +46,7 @@ from wavejax import operators, rollout, tasks  # noqa: E402
 OBJECT_KEY = {"lift": "cube_pos", "door": "handle_pos"}
 
 
-def run(task_name: str, setting: tuple[int, int], keys, chunk: int) -> dict:
-    physics = {"iterations": setting[0], "ls_iterations": setting[1]}
+def run(task_name: str, physics: dict, keys, chunk: int) -> dict:
     task = tasks.make(task_name, arch="WA", physics=physics)
     p = task.default_params()
     actor = rollout.teleop_actor(task, p, operators.make(task_name))
@@ -65,7 +66,7 @@ def run(task_name: str, setting: tuple[int, int], keys, chunk: int) -> dict:
     out = jax.tree.map(np.asarray, jax.block_until_ready(fn(keys)))
     cpu_s, wall_s = time.process_time() - c0, time.perf_counter() - t0
     ticks = keys.shape[0] * task.spec.horizon * tasks.TICKS
-    return {"setting": list(setting), "out": out, "compile_s": compile_s - wall_s, "wall_s": wall_s,
+    return {"physics": physics, "out": out, "compile_s": compile_s - wall_s, "wall_s": wall_s,
             "physics_steps_per_cpu_s": ticks / cpu_s, "physics_steps_per_s": ticks / wall_s}
 
 
@@ -80,9 +81,12 @@ def distance(a: dict, ref: dict) -> dict:
     return res
 
 
-def parse(s: str) -> tuple[int, int]:
+def parse(s: str) -> dict:
+    """``"4,4"`` (iterations, line-search iterations) or ``"iterations=4,guard_condim=1"`` -> physics."""
+    if "=" in s:
+        return tasks.parse_physics(s)
     it, ls = s.split(",")
-    return int(it), int(ls)
+    return {"iterations": int(it), "ls_iterations": int(ls)}
 
 
 def main(argv=None) -> int:
@@ -114,13 +118,14 @@ def main(argv=None) -> int:
     print(f"task {args.task}, {args.envs} teleoperation episodes to the horizon, "
           f"reference iterations,ls_iterations = {args.reference}; device {jax.devices()[0].device_kind} "
           f"x{jax.local_device_count()}, {time.strftime('%Y-%m-%d')}")
-    print(f"{'setting':9} {'role':9} {'success':>7} {'nan':>4} {'ee mean':>8} {'ee max':>8} {'obj mean':>8} "
+    width = max(9, *(len(r["setting"]) for r in rows))
+    print(f"{'setting':{width}} {'role':9} {'success':>7} {'nan':>4} {'ee mean':>8} {'ee max':>8} {'obj mean':>8} "
           f"{'obj max':>8} {'agree':>6} {'steps/cpu-s':>11} {'vs 6,8':>7}")
     for r in [ref_row] + rows:
         speed = f"{r['physics_steps_per_cpu_s'] / base['physics_steps_per_cpu_s']:>7.2f}" if base else ""
         dist = (f"{r['ee_mean_mm']:>8.2f} {r['ee_max_mm']:>8.1f} {r['obj_mean_mm']:>8.2f} {r['obj_max_mm']:>8.1f} "
                 f"{r['success_agree']:>6.2f}") if "ee_mean_mm" in r else f"{'-':>8} {'-':>8} {'-':>8} {'-':>8} {'-':>6}"
-        print(f"{r['setting']:9} {r['role']:9} {r['success']:>7.2f} {r['nan']:>4} {dist} "
+        print(f"{r['setting']:{width}} {r['role']:9} {r['success']:>7.2f} {r['nan']:>4} {dist} "
               f"{r['physics_steps_per_cpu_s']:>11,.0f} {speed}")
     if args.json:
         with open(args.json, "w") as f:

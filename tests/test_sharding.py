@@ -87,7 +87,7 @@ def training(workdir: Path) -> dict:
     tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out="", epochs=1, batch=8, passes=0.6,
                        lr_max=3e-3, lr_min=3e-4, period_epochs=2, eval_envs=0, val_fraction=0.2, seed=0)
     pcfg = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.1)
-    _, pcfg, seq, _, norm, _ = train.prepare(tcfg, pcfg)
+    _, _, pcfg, seq, _, norm, _ = train.prepare(tcfg, pcfg)
     steps = train.steps_per_epoch(tcfg, int(seq.index.shape[0]))
     params = policy.init(pcfg, jax.random.key(3), int(seq.obs.shape[-1]), norm)
     params, opt = train.replicate((params, optim.init(params)), train.data_mesh(tcfg))

@@ -109,6 +109,29 @@ def test_physics_overrides_reach_the_model_and_bad_ones_name_the_field():
         tasks.mj_model("lift", {"solvr": "cg"})
     with pytest.raises(ValueError, match="not KEY=VALUE"):
         tasks.parse_physics(["iterations"])
+    # the form configs and manifests record, read back; keys in PHYSICS_OPTIONS order
+    text = tasks.physics_text({"ls_iterations": 4, "iterations": 4})
+    assert text == "iterations=4,ls_iterations=4"
+    assert tasks.parse_physics(text) == {"iterations": 4, "ls_iterations": 4}
+    assert tasks.physics_text(None) == "" and tasks.parse_physics("") == {}
+
+
+def test_guard_condim_makes_only_the_guard_pairs_frictionless():
+    """Lift's hand and pads against the table lose their friction rows (112 -> 76 constraint rows); the
+    cube's contacts keep theirs, and a scene without guard pairs is unchanged."""
+    import mujoco
+    from mujoco import mjx
+
+    m = tasks.mj_model("lift", {"guard_condim": 1})
+    name = lambda i: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_PAIR, i) or ""
+    dims = {i: int(m.pair_dim[i]) for i in range(m.npair)}
+    assert sorted(dims[i] for i in dims if name(i).startswith("guard_")) == [1, 1, 1]
+    assert all(dims[i] == 3 for i in dims if not name(i).startswith("guard_"))
+    rows = lambda model: mjx.make_data(mjx.put_model(model))._impl.efc_J.shape[0]
+    assert (rows(tasks.mj_model("lift")), rows(m)) == (112, 76)
+    assert list(tasks.mj_model("wipe", {"guard_condim": 1}).pair_dim) == list(tasks.mj_model("wipe").pair_dim)
+    with pytest.raises(ValueError, match=r"physics\['guard_condim'\] = 2; allowed: 1"):
+        tasks.mj_model("lift", {"guard_condim": 2})
 
 
 def test_registry_errors_name_the_field():

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from wavejax import data, evaluate, train
+from wavejax import checkpoint, data, evaluate, train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
@@ -68,6 +68,27 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
     # The device count is not part of the match: results do not depend on it (test_sharding.py).
     assert train.train(_cfg(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
+
+
+def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(synthetic, tmp_path):
+    """A dataset collected with ``physics`` trains (and its checkpoint evaluates) on the same solver settings,
+    unless TrainConfig.physics says otherwise; a bad value names the field."""
+    arrays, manifest = data.load(synthetic)
+    fast = data.save(tmp_path / "fast", arrays, {"task": "lift", "physics": {"iterations": 4, "ls_iterations": 4}})
+    s = train.train(_cfg(synthetic, tmp_path / "a", dataset=str(fast), epochs=1, eval_every=1), SMALL)
+    tcfg, _, _ = train.load_policy(s["checkpoint"])
+    assert tcfg.physics == "iterations=4,ls_iterations=4"
+    m = train.task_for(tcfg).mj_model
+    assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
+    s = train.train(_cfg(synthetic, tmp_path / "b", dataset=str(fast), epochs=1, eval_every=1,
+                         physics="iterations=5"), SMALL)
+    assert train.load_policy(s["checkpoint"])[0].physics == "iterations=5"
+    # a dataset without the field (all before it existed) keeps the scene's, and the config records none
+    s = train.train(_cfg(synthetic, tmp_path / "c", epochs=1, eval_every=1), SMALL)
+    assert train.load_policy(s["checkpoint"])[0].physics == ""
+    assert "physics" not in checkpoint.load(s["checkpoint"])["config"]["train"]
+    with pytest.raises(ValueError, match=r"TrainConfig.physics = 'iterations=0'"):
+        TrainConfig(physics="iterations=0")
 
 
 def test_data_parallel_device_count():

@@ -95,7 +95,8 @@ def cmd_collect(args) -> int:
           f"(slave {architectures.get(args.arch).controller}, batch {args.batch}, {jax.devices()[0].platform})")
     manifest, stats = data.collect_dataset(args.out, args.task, args.demos, arch=args.arch, seed=args.seed,
                                            batch=args.batch, chunk=args.chunk, horizon=args.horizon,
-                                           progress=lambda k, a, s: _progress(k, a, s, args.demos))
+                                           progress=lambda k, a, s: _progress(k, a, s, args.demos),
+                                           physics=_physics(args))
     print()
     if stats.kept == 0:
         print("no successful demonstration; nothing written", file=sys.stderr)
@@ -164,6 +165,8 @@ def _train_configs(args):
         raise ValueError(f"--size = {args.size!r}; allowed: {sorted(MODEL_SIZES)}")
     tcfg = TrainConfig(task=args.task, arch=args.arch, dataset=args.dataset, out=args.out)
     tcfg = _override(TrainConfig, tcfg, args.set)
+    if args.physics:
+        tcfg = dataclasses.replace(tcfg, physics=tasks.physics_text(_physics(args)))
     pcfg = _override(PolicyConfig, PolicyConfig(**MODEL_SIZES[args.size]), args.policy)
     return tcfg, pcfg
 
@@ -185,16 +188,19 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _evaluate(ckpt, seeds, envs, chunk, out_json=None, arch=None):
+def _evaluate(ckpt, seeds, envs, chunk, out_json=None, arch=None, physics=None):
     """The protocol on a checkpoint, executed as its own architecture or as ``arch`` (one that learns the
-    same thing: see :func:`wavejax.architectures.same_training`)."""
+    same thing: see :func:`wavejax.architectures.same_training`), with the checkpoint's solver overrides
+    or ``physics``."""
     from wavejax import evaluate, tasks, train
 
     tcfg, pcfg, params = train.load_policy(ckpt)
-    task = tasks.make(tcfg.task, arch=arch or tcfg.arch)
+    physics = tasks.parse_physics(tcfg.physics) if physics is None else physics
+    task = tasks.make(tcfg.task, arch=arch or tcfg.arch, physics=physics)
     cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)
     result = evaluate.evaluate(task, pcfg, params, cfg)
     result["checkpoint"] = str(ckpt)
+    result["physics"] = tasks.physics_text(physics)
     if out_json:
         evaluate.save_json(Path(out_json), result)
     return result
@@ -204,7 +210,7 @@ def cmd_evaluate(args) -> int:
     _setup_jax(not args.no_cache)
     from wavejax import evaluate
 
-    result = _evaluate(args.checkpoint, args.seeds, args.envs, args.chunk, args.json)
+    result = _evaluate(args.checkpoint, args.seeds, args.envs, args.chunk, args.json, physics=_physics(args))
     print(evaluate.format_table([result]))
     return 0
 
@@ -228,13 +234,17 @@ def cmd_quickstart(args) -> int:
         if teleop_arch in datasets:
             ds = datasets[teleop_arch]
         elif (ds / "manifest.json").is_file():
+            have = json.loads((ds / "manifest.json").read_text()).get("physics") or {}
+            if have != (_physics(args) or {}):
+                raise ValueError(f"--physics = {args.physics}, but the dataset in {ds} was collected with "
+                                 f"physics = {have}; choose another --out, or the same --physics")
             print(f"[1/3] reusing the dataset in {ds}")
         else:
             print(f"[1/3] collecting {args.demos} Lift demonstrations (slave "
                   f"{architectures.get(teleop_arch).controller})")
             data.collect_dataset(ds, "lift", args.demos, arch=teleop_arch, seed=args.seed,
                                  batch=args.demos_batch, chunk=args.demos_batch,
-                                 progress=lambda k, a, s: _progress(k, a, s, args.demos))
+                                 progress=lambda k, a, s: _progress(k, a, s, args.demos), physics=_physics(args))
             print()
         datasets[teleop_arch] = ds
         twin = next((a for a in trained if architectures.same_training(a, arch)), None)
@@ -252,7 +262,8 @@ def cmd_quickstart(args) -> int:
                                   progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
             ckpt = trained[arch] = summary["checkpoint"]
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments")
-        result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch)
+        result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch,
+                           physics=_physics(args))
         rows.append(result)
         print(evaluate.format_table([result]))
     print()
@@ -440,7 +451,7 @@ def cmd_scan(args) -> int:
             raise ValueError(f"--chunk = {eval_cfg.chunk} must divide members x points x seeds x envs = "
                              f"{len(members)} x {len(eval_cfg.points)} x {eval_cfg.seeds} x {eval_cfg.envs} "
                              f"= {total}")
-        sweep.make_grid(tasks.make(tcfg.task, arch=tcfg.arch), eval_cfg, checkpoints=len(members))
+        sweep.make_grid(train.task_for(tcfg), eval_cfg, checkpoints=len(members))
     elif axes:
         raise ValueError("--axis needs rollouts: --envs >= 1")
     else:
@@ -500,6 +511,18 @@ def _nonnegative(name):
     return _int_at_least(name, 0)
 
 
+def _add_physics(p, what: str) -> None:
+    p.add_argument("--physics", nargs="+", default=None, metavar="KEY=VALUE",
+                   help=f"constraint-solver overrides of the scene (wavejax.tasks.PHYSICS_OPTIONS) {what}, "
+                        "e.g. iterations=4 ls_iterations=4 (benchmarks/NOTES.md §7.2 measures their accuracy)")
+
+
+def _physics(args) -> dict | None:
+    from wavejax import tasks
+
+    return tasks.parse_physics(args.physics) if args.physics else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wavejax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -513,6 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=_positive("--horizon"), default=None, help="policy steps per episode")
     p.add_argument("--arch", default="WA", help="whose slave controller the robot runs while teleoperated: WA "
                    "(impedance; its demos serve MA, WA and WA_INT), WA_OSC or WA_FORCE")
+    _add_physics(p, "to collect with (recorded in the manifest; training takes it up)")
     p.add_argument("--no-cache", action="store_true", help="disable JAX's persistent compilation cache")
     p.set_defaults(func=cmd_collect)
 
@@ -525,6 +549,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
     p.add_argument("--policy", action="append", metavar="FIELD=VALUE", help="override a PolicyConfig field")
     p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint instead of resuming")
+    _add_physics(p, "for the training rollouts (default: the dataset's; sets TrainConfig.physics)")
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_train)
 
@@ -534,6 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs", type=_positive("--envs"), default=50)
     p.add_argument("--chunk", type=_positive("--chunk"), default=50)
     p.add_argument("--json", default=None, help="write the result here")
+    _add_physics(p, "to evaluate with (default: the checkpoint's TrainConfig.physics)")
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
@@ -579,6 +605,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluation environments per seed (0: no rollouts)")
     p.add_argument("--chunk", type=_positive("--chunk"), default=None, help="rollouts vmapped at once (--envs)")
     p.add_argument("--horizon", type=_positive("--horizon"), default=None, help="rollout policy steps")
+    _add_physics(p, "for the rollouts (default: the dataset's; sets TrainConfig.physics)")
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_scan)
 
@@ -595,6 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs", type=_positive("--envs"), default=50)
     p.add_argument("--chunk", type=_positive("--chunk"), default=50)
     p.add_argument("--seed", type=int, default=0)
+    _add_physics(p, "for collection, training and evaluation")
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_quickstart)
     return parser

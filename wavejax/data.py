@@ -200,9 +200,12 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
 
 
 def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: int = 0, batch: int = 64,
-                    chunk: int = 32, horizon: int | None = None, progress: Callable | None = None):
+                    chunk: int = 32, horizon: int | None = None, progress: Callable | None = None,
+                    physics: dict | None = None):
     """Teleoperate ``n_demos`` demonstrations of ``task_name`` through ``arch``'s slave controller and write
-    them to the dataset folder ``out`` with their manifest (how, where and how well they were collected).
+    them to the dataset folder ``out`` with their manifest (how, where and how well they were collected;
+    ``physics``, the solver overrides of :func:`wavejax.tasks.make`, is recorded there, and training on the
+    dataset takes it up).
 
     Returns (manifest, :class:`CollectStats`); nothing is written if no episode succeeded.
     """
@@ -213,13 +216,13 @@ def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: i
         raise ValueError(f"arch = {arch!r} runs {controller!r}, which takes no wave; teleoperate with one whose "
                          f"slave is a wave controller {architectures.WAVE_CONTROLLERS} (MA trains on the WA "
                          "demonstrations)")
-    task = tasks.make(task_name, arch=arch, horizon=horizon)
+    task = tasks.make(task_name, arch=arch, horizon=horizon, physics=physics)
     arrays, stats = collect(task, operators.make(task_name), n_demos, seed=seed, batch=batch, chunk=chunk,
                             progress=progress)
     gains = {k: [float(x) for x in np.ravel(v)] for k, v in task.default_params().gains._asdict().items()}
     manifest = {
         "task": task_name, "seed": seed, "horizon": task.horizon, "batch": batch,
-        "controller": controller, "arch": arch, "loop": task.loop, "gains": gains,
+        "controller": controller, "arch": arch, "loop": task.loop, "gains": gains, "physics": dict(physics or {}),
         "kept": stats.kept, "succeeded": stats.succeeded, "attempted": stats.attempted, "nan": stats.nan,
         "seconds": round(stats.seconds, 2), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "device": str(jax.devices()[0]),

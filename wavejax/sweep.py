@@ -282,16 +282,17 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None) -> dict:
     for path in paths:
         tcfg, pcfg, params = train.load_policy(path)
         # Dropout does not act in rollouts: members of a scan with different rates stack together.
-        groups.setdefault((tcfg.task, tcfg.arch, dataclasses.replace(pcfg, dropout=0.0)), []).append(
-            (str(path), params))
+        groups.setdefault((tcfg.task, tcfg.arch, tcfg.physics, dataclasses.replace(pcfg, dropout=0.0)),
+                          []).append((str(path), params))
     rows, runs = [], []
-    for (task_name, arch, pcfg), members in groups.items():
-        task = tasks_lib.make(task_name, arch=arch)
+    for (task_name, arch, physics, pcfg), members in groups.items():
+        task = tasks_lib.make(task_name, arch=arch, physics=tasks_lib.parse_physics(physics))
         res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members])
         for r in res["rows"]:
             r.setdefault("checkpoint", members[0][0])
         rows += res["rows"]
         runs.append({k: v for k, v in res.items() if k != "rows"} | {"task": task_name, "arch": arch,
+                                                                    "physics": physics,
                                                                     "checkpoints": [n for n, _ in members]})
         if progress:
             progress(runs[-1])

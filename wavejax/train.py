@@ -51,6 +51,10 @@ class TrainConfig:
       max_seconds: wall-clock budget for this call of :func:`train` (0: none). The epoch that runs past it
         is treated as the last one: it evaluates, checkpoints and stops (``stopped_on_time`` in the summary).
         A time-limited run is not reproducible epoch for epoch; resume it to continue.
+      physics: constraint-solver overrides of the task's scene for the training rollouts, as
+        ``key=value,...`` (:func:`wavejax.tasks.parse_physics`, e.g. ``iterations=4,ls_iterations=4``);
+        empty: those the dataset was collected with (its manifest's ``physics``). Training records the
+        resolved value, and evaluating the checkpoint uses it unless told otherwise.
     """
 
     task: str = "lift"
@@ -75,8 +79,14 @@ class TrainConfig:
     max_seconds: float = 0.0
     split_seed: int | None = None
     devices: int = 0
+    physics: str = ""
 
     def __post_init__(self):
+        if self.physics:
+            try:
+                tasks.parse_physics(self.physics)
+            except ValueError as e:
+                raise ValueError(f"TrainConfig.physics = {self.physics!r}: {e}") from None
         for name in ("epochs", "batch", "eval_every", "period_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} = {getattr(self, name)}; must be >= 1")
@@ -97,8 +107,11 @@ class TrainConfig:
 
 def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
     train_cfg = dataclasses.asdict(tcfg)
-    if train_cfg["split_seed"] is None:  # as before the field existed, so older checkpoints still resume
+    # Unset fields that came later are left out, as before they existed, so older checkpoints still resume.
+    if train_cfg["split_seed"] is None:
         del train_cfg["split_seed"]
+    if not train_cfg["physics"]:
+        del train_cfg["physics"]
     return {"train": train_cfg, "policy": dataclasses.asdict(pcfg)}
 
 
@@ -288,9 +301,20 @@ def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
     return val
 
 
+def task_for(tcfg: TrainConfig):
+    """The task ``tcfg`` trains and evaluates on: its task and architecture, with its solver overrides."""
+    return tasks.make(tcfg.task, arch=tcfg.arch, physics=tasks.parse_physics(tcfg.physics))
+
+
 def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
-    """Load the dataset, split it by demonstration, and complete the policy config for the task."""
+    """Load the dataset, split it by demonstration, and complete the configs: the policy's for the task,
+    and ``tcfg.physics`` from the dataset's manifest where it is empty.
+
+    Returns (tcfg, task, pcfg, seq_train, seq_val, norm, manifest).
+    """
     arrays, manifest = data.load(tcfg.dataset)
+    if not tcfg.physics:
+        tcfg = dataclasses.replace(tcfg, physics=tasks.physics_text(manifest.get("physics")))
     if manifest.get("task") != tcfg.task:
         raise ValueError(f"dataset {tcfg.dataset} holds task {manifest.get('task')!r}, not task = {tcfg.task!r}")
     need, have = architectures.demo_controller(tcfg.arch), manifest.get("controller", "wave_impedance")
@@ -298,7 +322,7 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
         raise ValueError(f"dataset {tcfg.dataset} was collected with the slave controller {have!r}; arch = "
                          f"{tcfg.arch!r} acts through {need!r}, so its waves would not mean the same. Collect "
                          f"with `wavejax collect {tcfg.task} --arch {tcfg.arch}`")
-    task = tasks.make(tcfg.task, arch=tcfg.arch)
+    task = task_for(tcfg)
     pcfg = dataclasses.replace(pcfg, arch=tcfg.arch,
                                obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force,
                                                             tcfg.observe_gripper),
@@ -311,7 +335,7 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
     base = policy.action_base(pcfg, {k: arrays[f"obs/{k}"].shape[-1] for k in pcfg.obs_keys})
     norm = policy.fit_norm(np.asarray(seq_train.obs)[i[:, 0], i[:, 1]], np.asarray(seq_train.act)[i[:, 0], i[:, 1]],
                            base)
-    return task, pcfg, seq_train, seq_val, norm, manifest
+    return tcfg, task, pcfg, seq_train, seq_val, norm, manifest
 
 
 def _opt_to_dict(opt: optim.AdamState) -> dict:
@@ -341,7 +365,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it
     (``epochs``, ``max_seconds`` and ``devices`` may differ).
     """
-    task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg)
+    tcfg, task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg)
     config = run_config(tcfg, pcfg)
     out = Path(tcfg.out)
     last = out / "last.ckpt"
@@ -474,7 +498,9 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     if not members:
         raise ValueError("scan: no members")
     split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
-    task, pcfg, seq_train, seq_val, norm, manifest = prepare(dataclasses.replace(tcfg, split_seed=split), pcfg)
+    resolved, task, pcfg, seq_train, seq_val, norm, manifest = prepare(dataclasses.replace(tcfg, split_seed=split),
+                                                                       pcfg)
+    tcfg = dataclasses.replace(tcfg, physics=resolved.physics)
     cfgs = scan_members(tcfg, pcfg, members)
     steps = steps_per_epoch(tcfg, int(seq_train.index.shape[0]))
     adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)

@@ -4,7 +4,9 @@
   The table top is at z = 0.8 m. Its collision surface is a plane at that height (plane-box contact is
   far cheaper in MJX than box-box); the box under it is visual. The cube's size, position and yaw are
   randomised at reset by wavejax/tasks/lift.py, which rewrites geom_size for the cube per environment.
-  Contact pairs are listed explicitly: nothing else collides.
+  Contact pairs are listed explicitly: nothing else collides. The three named guard_* only keep the hand and
+  the fingertip pads out of the table; `tasks.make(physics={"guard_condim": 1})` makes them frictionless,
+  which removes 36 of the scene's 112 constraint rows (benchmarks/NOTES.md §8).
 -->
 <mujoco model="wavejax_lift">
   <compiler angle="radian" autolimits="true"/>
@@ -38,8 +40,8 @@
     <pair geom1="cube" geom2="table_top"/>
     <pair geom1="left_pad" geom2="cube"/>
     <pair geom1="right_pad" geom2="cube"/>
-    <pair geom1="left_pad" geom2="table_top"/>
-    <pair geom1="right_pad" geom2="table_top"/>
-    <pair geom1="hand_box" geom2="table_top"/>
+    <pair name="guard_left_pad" geom1="left_pad" geom2="table_top"/>
+    <pair name="guard_right_pad" geom1="right_pad" geom2="table_top"/>
+    <pair name="guard_hand" geom1="hand_box" geom2="table_top"/>
   </contact>
 </mujoco>

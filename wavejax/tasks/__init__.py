@@ -24,10 +24,14 @@ def get(name: str, field: str = "task"):
         raise ValueError(f"{field} = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
 
 
-#: the constraint solver's options (``mjOption`` fields) that ``make(physics=...)`` may override, with the
-#: values MJX accepts. The tasks' own are in their scene files (Newton, 6 iterations, 8 line-search).
+#: what ``make(physics=...)`` may override, with the values MJX accepts: the constraint solver's options
+#: (``mjOption`` fields; the tasks' own are in their scene files: Newton, 6 iterations, 8 line-search), and
+#: ``guard_condim``, the contact dimension of a scene's guard pairs (those named ``guard_*``, which only keep
+#: the robot out of the table: Lift's hand and pads; Door and Wipe have none). The scenes give them 3
+#: (friction); 1 makes them frictionless, with a quarter of the constraint rows.
 SOLVERS = {"cg": mujoco.mjtSolver.mjSOL_CG, "newton": mujoco.mjtSolver.mjSOL_NEWTON}
-PHYSICS_OPTIONS = ("iterations", "ls_iterations", "tolerance", "ls_tolerance", "solver")
+PHYSICS_OPTIONS = ("iterations", "ls_iterations", "tolerance", "ls_tolerance", "solver", "guard_condim")
+GUARD_PREFIX = "guard_"
 
 
 def set_physics(model: mujoco.MjModel, physics: dict) -> mujoco.MjModel:
@@ -35,6 +39,13 @@ def set_physics(model: mujoco.MjModel, physics: dict) -> mujoco.MjModel:
     for key, value in physics.items():
         if key not in PHYSICS_OPTIONS:
             raise ValueError(f"physics[{key!r}] is unknown; allowed: {list(PHYSICS_OPTIONS)}")
+        if key == "guard_condim":
+            if value not in (1, 3):
+                raise ValueError(f"physics['guard_condim'] = {value!r}; allowed: 1 (frictionless) or 3 (the scenes')")
+            for i in range(model.npair):
+                if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_PAIR, i) or "").startswith(GUARD_PREFIX):
+                    model.pair_dim[i] = int(value)
+            continue
         if key == "solver":
             if value not in SOLVERS:
                 raise ValueError(f"physics['solver'] = {value!r}; allowed: {sorted(SOLVERS)} (MJX has no PGS)")
@@ -50,15 +61,33 @@ def set_physics(model: mujoco.MjModel, physics: dict) -> mujoco.MjModel:
 
 
 def parse_physics(items) -> dict:
-    """``["iterations=3", "solver=cg"]`` -> ``{"iterations": 3, "solver": "cg"}`` (command lines)."""
+    """``["iterations=3", "solver=cg"]`` (command lines) or ``"iterations=3,solver=cg"`` (configs, see
+    :func:`physics_text`) -> ``{"iterations": 3, "solver": "cg"}``; checked against a scene."""
+    if isinstance(items, str):
+        items = [i for i in items.split(",") if i.strip()]
     out = {}
     for item in items or ():
+        item = item.strip()
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"physics option {item!r} is not KEY=VALUE; keys: {list(PHYSICS_OPTIONS)}")
-        out[key] = value if key == "solver" else (int(value) if key.endswith("iterations") else float(value))
+        try:
+            out[key] = value if key == "solver" else (int(value) if key.endswith(("iterations", "condim"))
+                                                      else float(value))
+        except ValueError:
+            raise ValueError(f"physics option {item!r}: {value!r} is not a number") from None
     set_physics(load_model(get("lift").SCENE), out)  # validate now, with the offending name
     return out
+
+
+def physics_text(physics: dict | None) -> str:
+    """The canonical ``key=value,...`` form of solver overrides (what a config or manifest records);
+    ``""`` for none. :func:`parse_physics` reads it back."""
+    physics = physics or {}
+    bad = sorted(set(physics) - set(PHYSICS_OPTIONS))
+    if bad:
+        raise ValueError(f"physics{bad} is unknown; allowed: {list(PHYSICS_OPTIONS)}")
+    return ",".join(f"{k}={physics[k]}" for k in PHYSICS_OPTIONS if k in physics)
 
 
 def mj_model(name: str, physics: dict | None = None):
@@ -94,4 +123,4 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
 
 
 __all__ = ["PHYSICS_OPTIONS", "REGISTRY", "SOLVERS", "TICKS", "Task", "TaskParams", "TaskState", "get", "make",
-           "mj_model", "parse_physics", "set_physics"]
+           "mj_model", "parse_physics", "physics_text", "set_physics"]
