@@ -4,7 +4,7 @@
     python benchmarks/kernels.py loop  [--task lift] [--mode policy] [--batch 16384] [--steps 4]
                                        [--policy-size cpu] [--chunk N]
                                        [--physics iterations=3 ...]
-    ... [--reps 5] [--top 25] [--json out.json]
+    ... [--reps 5] [--top 25 (0: every op)] [--json out.json] [--hlo optimised.hlo.txt]
 
 ``train`` profiles ``bench_train``'s train step (forward over windows, loss, backward, clipping, AdamW);
 ``loop`` profiles ``run.py``'s batched episode (``--steps`` policy steps of 25 fused physics ticks).
@@ -21,7 +21,8 @@ two at a time, so their sum can exceed the wall time) is attributed through the 
   optimiser, and the innermost ``jax.named_scope`` that ``wavejax.nn`` and ``wavejax.optim`` set
   (attention, mlp, layer_norm, dropout, adamw, ...).
 
-Prints the time per call by kind, by phase and scope, and the top ops; ``--json`` keeps all of it.
+Prints the time per call by kind, by phase and scope, and the top ops; ``--json`` keeps all of it, with
+the split of every phase and scope by kind. ``--hlo`` writes the optimised HLO, to read a fusion's body.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ SCOPES = ("dropout", "layer_norm", "attention", "mlp", "encoder", "head", "adamw
           "task_inertia", "controller", "task_update", "policy",                    # wavejax's loop
           "fwd_position", "fwd_velocity", "fwd_actuation", "fwd_acceleration", "solve", "euler")  # mjx's stages
 GEMM_KERNEL = re.compile(r"gemm|cutlass|cublas|nvjet|xmma|matmul", re.I)
+#: ops printed at most (``--json`` keeps all that ``--top`` asks for).
+PRINTED_OPS = 60
 #: HLO ops whose events contain their bodies' events (on the CPU's host threads).
 CONTAINERS = ("while", "conditional", "call")
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*[^=]*?\b([a-z][\w\-]*)\(")
@@ -133,12 +136,16 @@ def device_events(xplane_path: str):
     return out, bool(gpu)
 
 
-def profile(fn, args: tuple, reps: int, top: int) -> dict:
-    """Compile and run ``fn(*args)`` (a jitted function) once, trace ``reps`` more calls, attribute."""
+def profile(fn, args: tuple, reps: int, top: int, hlo_path: str | None = None) -> dict:
+    """Compile and run ``fn(*args)`` (a jitted function) once, trace ``reps`` more calls, attribute
+    (``top`` ops kept, all of them if 0)."""
     import jax
 
-    compiled = fn.lower(*args).compile()
-    index = hlo_index(compiled.as_text())
+    hlo = fn.lower(*args).compile().as_text()
+    if hlo_path:
+        with open(hlo_path, "w") as f:
+            f.write(hlo)
+    index = hlo_index(hlo)
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t0
@@ -151,7 +158,7 @@ def profile(fn, args: tuple, reps: int, top: int) -> dict:
                 jax.block_until_ready(fn(*args))
         path = glob.glob(os.path.join(d, "**", "*.xplane.pb"), recursive=True)[0]
         events, on_gpu = device_events(path)
-    by_kind, by_scope, by_op = (collections.defaultdict(float) for _ in range(3))
+    by_kind, by_scope, by_scope_kind, by_op = (collections.defaultdict(float) for _ in range(4))
     unmatched = 0.0
     for name, hlo_op, ns in events:
         rec = index.get(hlo_op) or index.get(name)
@@ -163,6 +170,7 @@ def profile(fn, args: tuple, reps: int, top: int) -> dict:
         by_kind[kind_of(name, rec)] += ms
         phase, scope = phase_and_scope(rec["op_name"] if rec else "")
         by_scope[(phase, scope)] += ms
+        by_scope_kind[(phase, scope, kind_of(name, rec))] += ms
         by_op[(hlo_op or name, kind_of(name, rec), (rec or {}).get("op_name", ""))] += ms
     total = sum(by_kind.values())
     return {
@@ -172,8 +180,10 @@ def profile(fn, args: tuple, reps: int, top: int) -> dict:
         "by_kind": dict(sorted(by_kind.items(), key=lambda kv: -kv[1])),
         "by_scope": [{"phase": p, "scope": s, "ms": v}
                      for (p, s), v in sorted(by_scope.items(), key=lambda kv: -kv[1])],
+        "by_scope_kind": [{"phase": p, "scope": s, "kind": k, "ms": v}
+                          for (p, s, k), v in sorted(by_scope_kind.items(), key=lambda kv: -kv[1])],
         "top_ops": [{"op": o, "kind": k, "op_name": n, "ms": v}
-                    for (o, k, n), v in sorted(by_op.items(), key=lambda kv: -kv[1])[:top]],
+                    for (o, k, n), v in sorted(by_op.items(), key=lambda kv: -kv[1])[:top or None]],
     }
 
 
@@ -189,8 +199,10 @@ def print_report(title: str, r: dict) -> None:
     for row in r["by_scope"]:
         print(f"{row['phase']:10} {row['scope']:12} {row['ms']:>9.3f} {row['ms'] / total:>6.1%}")
     print(f"\n{'top op':34} {'kind':14} {'ms':>8}  op_name (tail)")
-    for row in r["top_ops"]:
+    for row in r["top_ops"][:PRINTED_OPS]:
         print(f"{row['op'][:34]:34} {row['kind']:14} {row['ms']:>8.3f}  {row['op_name'][-90:]}")
+    if len(r["top_ops"]) > PRINTED_OPS:
+        print(f"... {len(r['top_ops']) - PRINTED_OPS} more ops in --json")
 
 
 def train_target(args):
@@ -237,8 +249,9 @@ def main(argv=None):
     ap.add_argument("--command-buffers", action="store_true",
                     help="keep XLA's CUDA graphs on (faster, but kernels are then attributed to the graph)")
     ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--top", type=int, default=25, help="ops to list (0: all)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--hlo", default=None, help="write the optimised HLO text here")
     args = ap.parse_args(argv)
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from wavejax.cli import CPU_DEVICES_ENV, set_xla_flags
@@ -257,7 +270,7 @@ def main(argv=None):
         fn, fargs = loop_target(args)
         title = (f"{args.task} {args.mode} loop, batch {args.batch}, {args.steps} policy steps "
                  f"({25 * args.steps} physics ticks) a call, policy size {args.policy_size}")
-    r = profile(fn, fargs, args.reps, args.top)
+    r = profile(fn, fargs, args.reps, args.top, args.hlo)
     r["config"] = vars(args)
     print_report(title, r)
     if args.json:

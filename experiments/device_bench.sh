@@ -9,6 +9,10 @@
 #   bash experiments/device_bench.sh profile    # benchmarks/kernels.py: where the Wipe-size train step
 #                                               # (float32, bfloat16) and the Lift loop spend device time,
 #                                               # then bench_train.py in both dtypes next to PyTorch
+#   BASE=dir bash experiments/device_bench.sh train_ab   # the Wipe-size train step profiled (every op, and
+#                                               # the optimised HLO) and timed on a base tree and on this
+#                                               # one, in one call; make the base with
+#                                               #   git archive REV wavejax benchmarks | tar -x -C dir
 #   bash experiments/device_bench.sh lift3m     # benchmarks/run.py: Lift's policy loop at 16k and 64k, with
 #                                               # the scene's solver settings and with 4 + 4 iterations
 #
@@ -47,6 +51,15 @@ case "$1" in
         --dtypes float32 bfloat16 --torch --json "$OUT/train_wipe.json" > "$OUT/train_wipe.txt" 2>&1
     python3 benchmarks/kernels.py loop --task lift --batch 16384 --steps 4 --reps 3 \
         --json "$OUT/kernels_loop_lift.json" > "$OUT/kernels_loop_lift.txt" 2>&1 ;;
+  train_ab)
+    cp benchmarks/kernels.py "${BASE:?BASE=dir holds the base tree}/benchmarks/"
+    for tree in "$BASE" .; do
+      tag=$([ "$tree" = . ] && echo new || echo base)
+      python3 "$tree/benchmarks/kernels.py" train --size wipe --batch 300 --reps 3 --top 0 \
+          --hlo "$OUT/hlo_train_$tag.txt" --json "$OUT/kernels_train_$tag.json" > "$OUT/kernels_train_$tag.txt" 2>&1
+      python3 "$tree/benchmarks/bench_train.py" --size wipe --batch 300 --steps 20 --dtypes ${DTYPES:-float32} \
+          $([ "$tree" = . ] && echo ${TORCH:+--torch}) --json "$OUT/train_$tag.json" > "$OUT/train_$tag.txt" 2>&1
+    done ;;
   lift3m)
     # the 3M target: Lift's policy loop at the widest batches, the scene's solver and a cheaper one
     for phys in "" "iterations=4 ls_iterations=4"; do
@@ -56,5 +69,5 @@ case "$1" in
     done ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
-  *) echo "stage = $1; allowed: loop, train, netcost, profile, lift3m, protocol" >&2; exit 2 ;;
+  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, lift3m, protocol" >&2; exit 2 ;;
 esac

@@ -110,3 +110,26 @@ def test_residual_policy_predicts_the_change_from_the_previous_action():
     assert not outright.any()
     with pytest.raises(ValueError, match="previous action 'prev_xd_r'"):
         policy.action_base(PolicyConfig(arch="MA", obs_keys=("ee_pos",)), {"ee_pos": 3})
+
+
+def test_layer_norm_and_its_hand_written_backward_match_the_textbook_form():
+    """nn.layer_norm (one-pass statistics, custom VJP) against mean/var LayerNorm differentiated by JAX,
+    on rows with an offset (the one-pass variance's weak spot) and under vmap."""
+    from wavejax import nn
+
+    x = jax.random.normal(jax.random.key(3), (4, 6, 24)) * 2.0 + 3.0
+    p = {"scale": jax.random.normal(jax.random.key(4), (24,)), "bias": jax.random.normal(jax.random.key(5), (24,))}
+
+    def textbook(p, x, eps=1e-5):
+        m, v = jnp.mean(x, -1, keepdims=True), jnp.var(x, -1, keepdims=True)
+        return (x - m) / jnp.sqrt(v + eps) * p["scale"] + p["bias"]
+
+    np.testing.assert_allclose(nn.layer_norm(p, x), textbook(p, x), atol=2e-5)
+    y = nn.layer_norm(p, x)
+    xhat = (y - p["bias"]) / p["scale"]                                       # before the affine part:
+    np.testing.assert_allclose(jnp.mean(xhat, -1), 0.0, atol=1e-4)            # zero mean, unit variance
+    np.testing.assert_allclose(jnp.var(xhat, -1), 1.0, rtol=1e-3)
+    loss = lambda f: (lambda p, x: jnp.sum(jnp.sin(jax.vmap(lambda r: f(p, r))(x))))
+    got, want = jax.grad(loss(nn.layer_norm), (0, 1))(p, x), jax.grad(loss(textbook), (0, 1))(p, x)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-5)

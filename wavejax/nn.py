@@ -6,6 +6,7 @@ Everything is written for one sequence (T, D); batch with ``vmap``.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -36,9 +37,46 @@ def layer_norm_init(d: int) -> dict:
 
 @jax.named_scope("layer_norm")
 def layer_norm(p: dict, x, eps: float = 1e-5):
+    """LayerNorm over the last axis, with a hand-written backward pass.
+
+    Each pass reads a row once for its statistics: the forward takes the mean and the mean square together,
+    and the backward its two row means together, so each can be one fused reduction. Differentiating the
+    two-pass ``jnp.var`` form chains reductions instead (the variance waits for the mean). The one-pass
+    variance loses precision when a row's mean dwarfs its spread; the residual stream it normalises is
+    not like that. With the fused q/k/v projection below, a Lift-size train step on the CPU got 1.3x
+    faster (benchmarks/NOTES.md §8.3); the GPU's gain is not measured yet.
+    """
+    return _layer_norm(x, p["scale"], p["bias"], eps)
+
+
+def _ln_stats(x, eps):
     mean = jnp.mean(x, -1, keepdims=True)
-    var = jnp.var(x, -1, keepdims=True)
-    return (x - mean) * jax.lax.rsqrt(var + eps) * p["scale"] + p["bias"]
+    var = jnp.maximum(jnp.mean(x * x, -1, keepdims=True) - mean * mean, 0.0)
+    return mean, jax.lax.rsqrt(var + eps)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _layer_norm(x, scale, bias, eps):
+    mean, rstd = _ln_stats(x, eps)
+    return (x - mean) * rstd * scale + bias
+
+
+def _layer_norm_fwd(x, scale, bias, eps):
+    mean, rstd = _ln_stats(x, eps)
+    return (x - mean) * rstd * scale + bias, (x, mean, rstd, scale)
+
+
+def _layer_norm_bwd(eps, res, g):
+    x, mean, rstd, scale = res
+    xhat = (x - mean) * rstd
+    gx = g * scale
+    # d/dx of xhat, applied to gx: rstd * (gx - mean(gx) - xhat * mean(gx * xhat)), both means in one pass
+    dx = rstd * (gx - jnp.mean(gx, -1, keepdims=True) - xhat * jnp.mean(gx * xhat, -1, keepdims=True))
+    lead = tuple(range(x.ndim - 1))
+    return dx, jnp.sum(g * xhat, lead), jnp.sum(g, lead)
+
+
+_layer_norm.defvjp(_layer_norm_fwd, _layer_norm_bwd)
 
 
 @jax.named_scope("dropout")
@@ -131,9 +169,9 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         k1, k2, k3 = jax.random.split(k, 3)
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
         with jax.named_scope("attention"):
-            q = _matmul("td,dhk->thk", h, bp["wq"], dtype)                  # (T, H, hd)
-            kk = _matmul("td,dhk->thk", h, bp["wk"], dtype)
-            v = _matmul("td,dhk->thk", h, bp["wv"], dtype)
+            # one (D, 3H, hd) projection: a single wide matmul reads h once
+            qkv = _matmul("td,dhk->thk", h, jnp.concatenate([bp["wq"], bp["wk"], bp["wv"]], axis=1), dtype)
+            q, kk, v = jnp.split(qkv, 3, axis=1)                          # (T, H, hd) each
             logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, T, T)
             logits = jnp.where(allowed[None], logits, -1e30)
             att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
