@@ -225,6 +225,7 @@ def cmd_quickstart(args) -> int:
     from wavejax.train import TrainConfig
 
     root = Path(args.out)
+    physics = _physics(args)
     t_start = time.perf_counter()
     rows, datasets, trained = [], {}, {}
     for arch in args.arch:
@@ -235,7 +236,7 @@ def cmd_quickstart(args) -> int:
             ds = datasets[teleop_arch]
         elif (ds / "manifest.json").is_file():
             have = json.loads((ds / "manifest.json").read_text()).get("physics") or {}
-            if have != (_physics(args) or {}):
+            if have != (physics or {}):
                 raise ValueError(f"--physics = {args.physics}, but the dataset in {ds} was collected with "
                                  f"physics = {have}; choose another --out, or the same --physics")
             print(f"[1/3] reusing the dataset in {ds}")
@@ -244,7 +245,7 @@ def cmd_quickstart(args) -> int:
                   f"{architectures.get(teleop_arch).controller})")
             data.collect_dataset(ds, "lift", args.demos, arch=teleop_arch, seed=args.seed,
                                  batch=args.demos_batch, chunk=args.demos_batch,
-                                 progress=lambda k, a, s: _progress(k, a, s, args.demos), physics=_physics(args))
+                                 progress=lambda k, a, s: _progress(k, a, s, args.demos), physics=physics)
             print()
         datasets[teleop_arch] = ds
         twin = next((a for a in trained if architectures.same_training(a, arch)), None)
@@ -263,7 +264,7 @@ def cmd_quickstart(args) -> int:
             ckpt = trained[arch] = summary["checkpoint"]
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments")
         result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch,
-                           physics=_physics(args))
+                           physics=physics)
         rows.append(result)
         print(evaluate.format_table([result]))
     print()

@@ -222,7 +222,8 @@ def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: i
     gains = {k: [float(x) for x in np.ravel(v)] for k, v in task.default_params().gains._asdict().items()}
     manifest = {
         "task": task_name, "seed": seed, "horizon": task.horizon, "batch": batch,
-        "controller": controller, "arch": arch, "loop": task.loop, "gains": gains, "physics": dict(physics or {}),
+        "controller": controller, "arch": arch, "loop": task.loop, "gains": gains,
+        "physics": dict(physics or {}),
         "kept": stats.kept, "succeeded": stats.succeeded, "attempted": stats.attempted, "nan": stats.nan,
         "seconds": round(stats.seconds, 2), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "device": str(jax.devices()[0]),

@@ -57,8 +57,7 @@ def _ln_stats(x, eps):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
 def _layer_norm(x, scale, bias, eps):
-    mean, rstd = _ln_stats(x, eps)
-    return (x - mean) * rstd * scale + bias
+    return _layer_norm_fwd(x, scale, bias, eps)[0]
 
 
 def _layer_norm_fwd(x, scale, bias, eps):

@@ -41,7 +41,8 @@ def set_physics(model: mujoco.MjModel, physics: dict) -> mujoco.MjModel:
             raise ValueError(f"physics[{key!r}] is unknown; allowed: {list(PHYSICS_OPTIONS)}")
         if key == "guard_condim":
             if value not in (1, 3):
-                raise ValueError(f"physics['guard_condim'] = {value!r}; allowed: 1 (frictionless) or 3 (the scenes')")
+                raise ValueError(f"physics['guard_condim'] = {value!r}; allowed: 1 (frictionless) or 3 "
+                                 "(the scenes')")
             for i in range(model.npair):
                 if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_PAIR, i) or "").startswith(GUARD_PREFIX):
                     model.pair_dim[i] = int(value)
