@@ -62,11 +62,13 @@ case "$1" in
     done ;;
   lift3m)
     # the 3M target: Lift's policy loop at the widest batches, the scene's solver and a cheaper one
-    for phys in "" "iterations=4 ls_iterations=4"; do
-      tag=${phys:+_it44}
+    # PHYSICS_SETS: one solver setting per line ("" is the scene's); the tag names the file
+    while IFS= read -r phys; do
+      tag=$(echo "$phys" | sed -e 's/iterations=\([0-9]*\) ls_iterations=\([0-9]*\)/it\1\2/' \
+          -e 's/guard_condim=1/guard/' -e 's/ /_/g'); tag=${tag:+_$tag}
       python3 benchmarks/run.py --tasks lift --modes policy --batches ${BATCHES:-16384 65536} --devices 1 \
           --steps 20 --chunk 65536 ${phys:+--physics $phys} --json "$OUT/lift3m$tag.json" > "$OUT/lift3m$tag.txt" 2>&1
-    done ;;
+    done <<< "${PHYSICS_SETS:-$'\niterations=4 ls_iterations=4'}" ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
   *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, lift3m, protocol" >&2; exit 2 ;;
