@@ -1,6 +1,6 @@
 """The paper's evaluation protocol (SPEC §7): 10 seeds, each fixing a set of 50 environments.
 
-All rollouts run as one jitted, vmapped computation (a pool of slots, ``rollout.pooled``). The result keeps NaN episodes apart from
+All rollouts run as one jitted, vmapped (chunked) computation. The result keeps NaN episodes apart from
 failures: a NaN episode is neither a success nor a failure, it is reported.
 """
 
@@ -46,17 +46,15 @@ def env_keys(seeds: int, envs: int):
 def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None):
     """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments.
 
-    The rollouts run in a pool of ``chunk`` slots per device (``rollout.pooled``): an environment that
-    finishes hands its slot to the next one waiting. ``reward`` is the task's final reward: its progress
-    (Wipe: the proportion of blobs wiped), which says more than success where success is all or nothing."""
+    ``reward`` is the task's final reward: its progress (Wipe: the proportion of blobs wiped), which says
+    more than success where success is all or nothing."""
     actor = rollout.policy_actor(task, params, policy_config)
-    measure = lambda ts: (ts.success, ts.nan, ts.t, ts.reward)
 
-    def fn(keys, pparams):
-        episode = rollout.Episode(task, lambda key: (params, actor, key, pparams), horizon or task.horizon)
-        return rollout.pooled(episode, keys, chunk, measure)
+    def one(key, pparams):
+        ts = rollout.run_until_done(task, params, actor, key, pparams, horizon)
+        return ts.success, ts.nan, ts.t, ts.reward
 
-    return jax.jit(fn)
+    return jax.jit(lambda keys, pparams: rollout.batched(lambda k: one(k, pparams), keys, chunk))
 
 
 def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, reward: np.ndarray | None = None) -> dict:

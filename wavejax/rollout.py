@@ -200,123 +200,26 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
     return Actor(init, step)
 
 
-def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input):
-    """An episode's first carry: (task state, actor state, policy steps taken)."""
-    k_reset, k_actor, _ = jax.random.split(key, 3)
-    return task.reset(params, k_reset), actor.init(k_actor, actor_input), jnp.int32(0)
-
-
-def _step(actor: Actor, key: jax.Array, carry):
-    """One policy step of an episode's carry; the step's key is the i-th of the episode's own."""
-    ts, astate, i = carry
-    k_steps = jax.random.split(key, 3)[2]
-    ts, astate, _, _ = actor.step(astate, ts, jax.random.fold_in(k_steps, i))
-    return ts, astate, i + 1
-
-
 def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,
                    horizon: int | None = None) -> TaskState:
     """Reset and run one episode until it is done (or ``horizon``), recording nothing.
 
-    A ``while_loop``: under vmap a batch stops once every episode in it is done. :func:`pooled` runs many
-    such episodes without making the finished ones wait for the slowest.
+    A ``while_loop``: under vmap a batch stops once every episode in it is done, which is what makes
+    evaluation cheaper than running every episode to the horizon.
     """
     horizon = horizon or task.horizon
-    cond = lambda c: (c[2] < horizon) & ~c[0].done
-    ts, _, _ = jax.lax.while_loop(cond, lambda c: _step(actor, key, c),
-                                  _start(task, params, actor, key, actor_input))
+    k_reset, k_actor, k_steps = jax.random.split(key, 3)
+    ts = task.reset(params, k_reset)
+    astate = actor.init(k_actor, actor_input)
+
+    def cond(carry):
+        ts, _, i = carry
+        return (i < horizon) & ~ts.done
+
+    def body(carry):
+        ts, astate, i = carry
+        ts, astate, _, _ = actor.step(astate, ts, jax.random.fold_in(k_steps, i))
+        return ts, astate, i + 1
+
+    ts, _, _ = jax.lax.while_loop(cond, body, (ts, astate, jnp.int32(0)))
     return ts
-
-
-class Episode(NamedTuple):
-    """What :func:`pooled` needs to run an episode for an item ``x`` of its batch (a key, or a grid
-    point and a key): ``make(x) -> (params, actor, key, actor_input)``, everything that differs per item."""
-
-    task: Task
-    make: Callable
-    horizon: int
-
-
-def pooled(episode: Episode, xs, width: int, measure: Callable = lambda ts: ts, segment: int = 4):
-    """``measure(run_until_done(...))`` for every item of ``xs`` (leading axis n), run by ``width`` slots.
-
-    A vmapped batch of ``run_until_done`` steps until its slowest episode ends: one failure keeps the other
-    episodes of its chunk stepping, frozen, to the horizon. Here each slot that finishes takes the next
-    item waiting, so the work is the episodes' own lengths (plus a tail at the end, and at most
-    ``segment`` policy steps of idling before a finished slot is refilled). The slots are checked and
-    refilled every ``segment`` policy steps; a refill costs one reset of the batch.
-
-    Each item's result is the one :func:`run_until_done` gives it (the same keys, the same per-lane
-    program), whichever slot and device runs it, and however many devices there are: items are spread
-    over devices as :func:`batched` spreads its chunks, ``n // width`` of them (``n`` must be a multiple
-    of ``width``), each device running its own pool.
-
-    Args:
-      episode: the task, the per-item ``make``, and the horizon [policy steps].
-      xs: pytree of items, leading axis n.
-      width: slots (vmap width) per device.
-      measure: ``TaskState -> pytree`` kept for each item.
-      segment: policy steps between refills.
-
-    Returns:
-      ``measure`` of each item's final state, stacked over n in the items' order.
-    """
-    n = jax.tree.leaves(xs)[0].shape[0]
-    if n % width:
-        raise ValueError(f"batch = {n} is not a multiple of width = {width}")
-    if segment < 1:
-        raise ValueError(f"segment = {segment}; must be >= 1")
-    task, horizon = episode.task, episode.horizon
-
-    def start(x):
-        params, actor, key, actor_input = episode.make(x)
-        return _start(task, params, actor, key, actor_input)
-
-    def done(carry):
-        return carry[0].done | (carry[2] >= horizon)
-
-    def step(x, carry):  # a finished episode stays as it ended (task.advance freezes only the task state)
-        _, actor, key, _ = episode.make(x)
-        return jax.tree.map(lambda a, b: jnp.where(done(carry), a, b), carry, _step(actor, key, carry))
-
-    def where(mask, a, b):  # per slot
-        return jax.tree.map(lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), a, b)
-
-    def run(xs):  # one device's pool over its m items
-        m = jax.tree.leaves(xs)[0].shape[0]
-        take = lambda idx: jax.tree.map(lambda a: a[idx], xs)
-        vdone, vstep = jax.vmap(done), jax.vmap(step)
-        slot = jnp.arange(width)  # the item each slot runs; m for none
-        carry = jax.vmap(start)(take(slot))
-        out_shape = jax.eval_shape(jax.vmap(lambda c: measure(c[0])), carry)
-        out = jax.tree.map(lambda s: jnp.zeros((m,) + s.shape[1:], s.dtype), out_shape)
-
-        def seg_cond(state):
-            carry, slot, j = state
-            return (j < segment) & jnp.any(~vdone(carry) & (slot < m))
-
-        def seg_body(state):
-            carry, slot, j = state
-            return vstep(take(jnp.minimum(slot, m - 1)), carry), slot, j + 1
-
-        def body(state):
-            carry, slot, nxt, out = state
-            carry, slot, _ = jax.lax.while_loop(seg_cond, seg_body, (carry, slot, jnp.int32(0)))
-            finished = vdone(carry) & (slot < m)
-            results = jax.vmap(lambda c: measure(c[0]))(carry)
-            out = jax.tree.map(lambda o, r: o.at[jnp.where(finished, slot, m)].set(r, mode="drop"), out, results)
-            item = nxt + jnp.cumsum(finished) - 1  # the next items waiting, in order, to the finished slots
-            refill = finished & (item < m)
-            carry = where(refill, jax.vmap(start)(take(jnp.minimum(item, m - 1))), carry)
-            slot = jnp.where(finished, jnp.where(refill, item, m), slot)
-            return carry, slot, nxt + jnp.sum(finished), out
-
-        state = (carry, slot, jnp.int32(width), out)
-        return jax.lax.while_loop(lambda s: jnp.any(s[1] < m), body, state)[3]
-
-    shards = shard_count(n // width, width)
-    if shards == 1:
-        return run(xs)
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:shards]), ("batch",))
-    spec = jax.sharding.PartitionSpec("batch")
-    return jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(xs)

@@ -18,8 +18,8 @@ Every grid point is a traced value: gains, ranges, latency, the interpolation fl
 index are gathered per rollout inside one jitted ``vmap``. Only what changes shapes or the graph (task,
 architecture, wave loop, network size, horizon, chunk) is static; :func:`sweep_checkpoints` loops over
 those outside jit. Every grid point sees the same environments (the keys of ``evaluate.env_keys``), so
-differences between points are not sampling noise of the environments. The rollouts run in
-``rollout.pooled``, as the evaluation protocol's do.
+differences between points are not sampling noise of the environments. Batching goes through
+``rollout.batched``, the function the evaluation protocol uses.
 """
 
 from __future__ import annotations
@@ -49,8 +49,7 @@ class SweepConfig:
     """Attributes:
       axes: ``((name, (value, ...)), ...)``; the grid is their product, the first axis slowest.
       seeds, envs: the protocol (``evaluate.EvalConfig``); every grid point runs seeds x envs rollouts.
-      chunk: rollouts vmapped at once, the slots of ``rollout.pooled`` per device; must divide points x
-        seeds x envs.
+      chunk: rollouts vmapped at once (``rollout.batched``); must divide points x seeds x envs.
       horizon: policy steps per episode; the task's if None.
     """
 
@@ -177,18 +176,16 @@ def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, s
     ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default).
     """
 
-    def one(x, grid: Grid, pparams):
-        g, key = x
+    def one(g, key, grid: Grid, pparams):
         pick = lambda tree: jax.tree.map(lambda a: a[g], tree)
         params = TaskParams(gains=pick(grid.gains), ranges=pick(grid.ranges))
         pp = jax.tree.map(lambda a: a[grid.checkpoint[g]], pparams) if stacked else pparams
         actor = rollout.policy_actor(task, params, policy_config, interpolate=grid.interpolate[g],
                                      latency=grid.latency[g])
-        return params, actor, key, pp
+        return measure(rollout.run_until_done(task, params, actor, key, pp, horizon))
 
     def fn(grid, idx, keys, pparams):
-        episode = rollout.Episode(task, lambda x: one(x, grid, pparams), horizon or task.horizon)
-        return rollout.pooled(episode, (idx, keys), chunk, measure)
+        return rollout.batched(lambda x: one(x[0], x[1], grid, pparams), (idx, keys), chunk)
 
     return jax.jit(fn)
 
