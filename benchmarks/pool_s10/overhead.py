@@ -1,9 +1,14 @@
-"""Same steps in both trees: the trained policy for 40 steps (no episode ends that early). argv: seeds chunk [checkpoint]"""
+"""Same steps in both trees: the trained policy for 40 steps (no episode ends that early). argv: seeds chunk [checkpoint]
+
+In the pool's tree, $SEG sets its refill period (policy steps; the default is 4)."""
 import json, sys, time
 from wavejax.cli import _setup_jax
 _setup_jax(cache=False)
 import jax
 from wavejax import evaluate, tasks, train, rollout
+import functools, os
+if os.environ.get("SEG"):
+    rollout.pooled = functools.partial(rollout.pooled, segment=int(os.environ["SEG"]))
 seeds, chunk, H = int(sys.argv[1]), int(sys.argv[2]), 40
 tcfg, pcfg, params = train.load_policy(sys.argv[3] if len(sys.argv) > 3 else "/tmp/ab/ma.ckpt")
 task = tasks.make(tcfg.task, arch=tcfg.arch)
