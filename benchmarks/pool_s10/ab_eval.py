@@ -1,5 +1,5 @@
 """Time one tree's evaluation of a checkpoint: compile+run, then steady state. argv: seeds chunk [checkpoint]"""
-import json, sys, time
+import json, sys
 from wavejax.cli import _setup_jax
 _setup_jax(cache=False)
 import jax

@@ -1,10 +1,9 @@
 """Same steps in both trees: the trained policy for 40 steps (no episode ends that early). argv: seeds chunk [checkpoint]
 
 In the pool's tree, $SEG sets its refill period (policy steps; the default is 4)."""
-import json, sys, time
+import json, sys
 from wavejax.cli import _setup_jax
 _setup_jax(cache=False)
-import jax
 from wavejax import evaluate, tasks, train, rollout
 import functools, os
 if os.environ.get("SEG"):
