@@ -241,7 +241,7 @@ def main(argv=None):
     ap.add_argument("--dtype", default="float32", help="train: the policy's compute dtype")
     ap.add_argument("--task", default="lift")
     ap.add_argument("--arch", default="WA")
-    ap.add_argument("--mode", default="policy", choices=("policy", "teleop"))
+    ap.add_argument("--mode", default="policy", choices=("policy", "teleop", "physics"))
     ap.add_argument("--steps", type=int, default=4, help="loop: policy steps per call")
     ap.add_argument("--policy-size", default="cpu", choices=("cpu", "paper"))
     ap.add_argument("--chunk", type=int, default=None, help="loop: environments per vmap (all of them)")

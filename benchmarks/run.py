@@ -12,10 +12,16 @@ figure that other load on a shared machine disturbs far less than wall time: com
   controller fused in every 2 ms tick (``rollout.teleop_actor``); tasks with no operator are skipped;
 * ``policy``: the evaluation loop, a randomly initialised policy (``--policy-size``: the ``cpu`` size, or
   ``paper``, the task's size in SPEC §5) (``rollout.policy_actor``) deciding every 20 Hz step, then the
-  same 25 fused ticks. Next to ``teleop`` (no network) it shows what the policy costs.
+  same 25 fused ticks. Next to ``teleop`` (no network) it shows what the policy costs;
+* ``physics``: MJX alone, ``mjx.step`` 25 times a step, from the task's own reset states (the episodes
+  the other modes start) with the arm's motors holding the reset pose's gravity torques and the fingers
+  open: the same model and contacts without the controller, the policy or the task's bookkeeping, so the
+  floor under the other two modes on the same backend. (The mujoco C baseline starts from ``qpos0`` with
+  zero control, where the arm falls: its contacts are not the task's.)
 
-Both run ``rollout.run_episode`` for ``--steps`` policy steps through ``rollout.batched`` (the function
-evaluation and collection use), so what is measured is what they get. Each ``--devices`` value runs in its
+``teleop`` and ``policy`` run ``rollout.run_episode`` for ``--steps`` policy steps, and all three modes go
+through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
+get. Each ``--devices`` value runs in its
 own process (XLA's host device count is fixed when jax is imported), with ``WAVEJAX_CPU_DEVICES`` set.
 ``--plot`` saves the scaling curves (throughput vs batch, one line per device count) if matplotlib is
 importable.
@@ -36,6 +42,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 TICKS = 25
+MODES = ("teleop", "policy", "physics")
 
 
 def cpu_name() -> str:
@@ -95,8 +102,26 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
         obs_dim = sum(obs[k].shape[-1] for k in keys)
         actor = rollout.policy_actor(task, p, pcfg)
         actor_input = policy.init(pcfg, jax.random.key(1), obs_dim)
+    elif mode == "physics":
+        import jax.numpy as jnp
+        from mujoco import mjx
+
+        arm_ctrl, arm_dof = task.robot.arm_ctrl, task.robot.arm_dof
+
+        def episode(key):
+            ts = task.reset(p, key)
+            m = task.spec.episode_model(task.model, ts.episode)
+            d = ts.data.replace(ctrl=ts.data.ctrl.at[arm_ctrl].set(ts.data.qfrc_bias[arm_dof]))
+
+            def tick(d, _):
+                return mjx.step(m, d), None
+
+            d, _ = jax.lax.scan(tick, d, None, length=steps * TICKS)
+            return jnp.where(jnp.all(jnp.isfinite(d.qpos)), d.qpos, jnp.nan)
+
+        return episode
     else:
-        raise ValueError(f"mode = {mode!r}; allowed: teleop, policy")
+        raise ValueError(f"mode = {mode!r}; allowed: {MODES}")
 
     def episode(key):
         ts, _ = rollout.run_episode(task, p, actor, key, actor_input, horizon=steps)
@@ -149,7 +174,8 @@ def worker(args) -> list[dict]:
                     print(f"# {name}: no scripted operator; {mode} mode skipped", file=sys.stderr)
                     break
                 r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size,
-                         backend=f"mjx {mode}" + (f" ({args.policy_size} net)" if mode == "policy" else ""),
+                         backend={"physics": "mjx physics only"}.get(mode, f"mjx {mode}")
+                         + (f" ({args.policy_size} net)" if mode == "policy" else ""),
                          devices=jax.local_device_count(), device=f"{jax.devices()[0].platform} x{r['shards']}")
                 rows.append(r)
                 print(f"# {name} {mode} batch {batch} devices {r['shards']}: "
@@ -185,7 +211,7 @@ def plot(rows: list[dict], path: str) -> bool:
     curves = sorted({(r["task"], r["mode"]) for r in rows if r["backend"].startswith("mjx")})
     fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 4), squeeze=False)
     for ax, (task, mode) in zip(axes[0], curves):
-        mine = [r for r in rows if r["task"] == task and r.get("mode") == mode]
+        mine = [r for r in rows if r["task"] == task and r.get("mode") == mode and r["backend"].startswith("mjx")]
         for shards in sorted({r["shards"] for r in mine}):
             pts = sorted((r["batch"], r["physics_steps_per_s"]) for r in mine if r["shards"] == shards)
             ax.plot(*zip(*pts), marker="o", label=f"{shards} device(s)")
@@ -205,7 +231,7 @@ def main(argv=None):
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 500])
     ap.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1],
                     help="XLA host device counts to run (one process each)")
-    ap.add_argument("--modes", nargs="+", default=["teleop", "policy"], choices=["teleop", "policy"])
+    ap.add_argument("--modes", nargs="+", default=["teleop", "policy"], choices=MODES)
     ap.add_argument("--steps", type=int, default=4, help="policy steps per timed call (x25 ticks)")
     ap.add_argument("--chunk", type=int, default=50, help="vmap width inside rollout.batched")
     ap.add_argument("--arch", default="WA")
