@@ -21,9 +21,9 @@ figure that other load on a shared machine disturbs far less than wall time: com
 
 ``teleop`` and ``policy`` run ``rollout.run_episode`` for ``--steps`` policy steps, and all three modes go
 through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
-get. Each ``--devices`` value runs in its
-own process (XLA's host device count is fixed when jax is imported), with ``WAVEJAX_CPU_DEVICES`` set.
-``--plot`` saves the scaling curves (throughput vs batch, one line per device count) if matplotlib is
+get. A rollout whose state went non-finite is counted (``nan_rollouts`` in the JSON) and reported on
+stderr. Each ``--devices`` value runs in its own process (XLA's host device count is fixed when jax is
+imported), with ``WAVEJAX_CPU_DEVICES`` set. ``--plot`` saves the scaling curves (throughput vs batch, one line per device count) if matplotlib is
 importable.
 """
 
@@ -132,6 +132,7 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
 
 def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu"):
     import jax
+    import numpy as np
 
     from wavejax import rollout
 
@@ -145,14 +146,18 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
     jax.block_until_ready(fn(keys))
     first = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
-    jax.block_until_ready(fn(keys))
+    qpos = jax.block_until_ready(fn(keys))
     run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     assert fn._cache_size() == 1, "recompiled on a repeated call"
+    nan = int(np.sum(~np.all(np.isfinite(np.asarray(qpos)), axis=-1)))
+    if nan:
+        print(f"# {task.name} {mode} batch {batch}: {nan} of {batch} rollouts went non-finite", file=sys.stderr)
     shards = rollout.shard_count(batch // chunk, chunk)
     rate = batch * steps * TICKS / run_s
     return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
             "run_s": run_s, "cpu_s": cpu_s,
-            "physics_steps_per_cpu_s": batch * steps * TICKS / cpu_s, "chunk": chunk, "shards": shards}
+            "physics_steps_per_cpu_s": batch * steps * TICKS / cpu_s, "chunk": chunk, "shards": shards,
+            "nan_rollouts": nan}
 
 
 def worker(args) -> list[dict]:
