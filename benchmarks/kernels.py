@@ -231,6 +231,8 @@ def loop_target(args):
 
 
 def main(argv=None):
+    import run as run_bench  # benchmarks/run.py: stdlib only at import
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("target", choices=("train", "loop"))
     ap.add_argument("--size", default="wipe", help="train: policy size (cli.MODEL_SIZES)")
@@ -241,7 +243,7 @@ def main(argv=None):
     ap.add_argument("--dtype", default="float32", help="train: the policy's compute dtype")
     ap.add_argument("--task", default="lift")
     ap.add_argument("--arch", default="WA")
-    ap.add_argument("--mode", default="policy", choices=("policy", "teleop", "physics"))
+    ap.add_argument("--mode", default="policy", choices=run_bench.MODES)
     ap.add_argument("--steps", type=int, default=4, help="loop: policy steps per call")
     ap.add_argument("--policy-size", default="cpu", choices=("cpu", "paper"))
     ap.add_argument("--chunk", type=int, default=None, help="loop: environments per vmap (all of them)")

@@ -103,7 +103,6 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
         actor = rollout.policy_actor(task, p, pcfg)
         actor_input = policy.init(pcfg, jax.random.key(1), obs_dim)
     elif mode == "physics":
-        import jax.numpy as jnp
         from mujoco import mjx
 
         arm_ctrl, arm_dof = task.robot.arm_ctrl, task.robot.arm_dof
@@ -117,7 +116,7 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
                 return mjx.step(m, d), None
 
             d, _ = jax.lax.scan(tick, d, None, length=steps * TICKS)
-            return jnp.where(jnp.all(jnp.isfinite(d.qpos)), d.qpos, jnp.nan)
+            return d.qpos  # bench_wavejax counts the non-finite rows
 
         return episode
     else:
