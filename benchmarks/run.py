@@ -81,11 +81,26 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None 
     return batch * nstep / dt, batch * nstep / cpu
 
 
+def untrained_policy(task, policy_size: str = "cpu"):
+    """(config, params) of the freshly initialised policy the ``policy`` mode runs: the task's default
+    observations, ``policy_size`` one of ``cli.MODEL_SIZES`` (``"paper"``: the task's own)."""
+    import jax
+
+    from wavejax import cli, policy
+
+    keys = policy.obs_keys_for(task, task.arch.name)
+    pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0,
+                               action_dim=7 if task.has_gripper else 6,
+                               **cli.MODEL_SIZES[task.name if policy_size == "paper" else policy_size])
+    obs = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
+    return pcfg, policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
+
+
 def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
     """(key -> final ee position) running ``steps`` policy steps of ``mode``; None if the task lacks it."""
     import jax
 
-    from wavejax import cli, operators, policy, rollout
+    from wavejax import operators, rollout
 
     p = task.default_params()
     if mode == "teleop":
@@ -94,14 +109,8 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
         actor = rollout.teleop_actor(task, p, operators.make(task.name))
         actor_input = rollout.empty_script(steps)
     elif mode == "policy":
-        keys = policy.obs_keys_for(task, task.arch.name)
-        pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0,
-                                   action_dim=7 if task.has_gripper else 6,
-                                   **cli.MODEL_SIZES[task.name if policy_size == "paper" else policy_size])
-        obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
-        obs_dim = sum(obs[k].shape[-1] for k in keys)
+        pcfg, actor_input = untrained_policy(task, policy_size)
         actor = rollout.policy_actor(task, p, pcfg)
-        actor_input = policy.init(pcfg, jax.random.key(1), obs_dim)
     elif mode == "physics":
         from mujoco import mjx
 
