@@ -59,6 +59,7 @@ class CPhysics:
     """A ``mujoco.batch.Batch`` of the task's model, set to reset states, read as ``robot.kinematics`` needs."""
 
     def __init__(self, task, ts, nthread: int):
+        import jax
         import mujoco
         import numpy as np
         from mujoco import batch as mj_batch
@@ -66,14 +67,18 @@ class CPhysics:
         m, rb = task.mj_model, task.robot
         n = ts.data.qpos.shape[0]
         self.b = mj_batch.Batch(m, nsim=n, nthread=nthread, persistent=True)
-        ep = ts.episode
-        cube = m.body("cube")
-        mass = float(m.body_mass[cube.id]) * np.prod(np.asarray(ep.cube_half), -1) / float(m.geom_size[m.geom("cube").id, 0]) ** 3
-        h2 = np.asarray(ep.cube_half, np.float64) ** 2
-        self.b.geom("cube").size = np.asarray(ep.cube_half, np.float64)
-        self.b.body("cube").mass = mass[:, None]
-        self.b.body("cube").inertia = mass[:, None] * np.stack([h2[:, 1] + h2[:, 2], h2[:, 0] + h2[:, 2],
-                                                                  h2[:, 0] + h2[:, 1]], -1) / 3.0
+        # The episode's model, from the task's own hook: every MjModel array it changes goes into the batch's
+        # per-simulation fields. No set_const, as the MJX path recomputes no derived constants either.
+        self.expanded = []
+        m_ep = jax.vmap(task.spec.episode_model, in_axes=(None, 0))(task.model, ts.episode)
+        for path, value in jax.tree_util.tree_flatten_with_path(m_ep)[0]:
+            name = jax.tree_util.keystr(path)[1:]
+            base = getattr(m, name, None) if name.isidentifier() else None
+            value = np.asarray(value)
+            if isinstance(base, np.ndarray) and value.shape == (n,) + base.shape and \
+                    not np.array_equal(value, np.broadcast_to(base.astype(value.dtype), value.shape)):
+                self.b.expand(name)[...] = value
+                self.expanded.append(name)
         self.b.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         self.b.qpos = np.asarray(ts.data.qpos, np.float64)
         self.b.qvel = 0.0
@@ -92,7 +97,7 @@ class CPhysics:
 
         v, rb = self.views, self.rb
         f = {"pos": v["site_xpos"][:, rb.tcp_site], "xmat": v["site_xmat"][:, rb.tcp_site],
-             "cdof": v["cdof"][:, rb.arm_dof], "com": v["subtree_com"][:, rb.root_body],
+             "cdof": v["cdof"], "subtree_com": v["subtree_com"],
              "mass": v["M"][:, self.mass_idx], "bias": v["qfrc_bias"][:, rb.arm_dof],
              "q": v["qpos"][:, rb.arm_qpos], "qd": v["qvel"][:, rb.arm_dof],
              "qpos": v["qpos"], "xpos": v["xpos"], "xquat": v["xquat"], "site_xpos": v["site_xpos"],
@@ -112,24 +117,26 @@ class CPhysics:
 
 
 class CData(NamedTuple):
-    """The ``mjx.Data`` fields a task's ``observe`` hook reads (Lift's), from the C batch."""
+    """The ``mjx.Data`` fields that ``robot.tcp_jacobian`` and Lift's ``observe`` hook read, from the C batch."""
 
     xpos: Any
     xquat: Any
     site_xpos: Any
     site_xmat: Any
     qpos: Any
+    cdof: Any
+    subtree_com: Any
 
 
-def kinematics_from(f):
-    """``robot.Kinematics`` of one simulation from :meth:`CPhysics.fields` (as ``robot.kinematics`` builds it)."""
-    import jax.numpy as jnp
+def c_data(f) -> CData:
+    return CData(**{k: f[k] for k in CData._fields})
 
+
+def kinematics_from(rb, f):
+    """``robot.Kinematics`` of one simulation from :meth:`CPhysics.fields`, as ``robot.kinematics`` builds it."""
     from wavejax import robot, spatial
 
-    offset = f["pos"] - f["com"]
-    jacp = f["cdof"][:, 3:] + jnp.cross(f["cdof"][:, :3], offset)
-    jac = jnp.concatenate([jacp.T, f["cdof"][:, :3].T], axis=0)
+    jac = robot.tcp_jacobian(rb, c_data(f))
     return robot.Kinematics(pos=f["pos"], quat=spatial.mat_to_quat(f["xmat"].reshape(3, 3)), twist=jac @ f["qd"],
                             jac=jac, mass=f["mass"], bias=f["bias"], q=f["q"], qd=f["qd"])
 
@@ -209,12 +216,12 @@ def main(argv=None):
     hold = hold_or_ramp(task.arch.interpolate)
 
     def control(cs, f, command):
-        return controller(p.gains, cs, command, kinematics_from(f), tau_limit=tau_limit, loop=task.loop)
+        return controller(p.gains, cs, command, kinematics_from(rb, f), tau_limit=tau_limit, loop=task.loop)
 
     def observe(f, means, prev):
         """``build``'s observation of one simulation from C fields (the contact wrench left at zero: Lift's
         policies do not observe it by default), then the policy's own last action as ``policy_actor`` sets it."""
-        d = CData(xpos=f["xpos"], xquat=f["xquat"], site_xpos=f["site_xpos"], site_xmat=f["site_xmat"], qpos=f["qpos"])
+        d = c_data(f)
         obs = {"ee_pos": f["pos"], "ee_quat": spatial.mat_to_quat(f["xmat"].reshape(3, 3)), "force": jnp.zeros(6),
                "prev_u": means["u"], "prev_v": means["v"], "prev_xd_r": means["xd_r"],
                "gripper_qpos": f["qpos"][rb.finger_qpos]}
@@ -269,7 +276,7 @@ def main(argv=None):
             sims[:] = [CPhysics(task, jax.tree.map(lambda x: x[i * width:(i + 1) * width], ts0), nthread)
                        for i in range(shards)]
             f = jax.tree.map(lambda *xs: np.concatenate(xs), *[s.fields() for s in sims])
-            cs = jax.vmap(controllers.init_state)(jax.vmap(kinematics_from)(f))
+            cs = jax.vmap(controllers.init_state)(jax.vmap(lambda f: kinematics_from(rb, f))(f))
             zero = jnp.zeros((n, 6))
             obs_dim = pparams["norm"]["obs_mean"].shape[0]
             carry = (cs, f, jnp.zeros((n, pcfg.context, obs_dim)), jnp.zeros((n, pcfg.context), bool), zero,
