@@ -150,6 +150,8 @@ def main(argv=None):
     ap.add_argument("--nthread", type=int, default=os.cpu_count() or 1, help="threads of the C batch")
     ap.add_argument("--arch", default="WA", choices=("WA", "WA_INT"), help="a wave-impedance architecture")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--c-only", action="store_true",
+                    help="the C rows alone (no MJX rows, so no agreement check): for A/B runs of the controller")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     if args.batch % args.chunk:
@@ -193,18 +195,20 @@ def main(argv=None):
 
         return jax.lax.scan(body, ts, None, length=steps)[1]
 
-    mjx_run = jax.jit(lambda k: rollout.batched(mjx_episode, k, args.chunk))
-    t0 = time.perf_counter()
-    jax.block_until_ready(mjx_run(keys))
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    mjx_pos = np.asarray(jax.block_until_ready(mjx_run(keys)))      # (n, steps, 3)
-    run_s = time.perf_counter() - t0
-    row("mjx loop (task.advance)", run_s, first - run_s, rollout.shard_count(n // args.chunk, args.chunk))
+    mjx_pos = None
+    if not args.c_only:
+        mjx_run = jax.jit(lambda k: rollout.batched(mjx_episode, k, args.chunk))
+        t0 = time.perf_counter()
+        jax.block_until_ready(mjx_run(keys))
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        mjx_pos = np.asarray(jax.block_until_ready(mjx_run(keys)))      # (n, steps, 3)
+        run_s = time.perf_counter() - t0
+        row("mjx loop (task.advance)", run_s, first - run_s, rollout.shard_count(n // args.chunk, args.chunk))
 
-    # --- the MJX policy loop: run.py's policy mode (wavejax's policy_actor, an untrained CPU-size net)
-    r = bench_wavejax(task, "policy", n, steps, args.chunk)
-    row("mjx policy loop (policy_actor, cpu net)", r["run_s"], r["compile_s"], r["shards"])
+        # --- the MJX policy loop: run.py's policy mode (wavejax's policy_actor, an untrained CPU-size net)
+        r = bench_wavejax(task, "policy", n, steps, args.chunk)
+        row("mjx policy loop (policy_actor, cpu net)", r["run_s"], r["compile_s"], r["shards"])
     pcfg, pparams = untrained_policy(task)
 
     # --- the C loops
@@ -306,13 +310,14 @@ def main(argv=None):
                 run_s, first - run_s, shards)
             rows[-1]["run_s_reps"] = times
             rows[-1]["c_warned_sims"] = sum(sim.warned() for sim in run.sims)
-            if not with_policy:
+            if not with_policy and mjx_pos is not None:
                 diff = np.linalg.norm(c_pos - mjx_pos, axis=-1)   # (n, steps) [m]
                 rows[-1]["agreement"] = {
                     "tcp_diff_first_step_max_m": float(diff[:, 0].max()),
                     "tcp_diff_last_step_max_m": float(diff[:, -1].max()),
                     "tcp_diff_last_step_median_m": float(np.median(diff[:, -1])),
                     "tcp_travel_median_m": float(np.median(np.linalg.norm(mjx_pos[:, -1] - mjx_pos[:, 0], axis=-1)))}
+            if not with_policy:
                 cs, f = carry[:2]
 
     # --- C physics alone, the last held loop's torques held
@@ -330,7 +335,7 @@ def main(argv=None):
 
     base = rows[0]["physics_steps_per_s"]
     for r in rows:
-        r["ratio_to_mjx_loop"] = r["physics_steps_per_s"] / base
+        r["ratio_to_first_row"] = r["physics_steps_per_s"] / base
     meta = {"cpu": cpu_name(), "cores": os.cpu_count(), "jax": jax.__version__, "mujoco": mujoco.__version__,
             "xla_devices": ndev, "physics": physics, "arch": args.arch, "date": time.strftime("%Y-%m-%d"),
             "command": "python benchmarks/c_physics.py " + " ".join(argv if argv is not None else sys.argv[1:])}
@@ -339,7 +344,7 @@ def main(argv=None):
     print(f"{'backend':<60} {'batch':>6} {'physics/s':>10} {'env/s':>8} {'ratio':>6} {'compile s':>9}")
     for r in rows:
         print(f"{r['backend']:<60} {r['batch']:>6} {r['physics_steps_per_s']:>10,.0f} {r['env_steps_per_s']:>8,.0f} "
-              f"{r['ratio_to_mjx_loop']:>6.2f} {r['compile_s']:>9.1f}")
+              f"{r['ratio_to_first_row']:>6.2f} {r['compile_s']:>9.1f}")
     warned = {r["backend"]: r["c_warned_sims"] for r in rows if r.get("c_warned_sims")}
     print(f"# simulations MuJoCo C warned about: {warned or 'none'}")
     for r in rows:

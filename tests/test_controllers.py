@@ -338,3 +338,19 @@ def test_damped_triangular_factors_the_damped_normal_matrix(cond):
     np.testing.assert_allclose(r.T @ r, b.T @ b + delta**2 * np.eye(6), atol=2e-6)
     r_inv = np.asarray(controllers.triangular_inverse(jnp.asarray(r, jnp.float32)), np.float64)
     np.testing.assert_allclose(r_inv @ r, np.eye(6), atol=1e-6 * np.abs(r_inv).max() * np.abs(r).max())
+
+
+def test_unrolled_cholesky_and_triangular_solves_match_float64():
+    # task_inertia's own factorisation and substitutions, against NumPy in float64, for an SPD matrix of the
+    # Panda's size and spread of scales (diagonal from 1e-2 to 3 kg m^2)
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(7, 7)))
+    a = (q * np.geomspace(3.0, 1e-2, 7)) @ q.T
+    b = rng.normal(size=(7, 6))
+    low = np.asarray(controllers.cholesky(jnp.asarray(a, jnp.float32)), np.float64)
+    assert np.all(np.triu(low, 1) == 0.0)
+    np.testing.assert_allclose(low, np.linalg.cholesky(a), atol=2e-6)
+    for t, lower in ((low, True), (low.T, False)):
+        x = np.asarray(controllers.triangular_solve(jnp.asarray(t, jnp.float32), jnp.asarray(b, jnp.float32),
+                                                    lower=lower), np.float64)
+        np.testing.assert_allclose(x, np.linalg.solve(t, b), rtol=1e-4, atol=1e-4 * np.abs(x).max())

@@ -24,7 +24,6 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import solve_triangular
 
 from wavejax import spatial, wave
 from wavejax.robot import Kinematics
@@ -174,14 +173,37 @@ def damped_triangular(b: jax.Array, delta) -> jax.Array:
     return jnp.triu(x[:n])
 
 
+def cholesky(a: jax.Array) -> jax.Array:
+    """Lower-triangular ``L`` (n, n) with ``L L^T = a`` for a symmetric positive definite ``a``, column by
+    column (unrolled).
+
+    Like :func:`damped_triangular`, written out over static slices rather than through
+    ``jnp.linalg.cholesky``: on the CPU that is one LAPACK call per matrix, which for a vmapped batch of the
+    Panda's 7 x 7 mass matrices, with the two triangular solves of :func:`task_inertia`, was slower than
+    these loops (``benchmarks/linalg_cost.py``, ``benchmarks/NOTES.md`` §11.3).
+    """
+    n = a.shape[0]
+    low = jnp.zeros_like(a)
+    for j in range(n):
+        d = jnp.sqrt(a[j, j] - jnp.sum(low[j, :j] ** 2))
+        low = low.at[j, j].set(d).at[j + 1:, j].set((a[j + 1:, j] - low[j + 1:, :j] @ low[j, :j]) / d)
+    return low
+
+
+def triangular_solve(t: jax.Array, b: jax.Array, lower: bool) -> jax.Array:
+    """``x`` with ``t x = b`` for a triangular ``t`` (n, n) and ``b`` (n, k), by substitution one row at a
+    time (unrolled): forward for a lower ``t``, backward for an upper one."""
+    n = t.shape[0]
+    x = jnp.zeros_like(b)
+    for i in (range(n) if lower else range(n - 1, -1, -1)):
+        done = slice(0, i) if lower else slice(i + 1, n)
+        x = x.at[i].set((b[i] - t[i, done] @ x[done]) / t[i, i])
+    return x
+
+
 def triangular_inverse(r: jax.Array) -> jax.Array:
     """Inverse of an upper-triangular ``r`` (n, n) by back substitution, one row at a time (unrolled)."""
-    n = r.shape[0]
-    eye = jnp.eye(n, dtype=r.dtype)
-    inv = jnp.zeros_like(r)
-    for i in range(n - 1, -1, -1):
-        inv = inv.at[i].set((eye[i] - r[i, i + 1:] @ inv[i + 1:]) / r[i, i])
-    return inv
+    return triangular_solve(r, jnp.eye(r.shape[0], dtype=r.dtype), lower=False)
 
 
 @jax.named_scope("task_inertia")
@@ -201,12 +223,12 @@ def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
     which the torque clip passes through. robosuite's ``opspace_matrices`` uses a pseudo-inverse here for the
     same reason.
     """
-    chol = jnp.linalg.cholesky(kin.mass)
-    b = solve_triangular(chol, kin.jac.T, lower=True)         # (7, 6)
+    chol = cholesky(kin.mass)
+    b = triangular_solve(chol, kin.jac.T, lower=True)          # (7, 6)
     delta = SINGULAR_DAMPING * jnp.sqrt(jnp.sum(b * b))
     r_inv = triangular_inverse(damped_triangular(b, jnp.maximum(delta, jnp.finfo(b.dtype).tiny)))
     lam = r_inv @ r_inv.T
-    minv_jt = solve_triangular(chol.T, b, lower=False)        # L^-T L^-1 J^T
+    minv_jt = triangular_solve(chol.T, b, lower=False)         # L^-T L^-1 J^T
     return 0.5 * (lam + lam.T), minv_jt
 
 
