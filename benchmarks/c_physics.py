@@ -233,10 +233,10 @@ def main(argv=None):
         return policy.flatten_obs({**obs, prev_key: prev}, pcfg.obs_keys)
 
     def c_loop(shards: int, nthread: int, with_policy: bool):
-        """The C loop over ``shards`` XLA devices, each stepping its own slice of the batch in its own
-        ``Batch`` of ``nthread`` threads: with 2 shards of 1 thread, one core computes a slice's controller
-        while the other steps the other slice's physics. ``with_policy``: the policy picks each step's
-        command and gripper, as ``policy_actor`` does; else the held descent."""
+        """``(run, the batches it steps)`` of the C loop over ``shards`` XLA devices, each stepping its own
+        slice of the batch in its own ``Batch`` of ``nthread`` threads: with 2 shards of 1 thread, one core
+        computes a slice's controller while the other steps the other slice's physics. ``with_policy``: the
+        policy picks each step's command and gripper, as ``policy_actor`` does; else the held descent."""
         sims = []  # the batches the jitted step's callbacks step: fresh ones for each run
         width = n // shards
 
@@ -291,14 +291,13 @@ def main(argv=None):
                 out.append(np.asarray(carry[1]["pos"]))
             return np.stack(out, 1), time.perf_counter() - t0, carry
 
-        run.sims = sims
-        return run
+        return run, sims
 
     ndev = jax.local_device_count()
     layouts = [(1, args.nthread)] + ([(ndev, 1)] if ndev > 1 and n % ndev == 0 else [])
     for with_policy in (False, True):
         for shards, nthread in layouts:
-            run = c_loop(shards, nthread, with_policy)
+            run, sims = c_loop(shards, nthread, with_policy)
             _, first, _ = run()     # compiles
             times = []
             for _ in range(args.reps):
@@ -309,7 +308,7 @@ def main(argv=None):
             row(f"{what} ({shards} XLA device{'s' * (shards > 1)}, {shards} x {nthread}-thread Batch)",
                 run_s, first - run_s, shards)
             rows[-1]["run_s_reps"] = times
-            rows[-1]["c_warned_sims"] = sum(sim.warned() for sim in run.sims)
+            rows[-1]["c_warned_sims"] = sum(sim.warned() for sim in sims)
             if not with_policy and mjx_pos is not None:
                 diff = np.linalg.norm(c_pos - mjx_pos, axis=-1)   # (n, steps) [m]
                 rows[-1]["agreement"] = {
