@@ -2,7 +2,8 @@
 
     python benchmarks/protocol.py [--tasks lift door wipe] [--archs MA WA WA_OSC WA_INT]
                                   [--seeds 10] [--envs 50] [--chunk N] [--size paper|cpu]
-                                  [--horizon-scale 1.0] [--physics iterations=4 ...] [--json out.json]
+                                  [--horizon-scale 1.0] [--physics iterations=4 ...] [--backend mjx|c]
+                                  [--json out.json]
 
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
 initialised policy of the paper's size for that task (SPEC §5; ``--size cpu`` for the small one), at the
@@ -11,7 +12,8 @@ steady-state time, and the jit cache must not grow on the repeat. A random polic
 episodes run towards the horizon (``mean_steps`` says how far they got): close to the worst case for a
 trained policy, whose episodes stop once every one in the batch is done.
 
-Prints one row per evaluation and the totals (compile and steady state apart); ``--json`` keeps them.
+``--backend c`` steps the physics in mujoco C (``wavejax.native``; CPU, Lift and Door), the whole batch at
+once. Prints one row per evaluation and the totals (compile and steady state apart); ``--json`` keeps them.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def device_name() -> str:
 
 
 def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int, chunk: int,
-                    horizon_scale: float, physics: dict | None = None) -> dict:
+                    horizon_scale: float, physics: dict | None = None, backend: str = "mjx") -> dict:
     import jax
 
     from wavejax import cli, evaluate, policy, tasks
@@ -49,13 +51,14 @@ def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int,
     obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
     pparams = policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
     horizon = max(1, int(round(task.horizon * horizon_scale)))
-    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=min(chunk, seeds * envs), horizon=horizon)
-    fn = evaluate.make_eval_fn(task, p, pcfg, cfg.chunk, cfg.horizon)
+    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=min(chunk, seeds * envs), horizon=horizon,
+                              backend=backend)
+    fn = evaluate.make_eval_fn(task, p, pcfg, cfg.chunk, cfg.horizon, backend)
     first = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
     again = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
     if fn._cache_size() != 1:
         raise RuntimeError(f"{task_name} {arch}: recompiled on a repeated call (cache size {fn._cache_size()})")
-    return {"task": task_name, "arch": arch, "size": size, "rollouts": cfg.rollouts, "horizon": horizon,
+    return {"task": task_name, "arch": arch, "backend": backend, "size": size, "rollouts": cfg.rollouts, "horizon": horizon,
             "chunk": cfg.chunk, "first_s": first["seconds"], "steady_s": again["seconds"],
             "compile_s": round(first["seconds"] - again["seconds"], 2), "mean_steps": again["mean_steps"],
             "nan_episodes": again["nan_episodes"], "successes": again["successes"],
@@ -76,6 +79,7 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon-scale", type=float, default=1.0, help="fraction of each task's horizon")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=4 ls_iterations=4")
+    ap.add_argument("--backend", default="mjx", help="mjx, or c: the physics in mujoco C (wavejax.native)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -97,7 +101,8 @@ def main(argv=None) -> int:
     print(header, flush=True)
     for t in args.tasks:
         for a in args.archs:
-            r = evaluate_random(t, a, args.size, args.seeds, args.envs, args.chunk, args.horizon_scale, physics)
+            r = evaluate_random(t, a, args.size, args.seeds, args.envs, args.chunk, args.horizon_scale, physics,
+                                args.backend)
             r["physics"] = physics
             rows.append(r)
             print(f"{t:5} {a:7} {r['rollouts']:>8} {r['horizon']:>7} {r['mean_steps']:>7.0f} {r['compile_s']:>9.1f} "

@@ -188,16 +188,16 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _evaluate(ckpt, seeds, envs, chunk, out_json=None, arch=None, physics=None):
+def _evaluate(ckpt, seeds, envs, chunk, out_json=None, arch=None, physics=None, backend="mjx"):
     """The protocol on a checkpoint, executed as its own architecture or as ``arch`` (one that learns the
     same thing: see :func:`wavejax.architectures.same_training`), with the checkpoint's solver overrides
-    or ``physics``."""
+    or ``physics``, its physics in ``backend`` (``evaluate.BACKENDS``)."""
     from wavejax import evaluate, tasks, train
 
     tcfg, pcfg, params = train.load_policy(ckpt)
     physics = tasks.parse_physics(tcfg.physics) if physics is None else physics
     task = tasks.make(tcfg.task, arch=arch or tcfg.arch, physics=physics)
-    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)
+    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk, backend=backend)
     result = evaluate.evaluate(task, pcfg, params, cfg)
     result["checkpoint"] = str(ckpt)
     result["physics"] = tasks.physics_text(physics)
@@ -210,7 +210,8 @@ def cmd_evaluate(args) -> int:
     _setup_jax(not args.no_cache)
     from wavejax import evaluate
 
-    result = _evaluate(args.checkpoint, args.seeds, args.envs, args.chunk, args.json, physics=_physics(args))
+    result = _evaluate(args.checkpoint, args.seeds, args.envs, args.chunk, args.json, physics=_physics(args),
+                       backend=args.backend)
     print(evaluate.format_table([result]))
     return 0
 
@@ -558,7 +559,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("checkpoint")
     p.add_argument("--seeds", type=_positive("--seeds"), default=10)
     p.add_argument("--envs", type=_positive("--envs"), default=50)
-    p.add_argument("--chunk", type=_positive("--chunk"), default=50)
+    p.add_argument("--chunk", type=_positive("--chunk"), default=50, help="rollouts vmapped at once (MJX)")
+    p.add_argument("--backend", default="mjx",
+                   help="where the physics runs: mjx, or c (mujoco C, CPU only; Lift and Door; several times "
+                   "faster on a CPU, see README)")
     p.add_argument("--json", default=None, help="write the result here")
     _add_physics(p, "to evaluate with (default: the checkpoint's TrainConfig.physics)")
     p.add_argument("--no-cache", action="store_true")

@@ -17,6 +17,10 @@ import numpy as np
 from wavejax import rollout
 
 EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> environment
+#: where the physics runs: MJX (jitted with everything else; any device), or mujoco C (``wavejax.native``:
+#: the controller and policy in JAX, each tick's physics in a ``mujoco.batch.Batch``; several times faster
+#: on a CPU, for tasks without a per-tick state of their own and policies that do not observe "force")
+BACKENDS = ("mjx", "c")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,11 +29,14 @@ class EvalConfig:
     envs: int = 50
     chunk: int = 50
     horizon: int | None = None
+    backend: str = "mjx"   # "mjx", or "c": the physics in mujoco C (wavejax.native; CPU, Lift and Door)
 
     def __post_init__(self):
         for name in ("seeds", "envs", "chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"EvalConfig.{name} = {getattr(self, name)}; must be >= 1")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"EvalConfig.backend = {self.backend!r}; allowed: {list(BACKENDS)}")
 
     @property
     def rollouts(self) -> int:
@@ -43,11 +50,18 @@ def env_keys(seeds: int, envs: int):
     return jax.vmap(per_seed)(jnp.arange(seeds)).reshape(-1)
 
 
-def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None):
+def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None, backend: str = "mjx"):
     """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments.
 
     ``reward`` is the task's final reward: its progress (Wipe: the proportion of blobs wiped), which says
-    more than success where success is all or nothing."""
+    more than success where success is all or nothing. ``backend`` (:data:`BACKENDS`) "c" steps the physics
+    in mujoco C (``wavejax.native.make_eval_fn``), the whole batch at once: ``chunk`` is unused."""
+    if backend == "c":
+        from wavejax import native
+
+        return native.make_eval_fn(task, params, policy_config, horizon)
+    if backend != "mjx":
+        raise ValueError(f"backend = {backend!r}; allowed: {list(BACKENDS)}")
     actor = rollout.policy_actor(task, params, policy_config)
 
     def one(key, pparams):
@@ -76,16 +90,16 @@ def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn
     """Run the protocol; returns the summary with timing (compile time reported apart)."""
     params = params or task.default_params()
     chunk = min(cfg.chunk, cfg.rollouts)
-    if cfg.rollouts % chunk:
+    if cfg.backend == "mjx" and cfg.rollouts % chunk:
         raise ValueError(f"seeds x envs = {cfg.rollouts} is not a multiple of chunk = {chunk}")
-    fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon)
+    fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon, cfg.backend)
     keys = jax.device_put(env_keys(cfg.seeds, cfg.envs))
     t0 = time.perf_counter()
     success, nan, steps, reward = jax.block_until_ready(fn(keys, pparams))
     seconds = time.perf_counter() - t0
     out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs, np.asarray(reward))
     out.update(seconds=round(seconds, 2), mean_steps=float(np.asarray(steps).mean()), rollouts=cfg.rollouts,
-               task=task.name, arch=task.arch.name)
+               task=task.name, arch=task.arch.name, backend=cfg.backend)
     return out
 
 

@@ -145,11 +145,17 @@ def tcp_jacobian(robot: Robot, d: mjx.Data) -> jax.Array:
     return jnp.concatenate([jacp.T, cdof[:, :3].T], axis=0)
 
 
-def kinematics(m: mjx.Model, robot: Robot, d: mjx.Data) -> Kinematics:
-    """End-effector state of ``d``; needs ``d`` after ``fwd_position`` and ``fwd_velocity``."""
+def kinematics(m: mjx.Model, robot: Robot, d: mjx.Data, mass: jax.Array | None = None) -> Kinematics:
+    """End-effector state of ``d``; needs ``d`` after ``fwd_position`` and ``fwd_velocity``.
+
+    ``mass`` is the arm's (7, 7) joint-space inertia, taken from ``mjx.full_m(m, d)`` if None; data from
+    elsewhere (mujoco C's, in ``wavejax.native``) passes its own, and then ``d`` need only have the fields
+    read here and by :func:`tcp_jacobian`.
+    """
     jac = tcp_jacobian(robot, d)
     qd = d.qvel[robot.arm_dof]
-    mass = mjx.full_m(m, d)[robot.arm_dof[:, None], robot.arm_dof[None, :]]
+    if mass is None:
+        mass = mjx.full_m(m, d)[robot.arm_dof[:, None], robot.arm_dof[None, :]]
     return Kinematics(
         pos=d.site_xpos[robot.tcp_site],
         quat=spatial.mat_to_quat(d.site_xmat[robot.tcp_site].reshape(3, 3)),

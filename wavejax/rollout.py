@@ -159,6 +159,13 @@ def batched(fn: Callable, xs, chunk: int):
     return jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(xs)
 
 
+def push_window(buf: jax.Array, mask: jax.Array, obs: jax.Array):
+    """The context window ``(buf (T, O), mask (T,))``, oldest first, with ``obs`` (O,) appended and the
+    oldest dropped: the layout of the training windows, steps before the episode's start masked out."""
+    return (jnp.concatenate([buf[1:], obs[None]], axis=0),
+            jnp.concatenate([mask[1:], jnp.ones((1,), bool)]))
+
+
 def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
     """A learned policy (``wavejax.policy``) acting at 20 Hz, held or ramped as its architecture says.
 
@@ -181,9 +188,7 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
     def step(astate, ts: TaskState, key):
         del key
         buf, mask, pparams = astate
-        obs = policy.flatten_obs(ts.obs, config.obs_keys)
-        buf = jnp.concatenate([buf[1:], obs[None]], axis=0)
-        mask = jnp.concatenate([mask[1:], jnp.ones((1,), bool)])
+        buf, mask = push_window(buf, mask, policy.flatten_obs(ts.obs, config.obs_keys))
         with jax.named_scope("policy"):
             action = policy.act(config, pparams, buf, mask)
         if action.shape[0] == 6:

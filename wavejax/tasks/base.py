@@ -99,6 +99,9 @@ class Task(NamedTuple):
     reset: Callable[[TaskParams, jax.Array], TaskState]
     step: Callable[[TaskParams, TaskState, jax.Array], TaskState]
     advance: Callable[..., tuple]
+    observe: Callable[..., dict]
+    move_gripper: Callable[[jax.Array, jax.Array], jax.Array]
+    finger_target: Callable[[jax.Array], jax.Array]
 
 
 def physics_tick(m: mjx.Model, d: mjx.Data, control: Callable[[mjx.Data], tuple]):
@@ -180,18 +183,31 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         return TaskParams(gains=controller_config.gains(), ranges=spec.default_ranges())
 
     def finger_target(gripper):
+        """The finger servos' target [m] for a normalised finger state (+1 closed, -1 open)."""
         return robot_lib.FINGER_OPEN * 0.5 * (1.0 - gripper)
 
-    def observe(m_ep, d, episode, task, ctrl_mean):
-        kin_pos = d.site_xpos[rb.tcp_site]
+    def move_gripper(gripper, gripper_cmd):
+        """The finger state after one policy step of ``gripper_cmd`` (its sign: close, hold or open)."""
+        if not spec.has_gripper:
+            return gripper
+        return jnp.clip(gripper + GRIPPER_RATE * jnp.sign(gripper_cmd), -1.0, 1.0)
+
+    def observe(m_ep, d, episode, task, ctrl_mean, with_force=True):
+        """The observation of one environment: the robot's, then the task's (``spec.observe``).
+
+        ``ctrl_mean`` holds the step's tick-mean waves ``u``, ``v`` and ``xd_r``. ``with_force`` adds the
+        contact wrench (``robot.contact_wrench``), which reads MJX's contacts; a backend without them
+        passes False, and the observation has no ``"force"``.
+        """
         obs = {
-            "ee_pos": kin_pos,
+            "ee_pos": d.site_xpos[rb.tcp_site],
             "ee_quat": spatial.mat_to_quat(d.site_xmat[rb.tcp_site].reshape(3, 3)),
             "prev_u": ctrl_mean["u"],
             "prev_v": ctrl_mean["v"],
             "prev_xd_r": ctrl_mean["xd_r"],
-            "force": robot_lib.contact_wrench(m_ep, rb, d),
         }
+        if with_force:
+            obs["force"] = robot_lib.contact_wrench(m_ep, rb, d)
         if spec.has_gripper:
             obs["gripper_qpos"] = d.qpos[rb.finger_qpos]
         obs.update(spec.observe(m_ep, d, episode, task))
@@ -229,9 +245,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         A finished episode (``state.done``) is frozen: it comes back unchanged.
         """
         m_ep = spec.episode_model(m, state.episode)
-        gripper = state.gripper
-        if spec.has_gripper:
-            gripper = jnp.clip(gripper + GRIPPER_RATE * jnp.sign(gripper_cmd), -1.0, 1.0)
+        gripper = move_gripper(state.gripper, gripper_cmd)
         target = finger_target(gripper)
 
         def tick(carry, k):
@@ -276,4 +290,5 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
 
     return Task(name=spec.name, arch=arch_, loop=loop, horizon=spec.horizon, has_gripper=spec.has_gripper,
                 mj_model=mj_model, model=m, robot=rb, spec=spec, default_params=default_params,
-                reset=reset, step=step, advance=advance)
+                reset=reset, step=step, advance=advance, observe=observe, move_gripper=move_gripper,
+                finger_target=finger_target)

@@ -1,0 +1,128 @@
+"""The mujoco C backend (wavejax.native): agreement with MJX, every architecture, determinism, the jit cache,
+NaN and instability reporting, and the clear refusals of what it does not run."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import architectures, evaluate, native, policy, tasks
+from conftest import VBATCH
+
+#: a wave down and to the side with the gripper closing (the arm starts slowly: 5 mrad in 8 policy steps)
+ACTION = jnp.array([0.8, 0.0, -0.8, 0.0, 0.0, 0.3, 1.0])
+
+
+def held(task, horizon=None):
+    """Rollouts whose actor holds the action it is given (its ``act_input``)."""
+    keys = policy.obs_keys_for(task, task.arch.name)
+    return native.Rollouts(task, task.default_params(), lambda action, w, m: action, keys, context=2,
+                           horizon=horizon)
+
+
+@pytest.fixture(scope="module")
+def lift_held(lift_wa):
+    """Lift WA's held-action rollouts, compiled once for the module (the horizon is a run argument)."""
+    return held(lift_wa)
+
+
+def small_policy(task, context=4):
+    keys = policy.obs_keys_for(task, task.arch.name)
+    cfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0, action_dim=7, layers=1, heads=2,
+                              embed=16, hidden=16, context=context)
+    obs = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
+    return cfg, policy.init(cfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
+
+
+def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_vreset, lift_vstep, lift_held):
+    """The same reset states and held action through MJX (float32) and mujoco C (float64), eight policy
+    steps of 25 ticks: the arm, fingers and cube end within 1e-4 of each other, against 3 mrad or more of
+    travel."""
+    p = lift_wa.default_params()
+    keys = jax.random.split(jax.random.key(3), VBATCH)
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (VBATCH,) + x.shape), p)
+    s0 = lift_vreset(params, keys)
+    s = s0
+    for _ in range(8):
+        s = lift_vstep(params, s, jnp.broadcast_to(ACTION, (VBATCH, 7)))
+    r = lift_held.run(keys, ACTION, horizon=8)
+    assert not r["nan"].any() and (r["steps"] == 8).all() and not r["warnings"].any()
+    qpos = np.asarray(s.data.qpos)
+    travel = np.abs(qpos - np.asarray(s0.data.qpos))[:, lift_wa.robot.arm_qpos].max(1)
+    assert travel.min() > 3e-3
+    np.testing.assert_allclose(r["qpos"][:, :12], qpos[:, :12], atol=1e-4)  # arm, fingers, cube position
+
+
+@pytest.mark.parametrize("name", ["lift", "door"])
+def test_episode_model_fields_reach_every_c_simulation(name):
+    """Each simulation starts where MJX's reset put it, with its episode's model (Lift's cube size and
+    mass, Door's frame pose): every body and site position agrees."""
+    task = tasks.make(name)
+    keys = jax.random.split(jax.random.key(0), 4)
+    ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), keys)
+    fields = native.episode_fields(task, ts.episode)
+    assert set(fields) == ({"geom_size", "body_mass", "body_inertia"} if name == "lift" else {"body_pos", "body_quat"})
+    sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl), fields)
+    f = sim.fields()
+    np.testing.assert_allclose(f["xpos"], ts.data.xpos, atol=1e-5)
+    np.testing.assert_allclose(f["site_xpos"], ts.data.site_xpos, atol=1e-5)
+    if name == "lift":  # the cube's mass reaches the physics: a heavier cube has a larger inertia entry
+        mass = fields["body_mass"][:, task.mj_model.body("cube").id]
+        assert np.ptp(mass) > 0
+
+
+@pytest.mark.parametrize("arch", sorted(set(architectures.ARCHITECTURES) - {"WA"}))  # WA: the tests around
+def test_every_architecture_runs_on_c_physics(arch):
+    task = tasks.make("lift", arch=arch)
+    # a tenth of the wave: MA reads the command as a velocity [m/s, rad/s]
+    r = held(task, horizon=1).run(jax.random.split(jax.random.key(0), 2), ACTION.at[:6].multiply(0.1))
+    assert (r["steps"] == 1).all() and not r["nan"].any()
+    assert np.isfinite(r["qpos"]).all()
+
+
+def test_c_evaluation_is_deterministic_and_compiles_once(lift_wa):
+    task = lift_wa
+    cfg, params = small_policy(task)
+    ecfg = evaluate.EvalConfig(seeds=2, envs=3, horizon=3, backend="c")
+    fn = evaluate.make_eval_fn(task, task.default_params(), cfg, ecfg.chunk, ecfg.horizon, backend="c")
+    a = evaluate.evaluate(task, cfg, params, ecfg, eval_fn=fn)
+    b = evaluate.evaluate(task, cfg, params, ecfg, eval_fn=fn)
+    assert fn._cache_size() == 1
+    assert a["per_env_success"] == b["per_env_success"] and a["mean_reward"] == b["mean_reward"]
+    assert a["rollouts"] == 6 and a["mean_steps"] == 3 and a["nan_episodes"] == 0 and a["backend"] == "c"
+
+
+def test_a_nan_action_ends_every_episode_as_nan_not_as_failure(lift_held):
+    r = lift_held.run(jax.random.split(jax.random.key(0), VBATCH), jnp.full(7, jnp.nan), horizon=4)
+    assert r["nan"].all() and not r["success"].any() and (r["steps"] == 1).all()
+
+
+def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa):
+    """A blow-up (MuJoCo C warns and resets the data) and a non-finite torque each end their simulation
+    alone; the others step on."""
+    task = lift_wa
+    ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), jax.random.split(jax.random.key(0), 3))
+    sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl),
+                         native.episode_fields(task, ts.episode))
+    sim.batch.qvel[1, 0] = 1e12
+    tau = np.zeros((3, 7), np.float32)
+    tau[2, 3] = np.nan
+    active = np.ones(3, bool)
+    _, bad = sim.tick(tau, np.zeros(3), active)
+    assert bad.tolist() == [False, True, True]
+    time = sim.batch.bind("time").copy()
+    _, bad = sim.tick(np.zeros((3, 7)), np.zeros(3), active)
+    moved = sim.batch.bind("time") - time
+    assert bad.tolist() == [False, True, True] and moved[0] > 0 and (moved[1:] == 0).all()
+
+
+def test_what_the_c_backend_does_not_run_is_refused_clearly(lift_wa):
+    wipe = tasks.make("wipe", arch="WA")
+    with pytest.raises(NotImplementedError, match="state of its own"):
+        held(wipe)
+    lift = lift_wa
+    keys = policy.obs_keys_for(lift, "WA", observe_force=True)
+    with pytest.raises(NotImplementedError, match="'force'"):
+        native.Rollouts(lift, lift.default_params(), lambda a, w, m: a, keys, context=2)
+    with pytest.raises(ValueError, match="EvalConfig.backend = 'gpu'"):
+        evaluate.EvalConfig(backend="gpu")

@@ -1,0 +1,390 @@
+"""Rollouts with the physics stepped in mujoco C, the controller and policy kept in JAX: a CPU backend.
+
+On a CPU, MJX's constraint solver costs most of a tick, and mujoco C steps the same model several times
+faster (benchmarks/NOTES.md §11). Here every simulation is one ``MjData`` of a ``mujoco.batch.Batch``,
+and each policy step is one jitted call: the observation, the policy's action, then 25 ticks, each of them
+the architecture's controller (``controllers.CONTROLLERS``, vmapped) followed by an ``io_callback`` that
+writes the torques, steps the batch once and returns, at the new state, what the controller and the task's
+hooks read (:class:`CData`). A tick is the same ``mj_step1`` / control / ``mj_step2`` split as MJX's
+``tasks.base.physics_tick``; what differs is float64 physics and MuJoCo C's own contact and solver code,
+so trajectories agree with MJX's closely over a few steps (the tests check 1e-4 m) and then, in closed
+loop, part as two float precisions do.
+
+The batch is split over the XLA CPU devices (``shard_map``, one device per core by default; see
+``wavejax.cli.set_xla_flags``), each with its own one-thread ``Batch`` for its slice, so one core's
+controller overlaps another's physics. A finished episode is frozen as in ``Task.advance``: its results
+stay those of the step that ended it, and its simulation is no longer stepped. The host loop stops once
+every episode is done.
+
+What it does not do yet, and says so (``NotImplementedError``):
+
+* tasks with a state of their own updated every tick (Wipe's ``update_task`` reads contacts, whose layout
+  in mujoco C changes from tick to tick);
+* policies that observe the contact wrench ``"force"`` (``robot.contact_wrench`` reads MJX's contacts);
+* task hooks that read a data field :class:`CData` does not carry.
+
+A simulation whose state stops being finite, whose torques are not finite, or that MuJoCo C warns is
+unstable (bad qpos, qvel, qacc or ctrl; C then resets it to the model's defaults) ends there as a NaN
+episode: neither a success nor a failure, as in MJX's path.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jax.experimental import io_callback
+
+from wavejax import controllers, robot as robot_lib, rollout
+from wavejax.tasks.base import TICKS, Task, TaskParams, hold_or_ramp, keep_task_state, no_task_state
+
+#: MuJoCo C's warnings of an unstable simulation; it resets the simulation's data when it raises them
+UNSTABLE = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                           mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)]
+
+
+class CData(NamedTuple):
+    """The ``mjx.Data`` fields the controller (``robot.kinematics``) and the task hooks may read, from C."""
+
+    qpos: Any
+    qvel: Any
+    xpos: Any
+    xquat: Any
+    site_xpos: Any
+    site_xmat: Any
+    cdof: Any
+    subtree_com: Any
+    qfrc_bias: Any
+
+
+def mass_gather(mj_model: mujoco.MjModel, dofs) -> np.ndarray:
+    """Indices into ``MjData.M`` (sparse rows of the lower triangle) of the dense (len(dofs),)*2 block."""
+    where = {}
+    for i in range(mj_model.nv):
+        start = mj_model.M_rowadr[i]
+        for k in range(start, start + mj_model.M_rownnz[i]):
+            j = int(mj_model.M_colind[k])
+            where[(i, j)] = where[(j, i)] = k
+    return np.array([[where[(int(i), int(j))] for j in dofs] for i in dofs])
+
+
+def episode_fields(task: Task, episodes) -> dict[str, np.ndarray]:
+    """The ``MjModel`` arrays that ``task.spec.episode_model`` sets, per episode: {name: (n, ...)}.
+
+    Found by tracing the hook: an array it leaves alone comes back as the very input, so no task needs
+    to list its fields, and only those it sets are computed for the batch. A field it sets that is not a
+    plain ``MjModel`` array is a ``NotImplementedError``, not a silent skip.
+    """
+    m = task.mj_model
+    one = jax.tree.map(lambda x: x[0], episodes)
+    found = []
+
+    def probe(model, episode):
+        paths = jax.tree_util.tree_flatten_with_path(model)[0]
+        out = jax.tree.leaves(task.spec.episode_model(model, episode))
+        found[:] = [(i, jax.tree_util.keystr(p).lstrip(".")) for i, ((p, a), b) in enumerate(zip(paths, out))
+                    if a is not b]
+        return ()
+
+    jax.eval_shape(probe, task.model, one)
+    for _, name in found:
+        field = getattr(m, name, None) if name.isidentifier() else None
+        if not isinstance(field, np.ndarray):
+            raise NotImplementedError(f"{task.name}'s episode_model sets {name!r}, which mujoco.batch cannot set "
+                                      "per simulation")
+    index = [i for i, _ in found]
+    values = jax.jit(jax.vmap(lambda ep: [jax.tree.leaves(task.spec.episode_model(task.model, ep))[i]
+                                          for i in index]))(episodes)
+    return {name: np.asarray(v) for (_, name), v in zip(found, values)}
+
+
+class Physics:
+    """A ``mujoco.batch.Batch`` of one slice of the environments, started at given states.
+
+    Args:
+      task: the task (its ``mj_model`` is copied into the batch).
+      qpos: (n, nq) initial positions (velocities are zero).
+      ctrl: (n, nu) initial controls.
+      model_fields: per-simulation model arrays (:func:`episode_fields`).
+      nthread: the batch's threads.
+    """
+
+    def __init__(self, task: Task, qpos, ctrl, model_fields: dict, nthread: int = 1):
+        from mujoco import batch as mj_batch
+
+        m, rb = task.mj_model, task.robot
+        n = qpos.shape[0]
+        self.batch = b = mj_batch.Batch(m, nsim=n, nthread=nthread, persistent=True)
+        for name, value in model_fields.items():
+            b.expand(name)[...] = value
+        b.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        b.qpos = np.asarray(qpos, np.float64)
+        b.qvel = 0.0
+        self.ctrl = b.bind("ctrl")
+        self.ctrl[:] = np.asarray(ctrl, np.float64)
+        b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.views = {k: b.bind(k) for k in CData._fields + ("M",)}
+        self.mass_idx = mass_gather(m, rb.arm_dof)
+        self.arm_ctrl, self.finger_ctrl = np.asarray(rb.arm_ctrl), np.asarray(rb.finger_ctrl)
+        self.bad = np.zeros(n, bool)       # ended as unstable (the NaN episodes)
+        self._warnings = self._unstable_count()
+
+    def _unstable_count(self) -> np.ndarray:
+        return self.batch.warning[:, UNSTABLE, 1].sum(-1)
+
+    def warnings(self) -> np.ndarray:
+        """(nsim, mjNWARNING) warning counts MuJoCo C has raised for each simulation."""
+        return self.batch.warning[..., 1].copy()
+
+    def fields(self) -> dict:
+        """:class:`CData`'s fields and the arm's mass matrix ``"mass"`` (n, 7, 7), at the current state, float32."""
+        v = self.views
+        out = {k: np.asarray(v[k], np.float32) for k in CData._fields}
+        out["mass"] = np.asarray(v["M"][:, self.mass_idx], np.float32)
+        return out
+
+    def tick(self, tau, fingers, active):
+        """Write the arm torques (n, 7) and finger targets (n,), step the ``active`` (n,) simulations once.
+
+        Returns (:meth:`fields` at the new state, the (n,) flags of simulations ended as unstable so far).
+        """
+        tau, active = np.asarray(tau), np.asarray(active)
+        self.bad |= active & ~np.isfinite(tau).all(-1)
+        run = active & ~self.bad
+        self.ctrl[:, self.arm_ctrl] = np.where(run[:, None], tau, 0.0)
+        if self.finger_ctrl.size:
+            self.ctrl[:, self.finger_ctrl] = np.asarray(fingers)[:, None]
+        if run.all():
+            self.batch.step(stage=mujoco.mjtStage.mjSTAGE_VEL)
+        elif run.any():
+            self.batch.step(ids=np.flatnonzero(run), stage=mujoco.mjtStage.mjSTAGE_VEL)
+        count = self._unstable_count()
+        v = self.views
+        finite = np.isfinite(v["qpos"]).all(-1) & np.isfinite(v["qvel"]).all(-1)
+        self.bad |= run & ((count > self._warnings) | ~finite)
+        self._warnings = count
+        return self.fields(), self.bad.copy()
+
+
+class Carry(NamedTuple):
+    """The state of a batch between policy steps (leading axis: environments)."""
+
+    ctrl: controllers.ControllerState
+    data: dict          # Physics.fields
+    episode: Any
+    window: jax.Array   # (n, context, obs) the policy's context window
+    mask: jax.Array     # (n, context)
+    command: jax.Array  # (n, 6) the command in force
+    gripper: jax.Array  # (n,)
+    means: dict         # the last step's tick-mean waves u, v, xd_r, (n, 6) each
+    success: jax.Array
+    reward: jax.Array
+    nan: jax.Array
+    done: jax.Array
+    t: jax.Array
+
+
+class Rollouts:
+    """Batched rollouts of an actor that maps a context window to an action, physics in mujoco C.
+
+    Args:
+      task: a task whose hooks read only :class:`CData` (Lift, Door).
+      params: the task's params.
+      act: ``act(act_input, window (T, O), mask (T,)) -> action`` (7,) (6-D command, gripper) or (6,),
+        for one environment; ``act_input`` (the policy's params) is the same for the whole batch.
+      obs_keys: the observation keys the actor's window is made of, in order (``policy.flatten_obs``).
+      context: the window's length T.
+      horizon: policy steps per episode; the task's if None. :meth:`run` may override it (no recompile).
+      devices: XLA CPU devices to split the batch over (the most that divides the batch, up to this); all
+        local CPU devices if None.
+      nthread: threads of each device's ``Batch``; the CPUs divided among the devices if None.
+    """
+
+    def __init__(self, task: Task, params: TaskParams, act: Callable, obs_keys: tuple, context: int,
+                 horizon: int | None = None, devices: int | None = None, nthread: int | None = None):
+        spec = task.spec
+        if spec.update_task is not keep_task_state or spec.init_task is not no_task_state:
+            raise NotImplementedError(f"task {task.name!r} keeps a state of its own, updated every tick from the "
+                                      "physics (Wipe's reads contacts); the mujoco C backend does not run such "
+                                      "hooks yet: use the MJX backend")
+        if "force" in obs_keys:
+            raise NotImplementedError("the policy observes the contact wrench 'force', which the mujoco C backend "
+                                      "does not compute yet (robot.contact_wrench reads MJX's contacts): use the "
+                                      "MJX backend")
+        self.task, self.params, self.act = task, params, act
+        self.obs_keys, self.context = tuple(obs_keys), int(context)
+        self.horizon = int(horizon or task.horizon)
+        self.cpus = jax.devices("cpu")
+        self.devices = min(devices or len(self.cpus), len(self.cpus))
+        self.nthread = nthread
+        self._reset = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))
+        self._steps: dict[int, Callable] = {}
+        self._inits: dict[int, Callable] = {}
+        self._sims: list[Physics] = []
+
+    # --- one environment's pieces, in JAX ------------------------------------------------------------
+    def _kinematics(self, f):
+        return robot_lib.kinematics(None, self.task.robot, CData(**{k: f[k] for k in CData._fields}), f["mass"])
+
+    def _observe(self, f, episode, means, last_action):
+        """The flat observation the actor sees: ``Task.observe`` without the contact wrench, and the
+        actor's own last action as the previous action (as ``rollout.policy_actor`` does)."""
+        from wavejax import policy
+
+        task = self.task
+        m_ep = task.spec.episode_model(task.model, episode)
+        obs = task.observe(m_ep, CData(**{k: f[k] for k in CData._fields}), episode, (), means, with_force=False)
+        obs[task.arch.action_obs[0]] = last_action
+        return policy.flatten_obs(obs, self.obs_keys)
+
+    def _evaluate(self, f, episode):
+        task = self.task
+        m_ep = task.spec.episode_model(task.model, episode)
+        return task.spec.evaluate(m_ep, CData(**{k: f[k] for k in CData._fields}), episode, ())
+
+    # --- the jitted programs, one per device count ---------------------------------------------------
+    def _mesh(self, shards):
+        return jax.sharding.Mesh(np.array(self.cpus[:shards]), ("batch",))
+
+    def _sharded(self, fn, shards, in_specs):
+        P = jax.sharding.PartitionSpec
+        return jax.jit(jax.shard_map(fn, mesh=self._mesh(shards), in_specs=in_specs, out_specs=P("batch"),
+                                     check_vma=False))
+
+    def _init_fn(self, shards):
+        if shards not in self._inits:
+            def init(f, episode, gripper):
+                n = gripper.shape[0]
+                cs = jax.vmap(lambda f: controllers.init_state(self._kinematics(f)))(f)
+                zero = jnp.zeros((n, 6), jnp.float32)
+                means = {"u": zero, "v": zero, "xd_r": zero}
+                obs = jax.vmap(self._observe)(f, episode, means, zero)
+                false = jnp.zeros(n, bool)
+                return Carry(ctrl=cs, data=f, episode=episode,
+                             window=jnp.zeros((n, self.context, obs.shape[-1]), jnp.float32),
+                             mask=jnp.zeros((n, self.context), bool), command=zero, gripper=gripper, means=means,
+                             success=false, reward=jnp.zeros(n, jnp.float32), nan=false, done=false,
+                             t=jnp.zeros(n, jnp.int32))
+
+            P = jax.sharding.PartitionSpec
+            self._inits[shards] = self._sharded(init, shards, (P("batch"),) * 3)
+        return self._inits[shards]
+
+    def _step_fn(self, shards):
+        if shards in self._steps:
+            return self._steps[shards]
+        task, params, rb = self.task, self.params, self.task.robot
+        controller = controllers.CONTROLLERS[task.arch.controller]
+        tau_limit = jnp.asarray(rb.tau_limit, jnp.float32)
+        hold = hold_or_ramp(task.arch.interpolate)
+        sims = self._sims
+
+        def host_tick(shard, tau, fingers, active):
+            return sims[int(shard)].tick(tau, fingers, active)
+
+        def step(c: Carry, act_input, horizon):
+            width = c.t.shape[0]
+            shapes = (jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), c.data),
+                      jax.ShapeDtypeStruct((width,), jnp.bool_))
+            obs = jax.vmap(self._observe)(c.data, c.episode, c.means, c.command)
+            window, mask = jax.vmap(rollout.push_window)(c.window, c.mask, obs)
+            action = jax.vmap(lambda w, m: self.act(act_input, w, m))(window, mask)
+            new = action[:, :6]
+            grip = action[:, 6] if action.shape[-1] > 6 else jnp.zeros(width)
+            gripper = jax.vmap(task.move_gripper)(c.gripper, grip)
+            fingers = jax.vmap(task.finger_target)(gripper)
+            shard = jax.lax.axis_index("batch")
+            active = ~c.done
+
+            def tick(carry, k):
+                cs, f, _ = carry
+                command = jax.vmap(lambda old, nw: hold((old, nw), None, k)[0])(c.command, new)
+
+                def control(cs, f, command):
+                    return controller(params.gains, cs, command, self._kinematics(f), tau_limit=tau_limit,
+                                      loop=task.loop)
+
+                tau, cs = jax.vmap(control)(cs, f, command)
+                f, bad = io_callback(host_tick, shapes, shard, tau, fingers, active)
+                return (cs, f, bad), (cs.u, cs.v, cs.xd_r)
+
+            (cs, f, bad), (u, v, xd_r) = jax.lax.scan(tick, (c.ctrl, c.data, jnp.zeros(width, bool)),
+                                                      jnp.arange(TICKS, dtype=jnp.float32))
+            success, reward, failed = jax.vmap(self._evaluate)(f, c.episode)
+            finite = ~bad
+            t = c.t + 1
+            keep = lambda old, nw: jnp.where(c.done.reshape((-1,) + (1,) * (nw.ndim - 1)), old, nw)
+            out = Carry(ctrl=cs, data=f, episode=c.episode, window=window, mask=mask, command=new, gripper=gripper,
+                        means={"u": u.mean(0), "v": v.mean(0), "xd_r": xd_r.mean(0)},
+                        success=keep(c.success, success & finite),
+                        reward=keep(c.reward, jnp.where(finite, reward, 0.0)),
+                        nan=keep(c.nan, bad), done=c.done | success | failed | bad | (t >= horizon),
+                        t=keep(c.t, t))
+            return out
+
+        P = jax.sharding.PartitionSpec
+        self._steps[shards] = self._sharded(step, shards, (P("batch"), P(), P()))
+        return self._steps[shards]
+
+    def _cache_size(self) -> int:
+        """Programs compiled for the policy step, over every device count used (as a jitted function's)."""
+        return sum(f._cache_size() for f in self._steps.values())
+
+    # --- the host loop -------------------------------------------------------------------------------
+    def run(self, keys, act_input, horizon: int | None = None) -> dict:
+        """Reset an environment per key and run every one until it is done or ``horizon`` (the one given
+        at construction if None).
+
+        Returns numpy arrays over environments: ``success``, ``nan``, ``steps`` (policy steps taken),
+        ``reward`` (the task's final reward), ``qpos`` (n, nq) at the end, and ``warnings`` (n, mjNWARNING),
+        MuJoCo C's warning counts.
+        """
+        horizon = int(horizon or self.horizon)
+        if horizon < 1:
+            raise ValueError(f"horizon = {horizon}; must be >= 1")
+        n = keys.shape[0]
+        shards = rollout.shard_count(n, 1, self.devices)
+        width = n // shards
+        nthread = self.nthread or max(1, (os.cpu_count() or 1) // shards)
+        ts = self._reset(self.params, keys)
+        qpos, ctrl = np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl)
+        fields = episode_fields(self.task, ts.episode)
+        part = lambda x, i: x[i * width:(i + 1) * width]
+        self._sims[:] = [Physics(self.task, part(qpos, i), part(ctrl, i), {k: part(v, i) for k, v in fields.items()},
+                                 nthread) for i in range(shards)]
+        f = {k: np.concatenate([s.fields()[k] for s in self._sims]) for k in self._sims[0].fields()}
+        try:
+            carry = self._init_fn(shards)(f, ts.episode, ts.gripper)
+            step = self._step_fn(shards)
+            for _ in range(horizon):
+                carry = step(carry, act_input, np.int32(horizon))
+                if np.asarray(carry.done).all():
+                    break
+        except AttributeError as e:  # a hook read a field CData does not carry
+            raise NotImplementedError(f"task {self.task.name!r}: {e}; the mujoco C backend provides "
+                                      f"{CData._fields}") from e
+        return {"success": np.asarray(carry.success), "nan": np.asarray(carry.nan), "steps": np.asarray(carry.t),
+                "reward": np.asarray(carry.reward), "qpos": np.concatenate([s.views["qpos"] for s in self._sims]),
+                "warnings": np.concatenate([s.warnings() for s in self._sims])}
+
+
+def make_eval_fn(task: Task, params: TaskParams, policy_config, horizon: int | None = None,
+                 devices: int | None = None, nthread: int | None = None):
+    """``(keys, policy params) -> (success, nan, steps, reward)``, as ``evaluate.make_eval_fn`` returns, with
+    the physics in mujoco C. The whole batch runs at once (no chunks)."""
+    from wavejax import policy
+
+    runner = Rollouts(task, params, lambda pparams, w, m: policy.act(policy_config, pparams, w, m),
+                      policy_config.obs_keys, policy_config.context, horizon, devices, nthread)
+
+    def fn(keys, pparams):
+        r = runner.run(keys, pparams)
+        return r["success"], r["nan"], r["steps"], r["reward"]
+
+    fn._cache_size = runner._cache_size
+    fn.rollouts = runner
+    return fn
