@@ -18,6 +18,11 @@ figure that other load on a shared machine disturbs far less than wall time: com
   open: the same model and contacts without the controller, the policy or the task's bookkeeping, so the
   floor under the other two modes on the same backend. (The mujoco C baseline starts from ``qpos0`` with
   zero control, where the arm falls: its contacts are not the task's.)
+* ``c-policy``: the ``policy`` mode's loop, the same net and params, with the physics in mujoco C
+  (``wavejax.native.Rollouts``, the ``--backend c`` of evaluation): the controller and policy in JAX, each
+  tick's physics in a ``mujoco.batch.Batch``, the whole batch at once over the XLA devices (no chunks).
+  Its timed call includes the reset and building the batches, as an evaluation call does. Tasks it does
+  not run (Wipe) are skipped.
 
 ``teleop`` and ``policy`` run ``rollout.run_episode`` for ``--steps`` policy steps, and all three modes go
 through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
@@ -42,7 +47,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 TICKS = 25
-MODES = ("teleop", "policy", "physics")
+MODES = ("teleop", "policy", "physics", "c-policy")
 
 
 def cpu_name() -> str:
@@ -168,6 +173,37 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
             "nan_rollouts": nan}
 
 
+def bench_native(task, batch: int, steps: int, policy_size: str = "cpu"):
+    """The ``c-policy`` mode: ``steps`` policy steps of an untrained policy, physics in mujoco C."""
+    import jax
+
+    from wavejax import native, policy, rollout
+
+    pcfg, pparams = untrained_policy(task, policy_size)
+    try:
+        runner = native.Rollouts(task, task.default_params(), lambda pp, w, m: policy.act(pcfg, pp, w, m),
+                                 pcfg.obs_keys, pcfg.context, horizon=steps)
+    except NotImplementedError as e:
+        print(f"# {task.name}: c-policy skipped: {e}", file=sys.stderr)
+        return None
+    keys = jax.random.split(jax.random.key(0), batch)
+    t0 = time.perf_counter()
+    runner.run(keys, pparams)
+    first = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    r = runner.run(keys, pparams)
+    run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    assert runner._cache_size() == 1, "recompiled on a repeated call"
+    nan = int(r["nan"].sum())
+    if nan:
+        print(f"# {task.name} c-policy batch {batch}: {nan} of {batch} rollouts went unstable", file=sys.stderr)
+    ran = int(r["steps"].sum())  # episodes that ended early (a success) stop stepping
+    rate = ran * TICKS / run_s
+    return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
+            "run_s": run_s, "cpu_s": cpu_s, "physics_steps_per_cpu_s": ran * TICKS / cpu_s, "chunk": batch,
+            "shards": rollout.shard_count(batch, 1), "nan_rollouts": nan}
+
+
 def worker(args) -> list[dict]:
     """Runs in a process whose XLA device count was fixed by ``$WAVEJAX_CPU_DEVICES``."""
     from wavejax.cli import _setup_jax
@@ -182,13 +218,18 @@ def worker(args) -> list[dict]:
         task = tasks.make(name, arch=args.arch, physics=tasks.parse_physics(args.physics))
         for mode in args.modes:
             for batch in args.batches:
-                r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size)
+                if mode == "c-policy":
+                    r = bench_native(task, batch, args.steps, args.policy_size)
+                    if r is None:
+                        break
+                else:
+                    r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size)
                 if r is None:
                     print(f"# {name}: no scripted operator; {mode} mode skipped", file=sys.stderr)
                     break
                 r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size,
-                         backend={"physics": "mjx physics only"}.get(mode, f"mjx {mode}")
-                         + (f" ({args.policy_size} net)" if mode == "policy" else ""),
+                         backend={"physics": "mjx physics only", "c-policy": "mujoco C + jax policy"}.get(
+                             mode, f"mjx {mode}") + (f" ({args.policy_size} net)" if "policy" in mode else ""),
                          devices=jax.local_device_count(), device=f"{jax.devices()[0].platform} x{r['shards']}")
                 rows.append(r)
                 print(f"# {name} {mode} batch {batch} devices {r['shards']}: "
@@ -221,14 +262,15 @@ def plot(rows: list[dict], path: str) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    curves = sorted({(r["task"], r["mode"]) for r in rows if r["backend"].startswith("mjx")})
+    baseline = lambda r: r["backend"].startswith("mujoco C rollout")
+    curves = sorted({(r["task"], r["mode"]) for r in rows if not baseline(r)})
     fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 4), squeeze=False)
     for ax, (task, mode) in zip(axes[0], curves):
-        mine = [r for r in rows if r["task"] == task and r.get("mode") == mode and r["backend"].startswith("mjx")]
+        mine = [r for r in rows if r["task"] == task and r.get("mode") == mode and not baseline(r)]
         for shards in sorted({r["shards"] for r in mine}):
             pts = sorted((r["batch"], r["physics_steps_per_s"]) for r in mine if r["shards"] == shards)
             ax.plot(*zip(*pts), marker="o", label=f"{shards} device(s)")
-        base = [r for r in rows if r["task"] == task and r["backend"].startswith("mujoco C")]
+        base = [r for r in rows if r["task"] == task and baseline(r)]
         if base:
             ax.axhline(base[0]["physics_steps_per_s"], ls="--", c="k", label=base[0]["backend"])
         ax.set(xscale="log", yscale="log", xlabel="batch", ylabel="physics steps / s", title=f"{task}, {mode}")

@@ -60,7 +60,7 @@ def test_episode_model_fields_reach_every_c_simulation(name):
     task = tasks.make(name)
     keys = jax.random.split(jax.random.key(0), 4)
     ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), keys)
-    fields = native.episode_fields(task, ts.episode)
+    fields = native.episode_fields_fn(task)(ts.episode)
     assert set(fields) == ({"geom_size", "body_mass", "body_inertia"} if name == "lift" else {"body_pos", "body_quat"})
     sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl), fields)
     f = sim.fields()
@@ -103,7 +103,7 @@ def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa):
     task = lift_wa
     ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), jax.random.split(jax.random.key(0), 3))
     sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl),
-                         native.episode_fields(task, ts.episode))
+                         native.episode_fields_fn(task)(ts.episode))
     sim.batch.qvel[1, 0] = 1e12
     tau = np.zeros((3, 7), np.float32)
     tau[2, 3] = np.nan

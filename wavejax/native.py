@@ -72,15 +72,14 @@ def mass_gather(mj_model: mujoco.MjModel, dofs) -> np.ndarray:
     return np.array([[where[(int(i), int(j))] for j in dofs] for i in dofs])
 
 
-def episode_fields(task: Task, episodes) -> dict[str, np.ndarray]:
-    """The ``MjModel`` arrays that ``task.spec.episode_model`` sets, per episode: {name: (n, ...)}.
+def episode_fields_fn(task: Task) -> Callable[[Any], dict[str, np.ndarray]]:
+    """``episodes -> {name: (n, ...)}``: the ``MjModel`` arrays that ``task.spec.episode_model`` sets, per
+    episode, jitted once.
 
     Found by tracing the hook: an array it leaves alone comes back as the very input, so no task needs
     to list its fields, and only those it sets are computed for the batch. A field it sets that is not a
     plain ``MjModel`` array is a ``NotImplementedError``, not a silent skip.
     """
-    m = task.mj_model
-    one = jax.tree.map(lambda x: x[0], episodes)
     found = []
 
     def probe(model, episode):
@@ -90,16 +89,21 @@ def episode_fields(task: Task, episodes) -> dict[str, np.ndarray]:
                     if a is not b]
         return ()
 
+    one = jax.eval_shape(task.spec.sample_episode, task.default_params().ranges, jax.random.key(0))
     jax.eval_shape(probe, task.model, one)
     for _, name in found:
-        field = getattr(m, name, None) if name.isidentifier() else None
+        field = getattr(task.mj_model, name, None) if name.isidentifier() else None
         if not isinstance(field, np.ndarray):
             raise NotImplementedError(f"{task.name}'s episode_model sets {name!r}, which mujoco.batch cannot set "
                                       "per simulation")
     index = [i for i, _ in found]
     values = jax.jit(jax.vmap(lambda ep: [jax.tree.leaves(task.spec.episode_model(task.model, ep))[i]
-                                          for i in index]))(episodes)
-    return {name: np.asarray(v) for (_, name), v in zip(found, values)}
+                                          for i in index]))
+
+    def fields(episodes):
+        return {name: np.asarray(v) for (_, name), v in zip(found, values(episodes))}
+
+    return fields
 
 
 class Physics:
@@ -109,7 +113,7 @@ class Physics:
       task: the task (its ``mj_model`` is copied into the batch).
       qpos: (n, nq) initial positions (velocities are zero).
       ctrl: (n, nu) initial controls.
-      model_fields: per-simulation model arrays (:func:`episode_fields`).
+      model_fields: per-simulation model arrays (:func:`episode_fields_fn`).
       nthread: the batch's threads.
     """
 
@@ -222,13 +226,18 @@ class Rollouts:
         self.devices = min(devices or len(self.cpus), len(self.cpus))
         self.nthread = nthread
         self._reset = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))
+        self._episode_fields = episode_fields_fn(task)
         self._steps: dict[int, Callable] = {}
         self._inits: dict[int, Callable] = {}
         self._sims: list[Physics] = []
 
     # --- one environment's pieces, in JAX ------------------------------------------------------------
+    @staticmethod
+    def _cdata(f) -> CData:
+        return CData(**{k: f[k] for k in CData._fields})
+
     def _kinematics(self, f):
-        return robot_lib.kinematics(None, self.task.robot, CData(**{k: f[k] for k in CData._fields}), f["mass"])
+        return robot_lib.kinematics(None, self.task.robot, self._cdata(f), f["mass"])
 
     def _observe(self, f, episode, means, last_action):
         """The flat observation the actor sees: ``Task.observe`` without the contact wrench, and the
@@ -237,14 +246,14 @@ class Rollouts:
 
         task = self.task
         m_ep = task.spec.episode_model(task.model, episode)
-        obs = task.observe(m_ep, CData(**{k: f[k] for k in CData._fields}), episode, (), means, with_force=False)
+        obs = task.observe(m_ep, self._cdata(f), episode, (), means, with_force=False)
         obs[task.arch.action_obs[0]] = last_action
         return policy.flatten_obs(obs, self.obs_keys)
 
     def _evaluate(self, f, episode):
         task = self.task
         m_ep = task.spec.episode_model(task.model, episode)
-        return task.spec.evaluate(m_ep, CData(**{k: f[k] for k in CData._fields}), episode, ())
+        return task.spec.evaluate(m_ep, self._cdata(f), episode, ())
 
     # --- the jitted programs, one per device count ---------------------------------------------------
     def _mesh(self, shards):
@@ -352,7 +361,7 @@ class Rollouts:
         nthread = self.nthread or max(1, (os.cpu_count() or 1) // shards)
         ts = self._reset(self.params, keys)
         qpos, ctrl = np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl)
-        fields = episode_fields(self.task, ts.episode)
+        fields = self._episode_fields(ts.episode)
         part = lambda x, i: x[i * width:(i + 1) * width]
         self._sims[:] = [Physics(self.task, part(qpos, i), part(ctrl, i), {k: part(v, i) for k, v in fields.items()},
                                  nthread) for i in range(shards)]
