@@ -363,9 +363,11 @@ class Rollouts:
         qpos, ctrl = np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl)
         fields = self._episode_fields(ts.episode)
         part = lambda x, i: x[i * width:(i + 1) * width]
+        # in place: the jitted step's callback (host_tick) reads this very list
         self._sims[:] = [Physics(self.task, part(qpos, i), part(ctrl, i), {k: part(v, i) for k, v in fields.items()},
                                  nthread) for i in range(shards)]
-        f = {k: np.concatenate([s.fields()[k] for s in self._sims]) for k in self._sims[0].fields()}
+        per_sim = [s.fields() for s in self._sims]
+        f = {k: np.concatenate([x[k] for x in per_sim]) for k in per_sim[0]}
         try:
             carry = self._init_fn(shards)(f, ts.episode, ts.gripper)
             step = self._step_fn(shards)
@@ -394,6 +396,5 @@ def make_eval_fn(task: Task, params: TaskParams, policy_config, horizon: int | N
         r = runner.run(keys, pparams)
         return r["success"], r["nan"], r["steps"], r["reward"]
 
-    fn._cache_size = runner._cache_size
-    fn.rollouts = runner
+    fn._cache_size = runner._cache_size  # as a jitted function has it (benchmarks/protocol.py checks it)
     return fn
