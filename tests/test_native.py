@@ -62,7 +62,8 @@ def test_episode_model_fields_reach_every_c_simulation(name):
     ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), keys)
     fields = native.episode_fields_fn(task)(ts.episode)
     assert set(fields) == ({"geom_size", "body_mass", "body_inertia"} if name == "lift" else {"body_pos", "body_quat"})
-    sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl), fields)
+    read = {k: jax.ShapeDtypeStruct(getattr(ts.data, k).shape[1:], jnp.float32) for k in ("xpos", "site_xpos")}
+    sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl), fields, read)
     f = sim.fields()
     np.testing.assert_allclose(f["xpos"], ts.data.xpos, atol=1e-5)
     np.testing.assert_allclose(f["site_xpos"], ts.data.site_xpos, atol=1e-5)
@@ -116,13 +117,31 @@ def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa):
     assert bad.tolist() == [False, True, True] and moved[0] > 0 and (moved[1:] == 0).all()
 
 
+def test_the_data_read_is_found_by_tracing_the_hooks(lift_wa):
+    """Lift reads the cube's pose (xpos, xquat) and no contact wrench unless the policy observes "force";
+    Wipe's task state reads the geoms (the arm-on-table test) and the wrench (its tool force)."""
+    base = {"qpos", "qvel", "site_xpos", "site_xmat", "cdof", "subtree_com", "qfrc_bias"}
+    assert set(native.data_fields(lift_wa, with_force=False)) == base | {"xpos", "xquat"}
+    assert set(native.data_fields(lift_wa, with_force=True)) == base | {"xpos", "xquat", native.WRENCH}
+    wipe = tasks.make("wipe")
+    assert set(native.data_fields(wipe, with_force=False)) == base | {"geom_xpos", "geom_xmat", native.WRENCH}
+    shapes = native.data_fields(wipe, with_force=False)
+    assert shapes["site_xmat"].shape == (1, 3, 3) and shapes[native.WRENCH].shape == (6,)  # MJX's shapes
+
+
+def test_the_c_model_is_the_tasks_with_a_sensor():
+    """Solver overrides made on the task's model reach the C model; only the sensor is added."""
+    task = tasks.make("lift", physics={"iterations": 3, "guard_condim": 1})
+    m = native.c_model(task)
+    assert m.nsensor == task.mj_model.nsensor + 1 and m.opt.iterations == 3
+    np.testing.assert_array_equal(m.pair_dim, task.mj_model.pair_dim)
+    np.testing.assert_array_equal(m.body_mass, task.mj_model.body_mass)
+
+
 def test_what_the_c_backend_does_not_run_is_refused_clearly(lift_wa):
-    wipe = tasks.make("wipe", arch="WA")
-    with pytest.raises(NotImplementedError, match="state of its own"):
-        held(wipe)
-    lift = lift_wa
-    keys = policy.obs_keys_for(lift, "WA", observe_force=True)
-    with pytest.raises(NotImplementedError, match="'force'"):
-        native.Rollouts(lift, lift.default_params(), lambda a, w, m: a, keys, context=2)
+    # a hook that reads MJX's contact list, which mujoco C's batch does not return per simulation
+    spec = lift_wa.spec._replace(evaluate=lambda m, d, ep, s: (d._impl.contact.dist[0] < 0, 0.0, False))
+    with pytest.raises(NotImplementedError, match=r"reads data \['_impl'\]"):
+        held(lift_wa._replace(spec=spec))
     with pytest.raises(ValueError, match="EvalConfig.backend = 'gpu'"):
         evaluate.EvalConfig(backend="gpu")

@@ -3,6 +3,7 @@
 import jax
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 from wavejax import robot
@@ -46,3 +47,44 @@ def test_model_facts():
     assert not np.any(mj_model.geom_contype) and not np.any(mj_model.geom_conaffinity)
     assert mj_model.npair == 6
     np.testing.assert_allclose(mj_model.dof_armature[:7], 5.0 / np.arange(1, 8), rtol=1e-6)
+
+
+def _wrench_by_contacts(m, d, rb):
+    """contact_wrench's sum, in mujoco C: each hand contact's force (mj_contactForce) turned to the world
+    frame, signed by which side the hand is on, and its moment about the TCP."""
+    w = np.zeros(6)
+    for i in range(d.ncon):
+        c = d.contact[i]
+        side = float(rb.robot_geoms[c.geom2]) - float(rb.robot_geoms[c.geom1])
+        local = np.zeros(6)
+        mujoco.mj_contactForce(m, d, i, local)
+        frame = c.frame.reshape(3, 3)
+        f = local[:3] @ frame * side
+        w += np.r_[f, np.cross(c.pos - d.site_xpos[rb.tcp_site], f) + local[3:] @ frame * side]
+    return w
+
+
+@pytest.mark.parametrize("scene,tool", [("lift.xml", None), ("wipe.xml", "wiping_tool.xml")])
+def test_hand_wrench_sensor_is_the_sum_over_the_hands_contacts(scene, tool):
+    """The contact sensor the mujoco C backend reads, turned into a wrench, is contact_wrench's sum over
+    the hand's contacts (fingers and pads, or the condim-4 tool with its torsion), on every step of an
+    arm falling onto the table and pressing there; and the sensor leaves the dynamics alone."""
+    m = robot.load_model(scene, tool, hand_wrench=True)
+    plain = robot.load_model(scene, tool)
+    rb = robot.make_robot(m)
+    sensor = m.sensor(robot.HAND_WRENCH_SENSOR)
+    d, d_plain = mujoco.MjData(m), mujoco.MjData(plain)
+    rng = np.random.default_rng(0)
+    touching = 0
+    for k in range(1500):
+        tau = rng.normal(0.0, 5.0, 7) + (np.r_[0, 20, 0, -10, 0, 0, 0] if k > 500 else 0.0)
+        d.ctrl[rb.arm_ctrl] = d_plain.ctrl[rb.arm_ctrl] = tau
+        mujoco.mj_step(m, d)
+        mujoco.mj_step(plain, d_plain)
+        net = d.sensordata[sensor.adr[0]:sensor.adr[0] + sensor.dim[0]]
+        got = robot.wrench_from_sensor(net, d.site_xpos[rb.tcp_site])
+        want = _wrench_by_contacts(m, d, rb)
+        np.testing.assert_allclose(got, want, atol=1e-9 * (1 + np.abs(want).max()))
+        touching += np.abs(want[:3]).max() > 1.0
+    assert touching > 100, touching
+    np.testing.assert_array_equal(d.qpos, d_plain.qpos)

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from wavejax import data, operators, robot, spatial, tasks
+from wavejax import data, native, operators, policy, robot, spatial, tasks
 from wavejax.tasks import wipe
 
 
@@ -139,6 +139,41 @@ def test_arm_on_the_table_ends_the_episode(wipe_wa, reset, step):
     s = s._replace(data=s.data.replace(qpos=qpos))
     s = step(p, s, jnp.zeros(6))
     assert bool(s.task.arm_touch) and bool(s.done) and not bool(s.success)
+
+
+def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
+    """A closed-loop actor that reads the task observation and the contact wrench ("force"): it levels the
+    tool, heads for the remaining dirt and presses, lighter once it feels the table. Run for 5 s with the
+    physics in mujoco C (the task state updated every tick, the wrench from the hand's contact sensor) and
+    in MJX, from the same resets: the same blobs get wiped, the peak tool force agrees to 1%, and the arm
+    ends within 5 mrad."""
+    task, p, horizon = wipe_wa, wipe_wa.default_params(), 100
+    keys = policy.obs_keys_for(task, "WA", observe_force=True)
+    obs0 = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
+    edges = np.cumsum([0] + [obs0[k].shape[-1] for k in keys])
+
+    def seek(obs):
+        level = spatial.quat_log(spatial.quat_mul(operators.Q_TOOL_DOWN, spatial.quat_conj(obs["ee_quat"])))
+        toward = jnp.clip(3.0 * obs["tool_to_centroid"][:2], -0.4, 0.4)
+        down = jnp.where(obs["force"][2] > 3.0, -0.4, -1.2)
+        return jnp.concatenate([toward, down[None], jnp.clip(20.0 * level, -3.0, 3.0)])
+
+    def act(_, window, mask):
+        return seek({k: window[-1, edges[i]:edges[i + 1]] for i, k in enumerate(keys)})
+
+    env_keys = jax.random.split(jax.random.key(3), 2)
+    c = native.Rollouts(task, p, act, keys, context=2).run(env_keys, None, horizon=horizon)
+    assert not c["nan"].any() and not c["warnings"].any() and (c["steps"] == horizon).all()
+    seek = jax.jit(seek)
+    for i, key in enumerate(env_keys):
+        s = reset(p, key)
+        for _ in range(horizon):
+            s = step(p, s, jnp.concatenate([seek(s.obs), jnp.zeros(1)]))
+        assert not bool(s.nan) and float(s.task.max_force) > 10.0  # it pressed
+        wiped, c_wiped = np.asarray(s.task.wiped), c["task"].wiped[i]
+        assert wiped.any() and (wiped != c_wiped).sum() <= 1, (wiped.sum(), c_wiped.sum())
+        np.testing.assert_allclose(c["task"].max_force[i], s.task.max_force, rtol=0.01)
+        np.testing.assert_allclose(c["qpos"][i], s.data.qpos, atol=5e-3)
 
 
 def test_render_helper_paints_the_mask(wipe_wa, reset):

@@ -16,12 +16,19 @@ controller overlaps another's physics. A finished episode is frozen as in ``Task
 stay those of the step that ended it, and its simulation is no longer stepped. The host loop stops once
 every episode is done.
 
-What it does not do yet, and says so (``NotImplementedError``):
+What the hooks read is found, not listed: :func:`data_fields` traces the controller's kinematics and the
+task's ``init_task``, ``update_task``, ``observe`` and ``evaluate`` with a stand-in for the data that records
+every field they touch, and each tick returns just those, shaped as MJX's. Tasks with a state of their own
+(Wipe's wiped blobs and low-passed tool force) update it after every tick, as ``Task.advance`` does. The
+contact wrench on the hand (``robot.contact_wrench``: the ``"force"`` observation, Wipe's tool force) comes
+from a contact sensor that :func:`c_model` adds to the C model (``robot.HAND_WRENCH_SENSOR``): MuJoCo C's
+net force and torque over the hand's contacts at the last solve, the same quantity MJX's path sums. Its
+moment is taken about the TCP after the step, where MJX's is about the TCP before it: 2 ms apart, a
+difference of (TCP velocity × 2 ms) × force, under 1e-3 N·m at the tasks' speeds and forces.
 
-* tasks with a state of their own updated every tick (Wipe's ``update_task`` reads contacts, whose layout
-  in mujoco C changes from tick to tick);
-* policies that observe the contact wrench ``"force"`` (``robot.contact_wrench`` reads MJX's contacts);
-* task hooks that read a data field :class:`CData` does not carry.
+What it does not do, and says so (``NotImplementedError``): hooks that read a part of the data mujoco C's
+batch cannot return per simulation (``mujoco.batch.DATA_FIELDS`` are the ones it can; MJX's contact list
+``d._impl`` is not), and episode models that set something other than a plain ``MjModel`` array.
 
 A simulation whose state stops being finite, whose torques are not finite, or that MuJoCo C warns is
 unstable (bad qpos, qvel, qacc or ctrl; C then resets it to the model's defaults) ends there as a NaN
@@ -40,25 +47,107 @@ import numpy as np
 from jax.experimental import io_callback
 
 from wavejax import controllers, robot as robot_lib, rollout
-from wavejax.tasks.base import TICKS, Task, TaskParams, hold_or_ramp, keep_task_state, no_task_state
+from wavejax.tasks.base import TICKS, Task, TaskParams, hold_or_ramp
 
 #: MuJoCo C's warnings of an unstable simulation; it resets the simulation's data when it raises them
 UNSTABLE = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                            mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)]
 
 
-class CData(NamedTuple):
-    """The ``mjx.Data`` fields the controller (``robot.kinematics``) and the task hooks may read, from C."""
+#: the field of the hand's contact wrench (6,) in :class:`CData` (``robot.contact_wrench`` reads it)
+WRENCH = "hand_wrench"
 
-    qpos: Any
-    qvel: Any
-    xpos: Any
-    xquat: Any
-    site_xpos: Any
-    site_xmat: Any
-    cdof: Any
-    subtree_com: Any
-    qfrc_bias: Any
+
+class CData:
+    """One simulation's data from mujoco C as the hooks see it: attribute access, as on ``mjx.Data``, to a
+    dict of arrays (the fields :func:`data_fields` found, MJX's shapes), plus :data:`WRENCH`."""
+
+    __slots__ = ("_fields",)
+
+    def __init__(self, fields: dict):
+        self._fields = fields
+
+    def __getattr__(self, name):
+        try:
+            return self._fields[name]
+        except KeyError:
+            raise AttributeError(f"the mujoco C backend's data has no field {name!r}; it carries "
+                                 f"{sorted(self._fields)}") from None
+
+
+def data_fields(task: Task, with_force: bool) -> dict[str, jax.ShapeDtypeStruct]:
+    """The data fields one policy step reads, with MJX's per-environment shapes and dtypes: those of the
+    controller's kinematics (``robot.kinematics``, given the mass matrix) and of the task's ``init_task``,
+    ``update_task``, ``observe`` (with the contact wrench if ``with_force``) and ``evaluate``.
+
+    Found by tracing them on a stand-in for ``mjx.Data`` that records each attribute read. A field that
+    mujoco C's batch cannot return per simulation is a ``NotImplementedError`` naming it.
+    """
+    from mujoco import batch as mj_batch
+
+    spec, rb = task.spec, task.robot
+    read: set[str] = set()
+
+    class Recorder:
+        def __init__(self, d):
+            self._d = d
+
+        def __getattr__(self, name):
+            read.add(name)
+            return jnp.zeros(6, jnp.float32) if name == WRENCH else getattr(self._d, name)
+
+    def probe(d, episode):
+        rec = Recorder(d)
+        m_ep = spec.episode_model(task.model, episode)
+        robot_lib.kinematics(None, rb, rec, jnp.zeros((len(rb.arm_dof),) * 2, jnp.float32))
+        state = spec.update_task(m_ep, rec, episode, spec.init_task(m_ep, rec, episode))
+        zero = jnp.zeros(6, jnp.float32)
+        task.observe(m_ep, rec, episode, state, {"u": zero, "v": zero, "xd_r": zero}, with_force=with_force)
+        spec.evaluate(m_ep, rec, episode, state)
+        return ()
+
+    ts = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0))
+    jax.eval_shape(probe, ts.data, ts.episode)
+    missing = sorted(read - set(mj_batch.DATA_FIELDS) - {WRENCH})
+    if missing:
+        raise NotImplementedError(f"task {task.name!r} reads data {missing}, which mujoco C's batch cannot return "
+                                  "per simulation (mujoco.batch.DATA_FIELDS): use the MJX backend")
+    out = {k: getattr(ts.data, k) for k in sorted(read - {WRENCH})}
+    if WRENCH in read:
+        out[WRENCH] = jax.ShapeDtypeStruct((6,), jnp.float32)
+    return {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in out.items()}
+
+
+def c_model(task: Task) -> mujoco.MjModel:
+    """The task's ``mj_model`` with the hand's contact sensor (``robot.HAND_WRENCH_SENSOR``) added.
+
+    Built from the registered scene, then every array and solver option of ``task.mj_model`` is copied in,
+    so overrides made after its compile (``tasks.set_physics``'s solver options and pair dimensions, any
+    edit) carry over. A model whose sizes differ from its registered scene's is a ``NotImplementedError``.
+    """
+    from wavejax import tasks as tasks_lib
+
+    src = task.mj_model
+    m = tasks_lib.mj_model(task.name, hand_wrench=True)
+    sizes = ("nq", "nv", "nu", "nbody", "njnt", "ngeom", "nsite", "npair", "nexclude", "neq", "nmesh", "nsensor")
+    differ = [k for k in sizes if getattr(m, k) != getattr(src, k) + (k == "nsensor")]
+    if differ:
+        raise NotImplementedError(f"task {task.name!r}'s model is not its registered scene's (sizes {differ} "
+                                  "differ), so the mujoco C backend cannot add its contact sensor to it")
+    for name in dir(src):
+        value = getattr(src, name)
+        if (isinstance(value, np.ndarray) and not name.startswith(("_", "name", "sensor_"))
+                and getattr(m, name).shape == value.shape):
+            getattr(m, name)[...] = value
+    for name in dir(src.opt):
+        value = getattr(src.opt, name)
+        if name.startswith("_") or callable(value):
+            continue
+        if isinstance(value, np.ndarray):
+            getattr(m.opt, name)[...] = value
+        else:
+            setattr(m.opt, name, value)
+    return m
 
 
 def mass_gather(mj_model: mujoco.MjModel, dofs) -> np.ndarray:
@@ -110,18 +199,22 @@ class Physics:
     """A ``mujoco.batch.Batch`` of one slice of the environments, started at given states.
 
     Args:
-      task: the task (its ``mj_model`` is copied into the batch).
+      task: the task.
       qpos: (n, nq) initial positions (velocities are zero).
       ctrl: (n, nu) initial controls.
       model_fields: per-simulation model arrays (:func:`episode_fields_fn`).
+      read: the data fields to return (:func:`data_fields`); those of ``data_fields(task, True)`` if None.
+      model: the C model (:func:`c_model`, made here if None).
       nthread: the batch's threads.
     """
 
-    def __init__(self, task: Task, qpos, ctrl, model_fields: dict, nthread: int = 1):
+    def __init__(self, task: Task, qpos, ctrl, model_fields: dict, read: dict | None = None,
+                 model: mujoco.MjModel | None = None, nthread: int = 1):
         from mujoco import batch as mj_batch
 
-        m, rb = task.mj_model, task.robot
+        m, rb = model if model is not None else c_model(task), task.robot
         n = qpos.shape[0]
+        self.read = read if read is not None else data_fields(task, with_force=True)
         self.batch = b = mj_batch.Batch(m, nsim=n, nthread=nthread, persistent=True)
         for name, value in model_fields.items():
             b.expand(name)[...] = value
@@ -131,7 +224,12 @@ class Physics:
         self.ctrl = b.bind("ctrl")
         self.ctrl[:] = np.asarray(ctrl, np.float64)
         b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        self.views = {k: b.bind(k) for k in CData._fields + ("M",)}
+        bound = set(self.read) - {WRENCH} | {"qpos", "qvel", "M"} | ({"sensordata", "site_xpos"} if WRENCH in self.read
+                                                                    else set())
+        self.views = {k: b.bind(k) for k in bound}
+        sensor = m.sensor(robot_lib.HAND_WRENCH_SENSOR)
+        self.wrench_data = slice(int(sensor.adr[0]), int(sensor.adr[0]) + int(sensor.dim[0]))
+        self.tcp = rb.tcp_site
         self.mass_idx = mass_gather(m, rb.arm_dof)
         self.arm_ctrl, self.finger_ctrl = np.asarray(rb.arm_ctrl), np.asarray(rb.finger_ctrl)
         self.bad = np.zeros(n, bool)       # ended as unstable (the NaN episodes)
@@ -145,9 +243,13 @@ class Physics:
         return self.batch.warning[..., 1].copy()
 
     def fields(self) -> dict:
-        """:class:`CData`'s fields and the arm's mass matrix ``"mass"`` (n, 7, 7), at the current state, float32."""
-        v = self.views
-        out = {k: np.asarray(v[k], np.float32) for k in CData._fields}
+        """The ``read`` fields at the current state, shaped and typed as MJX's, and the arm's mass matrix
+        ``"mass"`` (n, 7, 7)."""
+        v, n = self.views, self.batch.nsim
+        out = {k: np.asarray(v[k], s.dtype).reshape((n,) + s.shape) for k, s in self.read.items() if k != WRENCH}
+        if WRENCH in self.read:
+            net = v["sensordata"][:, self.wrench_data]
+            out[WRENCH] = robot_lib.wrench_from_sensor(net, v["site_xpos"][:, self.tcp]).astype(np.float32)
         out["mass"] = np.asarray(v["M"][:, self.mass_idx], np.float32)
         return out
 
@@ -173,13 +275,13 @@ class Physics:
         self._warnings = count
         return self.fields(), self.bad.copy()
 
-
 class Carry(NamedTuple):
     """The state of a batch between policy steps (leading axis: environments)."""
 
     ctrl: controllers.ControllerState
     data: dict          # Physics.fields
     episode: Any
+    task: Any           # the task's own state (Wipe's WipeState; () for Lift and Door)
     window: jax.Array   # (n, context, obs) the policy's context window
     mask: jax.Array     # (n, context)
     command: jax.Array  # (n, 6) the command in force
@@ -196,7 +298,7 @@ class Rollouts:
     """Batched rollouts of an actor that maps a context window to an action, physics in mujoco C.
 
     Args:
-      task: a task whose hooks read only :class:`CData` (Lift, Door).
+      task: the task (any whose hooks read what :func:`data_fields` can provide: Lift, Door, Wipe).
       params: the task's params.
       act: ``act(act_input, window (T, O), mask (T,)) -> action`` (7,) (6-D command, gripper) or (6,),
         for one environment; ``act_input`` (the policy's params) is the same for the whole batch.
@@ -210,50 +312,46 @@ class Rollouts:
 
     def __init__(self, task: Task, params: TaskParams, act: Callable, obs_keys: tuple, context: int,
                  horizon: int | None = None, devices: int | None = None, nthread: int | None = None):
-        spec = task.spec
-        if spec.update_task is not keep_task_state or spec.init_task is not no_task_state:
-            raise NotImplementedError(f"task {task.name!r} keeps a state of its own, updated every tick from the "
-                                      "physics (Wipe's reads contacts); the mujoco C backend does not run such "
-                                      "hooks yet: use the MJX backend")
-        if "force" in obs_keys:
-            raise NotImplementedError("the policy observes the contact wrench 'force', which the mujoco C backend "
-                                      "does not compute yet (robot.contact_wrench reads MJX's contacts): use the "
-                                      "MJX backend")
         self.task, self.params, self.act = task, params, act
         self.obs_keys, self.context = tuple(obs_keys), int(context)
+        self.with_force = "force" in self.obs_keys
         self.horizon = int(horizon or task.horizon)
         self.cpus = jax.devices("cpu")
         self.devices = min(devices or len(self.cpus), len(self.cpus))
         self.nthread = nthread
+        self.read = data_fields(task, self.with_force)
+        self.model = c_model(task)
         self._reset = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))
         self._episode_fields = episode_fields_fn(task)
         self._steps: dict[int, Callable] = {}
         self._inits: dict[int, Callable] = {}
         self._sims: list[Physics] = []
 
-    # --- one environment's pieces, in JAX ------------------------------------------------------------
-    @staticmethod
-    def _cdata(f) -> CData:
-        return CData(**{k: f[k] for k in CData._fields})
+    # --- one environment's pieces, in JAX (f: one simulation's Physics.fields) -----------------------
+    def _m_ep(self, episode):
+        return self.task.spec.episode_model(self.task.model, episode)
 
     def _kinematics(self, f):
-        return robot_lib.kinematics(None, self.task.robot, self._cdata(f), f["mass"])
+        return robot_lib.kinematics(None, self.task.robot, CData(f), f["mass"])
 
-    def _observe(self, f, episode, means, last_action):
-        """The flat observation the actor sees: ``Task.observe`` without the contact wrench, and the
-        actor's own last action as the previous action (as ``rollout.policy_actor`` does)."""
+    def _observe(self, f, episode, state, means, last_action):
+        """The flat observation the actor sees: ``Task.observe``, with the actor's own last action as the
+        previous action (as ``rollout.policy_actor`` does)."""
         from wavejax import policy
 
         task = self.task
-        m_ep = task.spec.episode_model(task.model, episode)
-        obs = task.observe(m_ep, self._cdata(f), episode, (), means, with_force=False)
+        obs = task.observe(self._m_ep(episode), CData(f), episode, state, means, with_force=self.with_force)
         obs[task.arch.action_obs[0]] = last_action
         return policy.flatten_obs(obs, self.obs_keys)
 
-    def _evaluate(self, f, episode):
-        task = self.task
-        m_ep = task.spec.episode_model(task.model, episode)
-        return task.spec.evaluate(m_ep, self._cdata(f), episode, ())
+    def _init_task(self, f, episode):
+        return self.task.spec.init_task(self._m_ep(episode), CData(f), episode)
+
+    def _update_task(self, f, episode, state):
+        return self.task.spec.update_task(self._m_ep(episode), CData(f), episode, state)
+
+    def _evaluate(self, f, episode, state):
+        return self.task.spec.evaluate(self._m_ep(episode), CData(f), episode, state)
 
     # --- the jitted programs, one per device count ---------------------------------------------------
     def _mesh(self, shards):
@@ -269,11 +367,12 @@ class Rollouts:
             def init(f, episode, gripper):
                 n = gripper.shape[0]
                 cs = jax.vmap(lambda f: controllers.init_state(self._kinematics(f)))(f)
+                state = jax.vmap(self._init_task)(f, episode)
                 zero = jnp.zeros((n, 6), jnp.float32)
                 means = {"u": zero, "v": zero, "xd_r": zero}
-                obs = jax.vmap(self._observe)(f, episode, means, zero)
+                obs = jax.vmap(self._observe)(f, episode, state, means, zero)
                 false = jnp.zeros(n, bool)
-                return Carry(ctrl=cs, data=f, episode=episode,
+                return Carry(ctrl=cs, data=f, episode=episode, task=state,
                              window=jnp.zeros((n, self.context, obs.shape[-1]), jnp.float32),
                              mask=jnp.zeros((n, self.context), bool), command=zero, gripper=gripper, means=means,
                              success=false, reward=jnp.zeros(n, jnp.float32), nan=false, done=false,
@@ -299,7 +398,7 @@ class Rollouts:
             width = c.t.shape[0]
             shapes = (jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), c.data),
                       jax.ShapeDtypeStruct((width,), jnp.bool_))
-            obs = jax.vmap(self._observe)(c.data, c.episode, c.means, c.command)
+            obs = jax.vmap(self._observe)(c.data, c.episode, c.task, c.means, c.command)
             window, mask = jax.vmap(rollout.push_window)(c.window, c.mask, obs)
             action = jax.vmap(lambda w, m: self.act(act_input, w, m))(window, mask)
             new = action[:, :6]
@@ -310,7 +409,7 @@ class Rollouts:
             active = ~c.done
 
             def tick(carry, k):
-                cs, f, _ = carry
+                cs, f, state, _ = carry
                 command = jax.vmap(lambda old, nw: hold((old, nw), None, k)[0])(c.command, new)
 
                 def control(cs, f, command):
@@ -319,15 +418,17 @@ class Rollouts:
 
                 tau, cs = jax.vmap(control)(cs, f, command)
                 f, bad = io_callback(host_tick, shapes, shard, tau, fingers, active)
-                return (cs, f, bad), (cs.u, cs.v, cs.xd_r)
+                state = jax.vmap(self._update_task)(f, c.episode, state)
+                return (cs, f, state, bad), (cs.u, cs.v, cs.xd_r)
 
-            (cs, f, bad), (u, v, xd_r) = jax.lax.scan(tick, (c.ctrl, c.data, jnp.zeros(width, bool)),
-                                                      jnp.arange(TICKS, dtype=jnp.float32))
-            success, reward, failed = jax.vmap(self._evaluate)(f, c.episode)
+            (cs, f, state, bad), (u, v, xd_r) = jax.lax.scan(
+                tick, (c.ctrl, c.data, c.task, jnp.zeros(width, bool)), jnp.arange(TICKS, dtype=jnp.float32))
+            success, reward, failed = jax.vmap(self._evaluate)(f, c.episode, state)
             finite = ~bad
             t = c.t + 1
             keep = lambda old, nw: jnp.where(c.done.reshape((-1,) + (1,) * (nw.ndim - 1)), old, nw)
-            out = Carry(ctrl=cs, data=f, episode=c.episode, window=window, mask=mask, command=new, gripper=gripper,
+            out = Carry(ctrl=cs, data=f, episode=c.episode, task=jax.tree.map(keep, c.task, state), window=window,
+                        mask=mask, command=new, gripper=gripper,
                         means={"u": u.mean(0), "v": v.mean(0), "xd_r": xd_r.mean(0)},
                         success=keep(c.success, success & finite),
                         reward=keep(c.reward, jnp.where(finite, reward, 0.0)),
@@ -349,8 +450,8 @@ class Rollouts:
         at construction if None).
 
         Returns numpy arrays over environments: ``success``, ``nan``, ``steps`` (policy steps taken),
-        ``reward`` (the task's final reward), ``qpos`` (n, nq) at the end, and ``warnings`` (n, mjNWARNING),
-        MuJoCo C's warning counts.
+        ``reward`` (the task's final reward), ``qpos`` (n, nq) at the end, ``warnings`` (n, mjNWARNING),
+        MuJoCo C's warning counts, and ``task``, the task's own state at the end (a pytree of arrays).
         """
         horizon = int(horizon or self.horizon)
         if horizon < 1:
@@ -365,22 +466,19 @@ class Rollouts:
         part = lambda x, i: x[i * width:(i + 1) * width]
         # in place: the jitted step's callback (host_tick) reads this very list
         self._sims[:] = [Physics(self.task, part(qpos, i), part(ctrl, i), {k: part(v, i) for k, v in fields.items()},
-                                 nthread) for i in range(shards)]
+                                 self.read, self.model, nthread) for i in range(shards)]
         per_sim = [s.fields() for s in self._sims]
         f = {k: np.concatenate([x[k] for x in per_sim]) for k in per_sim[0]}
-        try:
-            carry = self._init_fn(shards)(f, ts.episode, ts.gripper)
-            step = self._step_fn(shards)
-            for _ in range(horizon):
-                carry = step(carry, act_input, np.int32(horizon))
-                if np.asarray(carry.done).all():
-                    break
-        except AttributeError as e:  # a hook read a field CData does not carry
-            raise NotImplementedError(f"task {self.task.name!r}: {e}; the mujoco C backend provides "
-                                      f"{CData._fields}") from e
+        carry = self._init_fn(shards)(f, ts.episode, ts.gripper)
+        step = self._step_fn(shards)
+        for _ in range(horizon):
+            carry = step(carry, act_input, np.int32(horizon))
+            if np.asarray(carry.done).all():
+                break
         return {"success": np.asarray(carry.success), "nan": np.asarray(carry.nan), "steps": np.asarray(carry.t),
                 "reward": np.asarray(carry.reward), "qpos": np.concatenate([s.views["qpos"] for s in self._sims]),
-                "warnings": np.concatenate([s.warnings() for s in self._sims])}
+                "warnings": np.concatenate([s.warnings() for s in self._sims]),
+                "task": jax.tree.map(np.asarray, carry.task)}
 
 
 def make_eval_fn(task: Task, params: TaskParams, policy_config, horizon: int | None = None,

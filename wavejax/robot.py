@@ -33,17 +33,41 @@ GRIPPER_BODIES = ("left_finger", "right_finger")
 GRIPPER_ACTUATORS = ("finger1", "finger2")
 
 
-def load_model(scene: str, tool: str | None = None) -> mujoco.MjModel:
+#: the contact sensor :func:`load_model` adds with ``hand_wrench=True``
+HAND_WRENCH_SENSOR = "hand_wrench"
+# its mjtConDataField bits (force, torque, pos), mjtConReduce netforce (3), one result
+_HAND_WRENCH_INTPRM = [sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{k}")) for k in ("FORCE", "TORQUE", "POS")),
+                       3, 1]
+
+
+def load_model(scene: str, tool: str | None = None, hand_wrench: bool = False) -> mujoco.MjModel:
     """Compile a shipped scene, e.g. ``"lift.xml"``.
 
     Args:
       scene: the scene file in ``wavejax/assets``.
       tool: a tool file in ``wavejax/assets`` (e.g. ``"wiping_tool.xml"``) that replaces the gripper; the
         scene's panda.xml as it is if None (see :func:`tool_spec`).
+      hand_wrench: add :data:`HAND_WRENCH_SENSOR`, a contact sensor of the hand's subtree (hand, fingers or
+        tool) reduced to the net force: its 9 values are the net force and torque the hand exerts on what it
+        touches (world frame) and the force-weighted centroid they act at. MuJoCo C computes it in every
+        step; :func:`wrench_from_sensor` turns it into :func:`contact_wrench`'s wrench. Sensors do not change
+        the dynamics. The MJX models go without it (MJX reads its contacts directly).
     """
-    if tool is None:
+    if tool is None and not hand_wrench:
         return mujoco.MjModel.from_xml_path(asset_path(scene))
-    return tool_spec(scene, tool).compile()
+    spec = tool_spec(scene, tool) if tool is not None else mujoco.MjSpec.from_file(asset_path(scene))
+    if hand_wrench:
+        spec.add_sensor(name=HAND_WRENCH_SENSOR, type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="hand", intprm=_HAND_WRENCH_INTPRM)
+    return spec.compile()
+
+
+def wrench_from_sensor(net: np.ndarray, tcp_pos: np.ndarray) -> np.ndarray:
+    """(..., 6) :func:`contact_wrench`'s wrench from :data:`HAND_WRENCH_SENSOR`'s (..., 9) values and the TCP
+    position (..., 3): the sensor's force and torque are the hand's on the world, so the wrench on the hand
+    is their negative, with the moment carried from the centroid to the TCP."""
+    force, torque, at = net[..., 0:3], net[..., 3:6], net[..., 6:9]
+    return -np.concatenate([force, torque + np.cross(at - tcp_pos, force)], axis=-1)
 
 
 def tool_spec(scene: str, tool: str) -> mujoco.MjSpec:
@@ -172,8 +196,12 @@ def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
     """Wrench the environment applies to the hand and fingers (6,) [N, N·m about the TCP], world frame.
 
     This is the interaction force ``f_e`` of the paper's ablation. Reads the constraint forces of the last
-    solve in ``d``.
+    solve in ``d``: MJX's contacts, or, in data that carries it already as ``hand_wrench`` (mujoco C's,
+    from :data:`HAND_WRENCH_SENSOR`; see ``wavejax.native``), that.
     """
+    given = getattr(d, "hand_wrench", None)
+    if given is not None:
+        return given
     contact = d._impl.contact
     if contact.geom.shape[0] == 0:
         return jnp.zeros(6)

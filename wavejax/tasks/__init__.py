@@ -91,11 +91,13 @@ def physics_text(physics: dict | None) -> str:
     return ",".join(f"{k}={physics[k]}" for k in PHYSICS_OPTIONS if k in physics)
 
 
-def mj_model(name: str, physics: dict | None = None):
+def mj_model(name: str, physics: dict | None = None, hand_wrench: bool = False):
     """The task's ``mujoco.MjModel``: its scene, with its tool in place of the gripper where it has one,
-    and the solver options ``physics`` overridden (:func:`set_physics`)."""
+    and the solver options ``physics`` overridden (:func:`set_physics`); with the hand's contact sensor if
+    ``hand_wrench`` (``robot.load_model``, for mujoco C)."""
     module = get(name)
-    return set_physics(load_model(module.SCENE, tool=getattr(module, "TOOL", None)), physics or {})
+    return set_physics(load_model(module.SCENE, tool=getattr(module, "TOOL", None), hand_wrench=hand_wrench),
+                       physics or {})
 
 
 def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,

@@ -196,8 +196,8 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         """The observation of one environment: the robot's, then the task's (``spec.observe``).
 
         ``ctrl_mean`` holds the step's tick-mean waves ``u``, ``v`` and ``xd_r``. ``with_force`` adds the
-        contact wrench (``robot.contact_wrench``), which reads MJX's contacts; a backend without them
-        passes False, and the observation has no ``"force"``.
+        contact wrench ``"force"`` (``robot.contact_wrench``); a caller whose policy does not observe it
+        may pass False (the mujoco C backend does, and then need not return the wrench from C).
         """
         obs = {
             "ee_pos": d.site_xpos[rb.tcp_site],
