@@ -143,9 +143,10 @@ def main(argv=None):
     fields = native.episode_fields_fn(task)(ts0.episode)
     fingers = np.asarray(jax.vmap(task.finger_target)(ts0.gripper))
     active = np.ones(n, bool)
+    read, model = native.data_fields(task, with_force=False), native.c_model(task)  # what the loop returns
     times = []
     for _ in range(args.reps):
-        sim = native.Physics(task, qpos, ctrl, fields, args.nthread)
+        sim = native.Physics(task, qpos, ctrl, fields, read, model, nthread=args.nthread)
         tau = sim.fields()["qfrc_bias"][:, task.robot.arm_dof]
         t0 = time.perf_counter()
         for _ in range(steps * TICKS):

@@ -12,7 +12,7 @@ steady-state time, and the jit cache must not grow on the repeat. A random polic
 episodes run towards the horizon (``mean_steps`` says how far they got): close to the worst case for a
 trained policy, whose episodes stop once every one in the batch is done.
 
-``--backend c`` steps the physics in mujoco C (``wavejax.native``; CPU, Lift and Door), the whole batch at
+``--backend c`` steps the physics in mujoco C (``wavejax.native``; CPU, every task), the whole batch at
 once. Prints one row per evaluation and the totals (compile and steady state apart); ``--json`` keeps them.
 """
 

@@ -60,6 +60,14 @@ def test_scan_argparse_errors_and_help(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["scan", "--help"])
     assert e.value.code == 0 and "--hyper FIELD=V1,V2" in capsys.readouterr().out
+    # evaluate's backend is checked before any checkpoint is read, against evaluate's own list
+    with pytest.raises(SystemExit) as e:
+        cli.main(["evaluate", "no/such.ckpt", "--backend", "gpu"])
+    assert e.value.code == 2 and "invalid choice: 'gpu'" in capsys.readouterr().err
+    from wavejax import evaluate
+    backend = next(a for a in cli.build_parser()._subparsers._group_actions[0].choices["evaluate"]._actions
+                   if a.dest == "backend")
+    assert tuple(backend.choices) == evaluate.BACKENDS
 
 
 @pytest.mark.after_notebooks  # the quickstart's sweep program

@@ -560,9 +560,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_positive("--seeds"), default=10)
     p.add_argument("--envs", type=_positive("--envs"), default=50)
     p.add_argument("--chunk", type=_positive("--chunk"), default=50, help="rollouts vmapped at once (MJX)")
-    p.add_argument("--backend", default="mjx",
+    p.add_argument("--backend", default="mjx", choices=("mjx", "c"),  # evaluate.BACKENDS; jax not imported yet
                    help="where the physics runs: mjx, or c (mujoco C on the host's cores, for CPU machines; "
-                   "Lift and Door; several times faster on a CPU at hundreds of rollouts, slower at tens, see README)")
+                   "every task; several times faster on a CPU at hundreds of rollouts, slower at tens, see README)")
     p.add_argument("--json", default=None, help="write the result here")
     _add_physics(p, "to evaluate with (default: the checkpoint's TrainConfig.physics)")
     p.add_argument("--no-cache", action="store_true")

@@ -29,7 +29,7 @@ class EvalConfig:
     envs: int = 50
     chunk: int = 50
     horizon: int | None = None
-    backend: str = "mjx"   # "mjx", or "c": the physics in mujoco C (wavejax.native; CPU, Lift and Door)
+    backend: str = "mjx"   # "mjx", or "c": the physics in mujoco C (wavejax.native; CPU)
 
     def __post_init__(self):
         for name in ("seeds", "envs", "chunk"):
