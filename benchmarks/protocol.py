@@ -30,9 +30,14 @@ sys.path.insert(0, ROOT)
 
 
 def device_name() -> str:
+    """The accelerator's kind, or on a CPU its model and core count (what a result is quoted with)."""
     import jax
 
     d = jax.devices()[0]
+    if d.platform == "cpu":
+        from run import cpu_name
+
+        return f"{cpu_name()}, {os.cpu_count()} cores"
     return getattr(d, "device_kind", d.platform)
 
 

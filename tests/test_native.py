@@ -118,24 +118,34 @@ def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa):
 
 
 def test_the_data_read_is_found_by_tracing_the_hooks(lift_wa):
-    """Lift reads the cube's pose (xpos, xquat) and no contact wrench unless the policy observes "force";
-    Wipe's task state reads the geoms (the arm-on-table test) and the wrench (its tool force)."""
+    """Lift reads the cube's pose (xpos, xquat) and no contact sensor unless the policy observes "force";
+    Wipe's task state reads the geoms (the arm-on-table test) and the sensor (its tool force)."""
     base = {"qpos", "qvel", "site_xpos", "site_xmat", "cdof", "subtree_com", "qfrc_bias"}
     assert set(native.data_fields(lift_wa, with_force=False)) == base | {"xpos", "xquat"}
-    assert set(native.data_fields(lift_wa, with_force=True)) == base | {"xpos", "xquat", native.WRENCH}
+    assert set(native.data_fields(lift_wa, with_force=True)) == base | {"xpos", "xquat", native.CONTACT}
     wipe = tasks.make("wipe")
-    assert set(native.data_fields(wipe, with_force=False)) == base | {"geom_xpos", "geom_xmat", native.WRENCH}
     shapes = native.data_fields(wipe, with_force=False)
-    assert shapes["site_xmat"].shape == (1, 3, 3) and shapes[native.WRENCH].shape == (6,)  # MJX's shapes
+    assert set(shapes) == base | {"geom_xpos", "geom_xmat", native.CONTACT}
+    assert shapes["site_xmat"].shape == (1, 3, 3) and shapes[native.CONTACT].shape == (9,)  # MJX's layout
 
 
 def test_the_c_model_is_the_tasks_with_a_sensor():
-    """Solver overrides made on the task's model reach the C model; only the sensor is added."""
+    """Solver overrides made on the task's model reach the C model, and it steps exactly as the task's own
+    model does: only the sensor is added."""
+    import mujoco
+
     task = tasks.make("lift", physics={"iterations": 3, "guard_condim": 1})
-    m = native.c_model(task)
-    assert m.nsensor == task.mj_model.nsensor + 1 and m.opt.iterations == 3
-    np.testing.assert_array_equal(m.pair_dim, task.mj_model.pair_dim)
-    np.testing.assert_array_equal(m.body_mass, task.mj_model.body_mass)
+    m, src = native.c_model(task), task.mj_model
+    assert m.nsensor == src.nsensor + 1 and m.opt.iterations == 3
+    np.testing.assert_array_equal(m.pair_dim, src.pair_dim)
+    d, d_src = mujoco.MjData(m), mujoco.MjData(src)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        d.ctrl[:] = d_src.ctrl[:] = rng.normal(0.0, 5.0, m.nu)
+        mujoco.mj_step(m, d)
+        mujoco.mj_step(src, d_src)
+    np.testing.assert_array_equal(d.qpos, d_src.qpos)
+    assert np.abs(d.qpos - src.qpos0).max() > 0.1  # it moved
 
 
 def test_what_the_c_backend_does_not_run_is_refused_clearly(lift_wa):

@@ -84,7 +84,7 @@ def test_hand_wrench_sensor_is_the_sum_over_the_hands_contacts(scene, tool):
         net = d.sensordata[sensor.adr[0]:sensor.adr[0] + sensor.dim[0]]
         got = robot.wrench_from_sensor(net, d.site_xpos[rb.tcp_site])
         want = _wrench_by_contacts(m, d, rb)
-        np.testing.assert_allclose(got, want, atol=1e-9 * (1 + np.abs(want).max()))
+        np.testing.assert_allclose(got, want, atol=1e-5 * (1 + np.abs(want).max()))  # float32 (JAX)
         touching += np.abs(want[:3]).max() > 1.0
     assert touching > 100, touching
     np.testing.assert_array_equal(d.qpos, d_plain.qpos)

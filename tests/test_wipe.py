@@ -176,6 +176,40 @@ def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
         np.testing.assert_allclose(c["qpos"][i], s.data.qpos, atol=5e-3)
 
 
+def test_c_contact_wrench_is_mjxs_on_the_table(wipe_wa):
+    """The tool pressing on the table (the arm let fall under gravity in mujoco C): one tick from the same
+    state in C and in MJX gives the same 6-D wrench on the hand, taken as update_task sees it (about the
+    TCP at the tick's start), to 1% of the force."""
+    from wavejax.tasks.base import physics_tick
+
+    task = wipe_wa
+    keys = jax.random.split(jax.random.key(0), 2)
+    ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), keys)
+    sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl),
+                         native.episode_fields_fn(task)(ts.episode))
+    tau, fingers, falling = np.zeros((2, 7)), np.zeros(2), np.ones(2, bool)
+    for _ in range(2000):  # each arm stops where its tool presses on the table with over 20 N
+        f, _ = sim.tick(tau, fingers, falling)
+        falling &= np.linalg.norm(f[native.CONTACT][:, :3], axis=-1) < 20.0
+        if not falling.any():
+            break
+    start, active = sim.fields(), np.ones(2, bool)
+    qpos, qvel = sim.batch.qpos.copy(), sim.batch.qvel.copy()
+    after, bad = sim.tick(tau, fingers, active)
+    c = np.asarray(robot.wrench_from_sensor(after[native.CONTACT], start["site_xpos"][:, task.robot.tcp_site]))
+
+    def mjx_tick(d, episode, q, v):
+        m = task.spec.episode_model(task.model, episode)
+        ctrl = d.ctrl.at[task.robot.arm_ctrl].set(0.0)
+        d, _ = physics_tick(m, d.replace(qpos=q, qvel=v), lambda d: (ctrl, ()))
+        return robot.contact_wrench(m, task.robot, d)
+
+    w = np.asarray(jax.jit(jax.vmap(mjx_tick))(ts.data, ts.episode, jnp.asarray(qpos, jnp.float32),
+                                               jnp.asarray(qvel, jnp.float32)))
+    assert not bad.any() and (np.abs(w[:, 2]) > 20.0).all(), w  # pressing on the table
+    np.testing.assert_allclose(c, w, atol=0.01 * np.abs(w[:, :3]).max())
+
+
 def test_render_helper_paints_the_mask(wipe_wa, reset):
     s = reset(wipe_wa.default_params(), jax.random.key(1))
     m, ids = wipe.render_model()

@@ -18,8 +18,8 @@ from wavejax import rollout
 
 EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> environment
 #: where the physics runs: MJX (jitted with everything else; any device), or mujoco C (``wavejax.native``:
-#: the controller and policy in JAX, each tick's physics in a ``mujoco.batch.Batch``; several times faster
-#: on a CPU, for tasks without a per-tick state of their own and policies that do not observe "force")
+#: the controller and policy in JAX, each tick's physics in a ``mujoco.batch.Batch``; on a CPU faster at
+#: hundreds of rollouts, 1.7x for Wipe to 5x for Lift; every task and observation)
 BACKENDS = ("mjx", "c")
 
 

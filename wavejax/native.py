@@ -22,13 +22,18 @@ every field they touch, and each tick returns just those, shaped as MJX's. Tasks
 (Wipe's wiped blobs and low-passed tool force) update it after every tick, as ``Task.advance`` does. The
 contact wrench on the hand (``robot.contact_wrench``: the ``"force"`` observation, Wipe's tool force) comes
 from a contact sensor that :func:`c_model` adds to the C model (``robot.HAND_WRENCH_SENSOR``): MuJoCo C's
-net force and torque over the hand's contacts at the last solve, the same quantity MJX's path sums. Its
-moment is taken about the TCP after the step, where MJX's is about the TCP before it: 2 ms apart, a
-difference of (TCP velocity × 2 ms) × force, under 1e-3 N·m at the tasks' speeds and forces.
+net force and torque over the hand's contacts at the last solve, the same quantity MJX's path sums, with
+its moment taken in JAX about the TCP of the data at hand (``robot.HAND_CONTACT``).
+
+The timing is MJX's. ``update_task`` sees what ``Task.advance`` gives it after a tick: the new ``qpos`` and
+``qvel``, the kinematics of the tick's start and the contact forces of its solve. ``observe`` and
+``evaluate`` see the kinematics after the last tick.
 
 What it does not do, and says so (``NotImplementedError``): hooks that read a part of the data mujoco C's
-batch cannot return per simulation (``mujoco.batch.DATA_FIELDS`` are the ones it can; MJX's contact list
-``d._impl`` is not), and episode models that set something other than a plain ``MjModel`` array.
+batch cannot return per simulation, or not as MJX lays it out (``mujoco.batch.DATA_FIELDS`` are the ones
+it can; MJX's contact list ``d._impl`` and its mass matrix ``qM`` are not), quantities ``mj_step`` leaves
+uncomputed (:data:`NOT_STEPPED`), and episode models that set something other than a plain ``MjModel``
+array.
 
 A simulation whose state stops being finite, whose torques are not finite, or that MuJoCo C warns is
 unstable (bad qpos, qvel, qacc or ctrl; C then resets it to the model's defaults) ends there as a NaN
@@ -54,13 +59,15 @@ UNSTABLE = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning
                            mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)]
 
 
-#: the field of the hand's contact wrench (6,) in :class:`CData` (``robot.contact_wrench`` reads it)
-WRENCH = "hand_wrench"
+#: the hand's contact sensor values (9,) in the data from C (``robot.contact_wrench`` reads them)
+CONTACT = robot_lib.HAND_CONTACT
+#: data that ``mj_step`` computes only for sensors that need it, so a batch's copy of it would be stale
+NOT_STEPPED = frozenset({"cacc", "cfrc_int", "cfrc_ext", "subtree_linvel", "subtree_angmom", "qfrc_inverse"})
 
 
 class CData:
     """One simulation's data from mujoco C as the hooks see it: attribute access, as on ``mjx.Data``, to a
-    dict of arrays (the fields :func:`data_fields` found, MJX's shapes), plus :data:`WRENCH`."""
+    dict of arrays (the fields :func:`data_fields` found, MJX's shapes, and :data:`CONTACT`)."""
 
     __slots__ = ("_fields",)
 
@@ -94,7 +101,7 @@ def data_fields(task: Task, with_force: bool) -> dict[str, jax.ShapeDtypeStruct]
 
         def __getattr__(self, name):
             read.add(name)
-            return jnp.zeros(6, jnp.float32) if name == WRENCH else getattr(self._d, name)
+            return jnp.zeros(9, jnp.float32) if name == CONTACT else getattr(self._d, name)
 
     def probe(d, episode):
         rec = Recorder(d)
@@ -108,45 +115,49 @@ def data_fields(task: Task, with_force: bool) -> dict[str, jax.ShapeDtypeStruct]
 
     ts = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0))
     jax.eval_shape(probe, ts.data, ts.episode)
-    missing = sorted(read - set(mj_batch.DATA_FIELDS) - {WRENCH})
+    fields = sorted(read - {CONTACT})
+    template = mujoco.MjData(task.mj_model)
+    missing = [k for k in fields if k not in mj_batch.DATA_FIELDS or k in NOT_STEPPED
+               or np.size(getattr(template, k)) != np.prod(getattr(ts.data, k).shape)]
     if missing:
-        raise NotImplementedError(f"task {task.name!r} reads data {missing}, which mujoco C's batch cannot return "
-                                  "per simulation (mujoco.batch.DATA_FIELDS): use the MJX backend")
-    out = {k: getattr(ts.data, k) for k in sorted(read - {WRENCH})}
-    if WRENCH in read:
-        out[WRENCH] = jax.ShapeDtypeStruct((6,), jnp.float32)
-    return {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in out.items()}
+        raise NotImplementedError(f"task {task.name!r} reads data {missing}, which mujoco C's batch does not return "
+                                  "per simulation as MJX lays it out (mujoco.batch.DATA_FIELDS, less those mj_step "
+                                  "leaves stale, native.NOT_STEPPED): use the MJX backend")
+    out = {k: jax.ShapeDtypeStruct(getattr(ts.data, k).shape, getattr(ts.data, k).dtype) for k in fields}
+    if CONTACT in read:
+        out[CONTACT] = jax.ShapeDtypeStruct((9,), jnp.float32)
+    return out
 
 
 def c_model(task: Task) -> mujoco.MjModel:
     """The task's ``mj_model`` with the hand's contact sensor (``robot.HAND_WRENCH_SENSOR``) added.
 
-    Built from the registered scene, then every array and solver option of ``task.mj_model`` is copied in,
-    so overrides made after its compile (``tasks.set_physics``'s solver options and pair dimensions, any
-    edit) carry over. A model whose sizes differ from its registered scene's is a ``NotImplementedError``.
+    Built from the registered scene, then every array, solver option and statistic of ``task.mj_model``
+    is copied in, so overrides made after its compile (``tasks.set_physics``'s solver options and pair
+    dimensions, any edit) carry over. A model whose arrays (other than names and sensors) differ in shape
+    from its registered scene's is a ``NotImplementedError``.
     """
     from wavejax import tasks as tasks_lib
 
     src = task.mj_model
     m = tasks_lib.mj_model(task.name, hand_wrench=True)
-    sizes = ("nq", "nv", "nu", "nbody", "njnt", "ngeom", "nsite", "npair", "nexclude", "neq", "nmesh", "nsensor")
-    differ = [k for k in sizes if getattr(m, k) != getattr(src, k) + (k == "nsensor")]
-    if differ:
-        raise NotImplementedError(f"task {task.name!r}'s model is not its registered scene's (sizes {differ} "
-                                  "differ), so the mujoco C backend cannot add its contact sensor to it")
-    for name in dir(src):
-        value = getattr(src, name)
-        if (isinstance(value, np.ndarray) and not name.startswith(("_", "name", "sensor_"))
-                and getattr(m, name).shape == value.shape):
-            getattr(m, name)[...] = value
-    for name in dir(src.opt):
-        value = getattr(src.opt, name)
-        if name.startswith("_") or callable(value):
-            continue
-        if isinstance(value, np.ndarray):
-            getattr(m.opt, name)[...] = value
-        else:
-            setattr(m.opt, name, value)
+    arrays = [k for k in dir(src) if not k.startswith(("_", "name", "sensor_"))
+              and isinstance(getattr(src, k), np.ndarray)]
+    differ = [k for k in arrays if getattr(m, k).shape != getattr(src, k).shape]
+    if differ or m.nsensor != src.nsensor + 1:
+        raise NotImplementedError(f"task {task.name!r}'s model is not its registered scene's ({differ[:5]} differ "
+                                  "in shape), so the mujoco C backend cannot add its contact sensor to it")
+    for k in arrays:
+        getattr(m, k)[...] = getattr(src, k)
+    for part in ("opt", "stat"):
+        for k in dir(getattr(src, part)):
+            value = getattr(getattr(src, part), k)
+            if k.startswith("_") or callable(value):
+                continue
+            if isinstance(value, np.ndarray):
+                getattr(getattr(m, part), k)[...] = value
+            else:
+                setattr(getattr(m, part), k, value)
     return m
 
 
@@ -224,12 +235,14 @@ class Physics:
         self.ctrl = b.bind("ctrl")
         self.ctrl[:] = np.asarray(ctrl, np.float64)
         b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        bound = set(self.read) - {WRENCH} | {"qpos", "qvel", "M"} | ({"sensordata", "site_xpos"} if WRENCH in self.read
-                                                                    else set())
-        self.views = {k: b.bind(k) for k in bound}
-        sensor = m.sensor(robot_lib.HAND_WRENCH_SENSOR)
-        self.wrench_data = slice(int(sensor.adr[0]), int(sensor.adr[0]) + int(sensor.dim[0]))
-        self.tcp = rb.tcp_site
+        self.views = {k: b.bind(k) for k in set(self.read) - {CONTACT} | {"qpos", "qvel", "M"}}
+        if CONTACT in self.read:
+            if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, robot_lib.HAND_WRENCH_SENSOR) < 0:
+                raise ValueError(f"the model has no {robot_lib.HAND_WRENCH_SENSOR!r} sensor, which the data read "
+                                 f"needs ({CONTACT!r}); pass native.c_model(task), or None")
+            sensor = m.sensor(robot_lib.HAND_WRENCH_SENSOR)
+            self.views["sensordata"] = b.bind("sensordata")
+            self.contact_data = slice(int(sensor.adr[0]), int(sensor.adr[0]) + int(sensor.dim[0]))
         self.mass_idx = mass_gather(m, rb.arm_dof)
         self.arm_ctrl, self.finger_ctrl = np.asarray(rb.arm_ctrl), np.asarray(rb.finger_ctrl)
         self.bad = np.zeros(n, bool)       # ended as unstable (the NaN episodes)
@@ -246,10 +259,9 @@ class Physics:
         """The ``read`` fields at the current state, shaped and typed as MJX's, and the arm's mass matrix
         ``"mass"`` (n, 7, 7)."""
         v, n = self.views, self.batch.nsim
-        out = {k: np.asarray(v[k], s.dtype).reshape((n,) + s.shape) for k, s in self.read.items() if k != WRENCH}
-        if WRENCH in self.read:
-            net = v["sensordata"][:, self.wrench_data]
-            out[WRENCH] = robot_lib.wrench_from_sensor(net, v["site_xpos"][:, self.tcp]).astype(np.float32)
+        out = {k: np.asarray(v[k], s.dtype).reshape((n,) + s.shape) for k, s in self.read.items() if k != CONTACT}
+        if CONTACT in self.read:
+            out[CONTACT] = np.asarray(v["sensordata"][:, self.contact_data], np.float32)
         out["mass"] = np.asarray(v["M"][:, self.mass_idx], np.float32)
         return out
 
@@ -417,8 +429,12 @@ class Rollouts:
                                       loop=task.loop)
 
                 tau, cs = jax.vmap(control)(cs, f, command)
+                start = f
                 f, bad = io_callback(host_tick, shapes, shard, tau, fingers, active)
-                state = jax.vmap(self._update_task)(f, c.episode, state)
+                # as Task.advance's update_task sees the tick: the new state, the kinematics of its start and
+                # the contact forces of its solve
+                after = {**start, **{k: f[k] for k in ("qpos", "qvel", CONTACT) if k in f}}
+                state = jax.vmap(self._update_task)(after, c.episode, state)
                 return (cs, f, state, bad), (cs.u, cs.v, cs.xd_r)
 
             (cs, f, state, bad), (u, v, xd_r) = jax.lax.scan(

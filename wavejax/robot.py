@@ -35,6 +35,8 @@ GRIPPER_ACTUATORS = ("finger1", "finger2")
 
 #: the contact sensor :func:`load_model` adds with ``hand_wrench=True``
 HAND_WRENCH_SENSOR = "hand_wrench"
+#: the data field that carries that sensor's 9 values, where data comes from mujoco C (``wavejax.native``)
+HAND_CONTACT = "hand_contact"
 # its mjtConDataField bits (force, torque, pos), mjtConReduce netforce (3), one result
 _HAND_WRENCH_INTPRM = [sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{k}")) for k in ("FORCE", "TORQUE", "POS")),
                        3, 1]
@@ -62,12 +64,12 @@ def load_model(scene: str, tool: str | None = None, hand_wrench: bool = False) -
     return spec.compile()
 
 
-def wrench_from_sensor(net: np.ndarray, tcp_pos: np.ndarray) -> np.ndarray:
+def wrench_from_sensor(net: jax.Array, tcp_pos: jax.Array) -> jax.Array:
     """(..., 6) :func:`contact_wrench`'s wrench from :data:`HAND_WRENCH_SENSOR`'s (..., 9) values and the TCP
     position (..., 3): the sensor's force and torque are the hand's on the world, so the wrench on the hand
     is their negative, with the moment carried from the centroid to the TCP."""
     force, torque, at = net[..., 0:3], net[..., 3:6], net[..., 6:9]
-    return -np.concatenate([force, torque + np.cross(at - tcp_pos, force)], axis=-1)
+    return -jnp.concatenate([force, torque + jnp.cross(at - tcp_pos, force)], axis=-1)
 
 
 def tool_spec(scene: str, tool: str) -> mujoco.MjSpec:
@@ -196,12 +198,13 @@ def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
     """Wrench the environment applies to the hand and fingers (6,) [N, N·m about the TCP], world frame.
 
     This is the interaction force ``f_e`` of the paper's ablation. Reads the constraint forces of the last
-    solve in ``d``: MJX's contacts, or, in data that carries it already as ``hand_wrench`` (mujoco C's,
-    from :data:`HAND_WRENCH_SENSOR`; see ``wavejax.native``), that.
+    solve in ``d``: MJX's contacts, or, in data from mujoco C that carries :data:`HAND_CONTACT` (the
+    :data:`HAND_WRENCH_SENSOR`'s values; ``wavejax.native``), those. Either way the moment is about the TCP
+    of ``d``'s own kinematics.
     """
-    given = getattr(d, "hand_wrench", None)
-    if given is not None:
-        return given
+    net = getattr(d, HAND_CONTACT, None)
+    if net is not None:
+        return wrench_from_sensor(net, d.site_xpos[robot.tcp_site])
     contact = d._impl.contact
     if contact.geom.shape[0] == 0:
         return jnp.zeros(6)
