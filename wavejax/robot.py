@@ -38,8 +38,8 @@ HAND_WRENCH_SENSOR = "hand_wrench"
 #: the data field that carries that sensor's 9 values, where data comes from mujoco C (``wavejax.native``)
 HAND_CONTACT = "hand_contact"
 # its mjtConDataField bits (force, torque, pos), mjtConReduce netforce (3), one result
-_HAND_WRENCH_INTPRM = [sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{k}")) for k in ("FORCE", "TORQUE", "POS")),
-                       3, 1]
+_HAND_WRENCH_INTPRM = [sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{k}"))
+                           for k in ("FORCE", "TORQUE", "POS")), 3, 1]
 
 
 def load_model(scene: str, tool: str | None = None, hand_wrench: bool = False) -> mujoco.MjModel:
