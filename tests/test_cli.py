@@ -4,6 +4,7 @@ scan`` writes its table, and ``wavejax sweep`` of the members' checkpoints gives
 import csv
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -65,9 +66,15 @@ def test_scan_argparse_errors_and_help(capsys):
         cli.main(["evaluate", "no/such.ckpt", "--backend", "gpu"])
     assert e.value.code == 2 and "invalid choice: 'gpu'" in capsys.readouterr().err
     from wavejax import evaluate
-    backend = next(a for a in cli.build_parser()._subparsers._group_actions[0].choices["evaluate"]._actions
-                   if a.dest == "backend")
-    assert tuple(backend.choices) == evaluate.BACKENDS
+    commands = cli.build_parser()._subparsers._group_actions[0].choices
+    for command in ("evaluate", "quickstart"):
+        backend = next(a for a in commands[command]._actions if a.dest == "backend")
+        assert tuple(backend.choices) == ("auto", *evaluate.BACKENDS), command
+    # "auto" is mujoco C on a CPU, MJX elsewhere; a name outside the list is refused, naming the list
+    assert evaluate.resolve_backend("auto") == ("c" if jax.default_backend() == "cpu" else "mjx")
+    assert [evaluate.resolve_backend(b) for b in evaluate.BACKENDS] == list(evaluate.BACKENDS)
+    with pytest.raises(ValueError, match=r"backend = 'gpu'; allowed: \['auto', 'mjx', 'c'\]"):
+        evaluate.resolve_backend("gpu")
 
 
 @pytest.mark.after_notebooks  # the quickstart's sweep program

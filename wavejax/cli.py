@@ -191,13 +191,13 @@ def cmd_train(args) -> int:
 def _evaluate(ckpt, seeds, envs, chunk, out_json=None, arch=None, physics=None, backend="mjx"):
     """The protocol on a checkpoint, executed as its own architecture or as ``arch`` (one that learns the
     same thing: see :func:`wavejax.architectures.same_training`), with the checkpoint's solver overrides
-    or ``physics``, its physics in ``backend`` (``evaluate.BACKENDS``)."""
+    or ``physics``, its physics in ``backend`` (``evaluate.BACKENDS``, or "auto")."""
     from wavejax import evaluate, tasks, train
 
     tcfg, pcfg, params = train.load_policy(ckpt)
     physics = tasks.parse_physics(tcfg.physics) if physics is None else physics
     task = tasks.make(tcfg.task, arch=arch or tcfg.arch, physics=physics)
-    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk, backend=backend)
+    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=chunk, backend=evaluate.resolve_backend(backend))
     result = evaluate.evaluate(task, pcfg, params, cfg)
     result["checkpoint"] = str(ckpt)
     result["physics"] = tasks.physics_text(physics)
@@ -263,9 +263,11 @@ def cmd_quickstart(args) -> int:
             summary = train.train(tcfg, pcfg, resume=True,
                                   progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
             ckpt = trained[arch] = summary["checkpoint"]
-        print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments")
+        backend = evaluate.resolve_backend(args.backend)
+        print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments, physics in "
+              f"{'mujoco C' if backend == 'c' else 'MJX'}")
         result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch,
-                           physics=physics)
+                           physics=physics, backend=backend)
         rows.append(result)
         print(evaluate.format_table([result]))
     print()
@@ -525,6 +527,14 @@ def _physics(args) -> dict | None:
     return tasks.parse_physics(args.physics) if args.physics else None
 
 
+def _add_backend(p, default: str) -> None:
+    p.add_argument("--backend", default=default, choices=("auto", "mjx", "c"),  # "auto" + evaluate.BACKENDS
+                   help="where the evaluation's physics runs: mjx; c, mujoco C on the host's cores (every task; "
+                        "several times faster on a CPU at hundreds of rollouts, slower at tens; README, "
+                        "'Evaluation with the physics in mujoco C'); auto, c where JAX's default device is a "
+                        "CPU and mjx elsewhere")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wavejax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -560,9 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_positive("--seeds"), default=10)
     p.add_argument("--envs", type=_positive("--envs"), default=50)
     p.add_argument("--chunk", type=_positive("--chunk"), default=50, help="rollouts vmapped at once (MJX)")
-    p.add_argument("--backend", default="mjx", choices=("mjx", "c"),  # evaluate.BACKENDS; jax not imported yet
-                   help="where the physics runs: mjx, or c (mujoco C on the host's cores, for CPU machines; "
-                   "every task; several times faster on a CPU at hundreds of rollouts, slower at tens, see README)")
+    _add_backend(p, "mjx")
     p.add_argument("--json", default=None, help="write the result here")
     _add_physics(p, "to evaluate with (default: the checkpoint's TrainConfig.physics)")
     p.add_argument("--no-cache", action="store_true")
@@ -627,7 +635,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (cosine to a tenth of it)")
     p.add_argument("--seeds", type=_positive("--seeds"), default=10, help="evaluation seeds")
     p.add_argument("--envs", type=_positive("--envs"), default=50, help="fixed environments per seed")
-    p.add_argument("--chunk", type=_positive("--chunk"), default=50, help="evaluation rollouts vmapped at once")
+    p.add_argument("--chunk", type=_positive("--chunk"), default=50,
+                   help="evaluation rollouts vmapped at once (MJX)")
+    _add_backend(p, "auto")
     p.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and of training")
     _add_physics(p, "for collection, training and evaluation")
     p.add_argument("--no-cache", action="store_true", help="disable JAX's persistent compilation cache")

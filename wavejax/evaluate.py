@@ -23,6 +23,15 @@ EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> 
 BACKENDS = ("mjx", "c")
 
 
+def resolve_backend(backend: str) -> str:
+    """``backend``, with "auto" resolved: "c" where JAX's default device is a CPU, "mjx" elsewhere."""
+    if backend == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    if backend not in BACKENDS:
+        raise ValueError(f"backend = {backend!r}; allowed: {['auto', *BACKENDS]}")
+    return backend
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     seeds: int = 10
