@@ -141,16 +141,16 @@ def test_arm_on_the_table_ends_the_episode(wipe_wa, reset, step):
     assert bool(s.task.arm_touch) and bool(s.done) and not bool(s.success)
 
 
-def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
-    """A closed-loop actor that reads the task observation and the contact wrench ("force"): it levels the
-    tool, heads for the remaining dirt and presses, lighter once it feels the table. Run for 5 s with the
-    physics in mujoco C (the task state updated every tick, the wrench from the hand's contact sensor) and
-    in MJX, from the same resets: the same blobs get wiped, the peak tool force agrees to 1%, and the arm
-    ends within 5 mrad."""
-    task, p, horizon = wipe_wa, wipe_wa.default_params(), 100
+def _seeker(task):
+    """A closed-loop Wipe actor on the observation with the contact wrench: (its observation keys, the
+    window's latest observation as a dict, obs -> 6-D command). It levels the tool, heads for the
+    remaining dirt and presses, lighter once it feels the table."""
     keys = policy.obs_keys_for(task, "WA", observe_force=True)
-    obs0 = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
+    obs0 = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
     edges = np.cumsum([0] + [obs0[k].shape[-1] for k in keys])
+
+    def latest(window):
+        return {k: window[-1, edges[i]:edges[i + 1]] for i, k in enumerate(keys)}
 
     def seek(obs):
         level = spatial.quat_log(spatial.quat_mul(operators.Q_TOOL_DOWN, spatial.quat_conj(obs["ee_quat"])))
@@ -158,8 +158,50 @@ def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
         down = jnp.where(obs["force"][2] > 3.0, -0.4, -1.2)
         return jnp.concatenate([toward, down[None], jnp.clip(20.0 * level, -3.0, 3.0)])
 
+    return keys, latest, seek
+
+
+def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_wa):
+    """In mujoco C, episodes that end early keep the task state and the arm of the step that ended them,
+    while the others step on. The environments whose dirt lies to the tool's +y end with a NaN action
+    once the tool presses on the table, with the low-passed tool force still rising, which a further
+    update would move. A run of 120 steps and one that stops when the last of them ended agree on them
+    exactly."""
+    task, p = wipe_wa, wipe_wa.default_params()
+    keys, latest, seek = _seeker(task)
+
     def act(_, window, mask):
-        return seek({k: window[-1, edges[i]:edges[i + 1]] for i, k in enumerate(keys)})
+        obs = latest(window)
+        stop = (obs["force"][2] > 3.0) & (obs["tool_to_centroid"][1] > 0)
+        return jnp.where(stop, jnp.nan, seek(obs))
+
+    runner = native.Rollouts(task, p, act, keys, context=2)
+    env_keys = jax.random.split(jax.random.key(5), 4)
+    long = runner.run(env_keys, None, horizon=120)
+    ended = long["nan"]
+    assert ended.any() and not ended.all(), ended  # the keys split the batch
+    last = int(long["steps"][ended].max())
+    assert last < 110 and (long["steps"][~ended] == 120).all(), long["steps"]
+    short = runner.run(env_keys, None, horizon=last)
+    assert (long["task"].force[ended] > 0).all()
+    for name, a, b in zip(wipe.WipeState._fields, short["task"], long["task"]):
+        np.testing.assert_array_equal(a[ended], b[ended], err_msg=name)
+    np.testing.assert_array_equal(short["qpos"][ended], long["qpos"][ended])
+    assert (np.abs(long["qpos"][~ended] - short["qpos"][~ended]).max(-1) > 1e-3).all()  # the others moved on
+    assert runner._cache_size() == 1
+
+
+def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
+    """A closed-loop actor that reads the task observation and the contact wrench ("force"): it levels the
+    tool, heads for the remaining dirt and presses, lighter once it feels the table. Run for 5 s with the
+    physics in mujoco C (the task state updated every tick, the wrench from the hand's contact sensor) and
+    in MJX, from the same resets: the same blobs get wiped, the peak tool force agrees to 1%, and the arm
+    ends within 5 mrad."""
+    task, p, horizon = wipe_wa, wipe_wa.default_params(), 100
+    keys, latest, seek = _seeker(task)
+
+    def act(_, window, mask):
+        return seek(latest(window))
 
     env_keys = jax.random.split(jax.random.key(3), 2)
     c = native.Rollouts(task, p, act, keys, context=2).run(env_keys, None, horizon=horizon)
