@@ -183,7 +183,7 @@ def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_wa):
     last = int(long["steps"][ended].max())
     assert last < 110 and (long["steps"][~ended] == 120).all(), long["steps"]
     short = runner.run(env_keys, None, horizon=last)
-    assert (long["task"].force[ended] > 0).all()
+    assert (long["task"].force[ended] > 0).all() and np.isfinite(long["qpos"][ended]).all()
     for name, a, b in zip(wipe.WipeState._fields, short["task"], long["task"]):
         np.testing.assert_array_equal(a[ended], b[ended], err_msg=name)
     np.testing.assert_array_equal(short["qpos"][ended], long["qpos"][ended])
