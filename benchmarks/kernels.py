@@ -227,7 +227,7 @@ def loop_target(args):
     if episode is None:
         raise SystemExit(f"--mode {args.mode} is not available for task {args.task!r}")
     keys = jax.random.split(jax.random.key(0), args.batch)
-    return jax.jit(lambda k: rollout.batched(episode, k, args.chunk or args.batch)), (keys,)
+    return jax.jit(lambda k: rollout.batched(episode, k, args.chunk or args.batch, per_chunk=True)), (keys,)
 
 
 def main(argv=None):

@@ -24,7 +24,7 @@ figure that other load on a shared machine disturbs far less than wall time: com
   Its timed call includes the reset and building the batches, as an evaluation call does. Tasks it does
   not run (Wipe) are skipped.
 
-``teleop`` and ``policy`` run ``rollout.run_episode`` for ``--steps`` policy steps, and all three modes go
+``teleop`` and ``policy`` run ``rollout.run_episodes`` for ``--steps`` policy steps, and all three modes go
 through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
 get. A rollout whose state went non-finite is counted (``nan_rollouts`` in the JSON) and reported on
 stderr. Each ``--devices`` value runs in its own process (XLA's host device count is fixed when jax is
@@ -102,7 +102,8 @@ def untrained_policy(task, policy_size: str = "cpu"):
 
 
 def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
-    """(key -> final ee position) running ``steps`` policy steps of ``mode``; None if the task lacks it."""
+    """(keys (B,) -> final qpos (B, nq)) running ``steps`` policy steps of ``mode`` over a batch; None if the
+    task lacks it."""
     import jax
 
     from wavejax import operators, rollout
@@ -132,15 +133,15 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
             d, _ = jax.lax.scan(tick, d, None, length=steps * TICKS)
             return d.qpos  # bench_wavejax counts the non-finite rows
 
-        return episode
+        return jax.vmap(episode)
     else:
         raise ValueError(f"mode = {mode!r}; allowed: {MODES}")
 
-    def episode(key):
-        ts, _ = rollout.run_episode(task, p, actor, key, actor_input, horizon=steps)
+    def episodes(keys):
+        ts, _ = rollout.run_episodes(task, lambda _: (p, actor, actor_input), keys, horizon=steps)
         return ts.data.qpos
 
-    return episode
+    return episodes
 
 
 def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu"):
@@ -154,7 +155,7 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
         return None
     chunk = max(c for c in range(1, min(chunk, batch) + 1) if batch % c == 0)  # widest that divides
     keys = jax.random.split(jax.random.key(0), batch)
-    fn = jax.jit(lambda k: rollout.batched(episode, k, chunk))
+    fn = jax.jit(lambda k: rollout.batched(episode, k, chunk, per_chunk=True))
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys))
     first = time.perf_counter() - t0

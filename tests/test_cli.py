@@ -77,6 +77,7 @@ def test_scan_argparse_errors_and_help(capsys):
         evaluate.resolve_backend("gpu")
 
 
+@pytest.mark.slow  # a scan's training and rollouts, then a sweep: about 1.5 minutes
 @pytest.mark.after_notebooks  # the quickstart's sweep program
 def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_path, capsys):
     out = tmp_path / "scan"

@@ -140,8 +140,9 @@ def _operator_success(task, seeds, chunk):
     return np.asarray(ts.success), np.asarray(ts.nan)
 
 
+@pytest.mark.slow  # compiles Door's collection: about 2.5 minutes
 def test_operator_opens_the_door(door_task):
-    # CI version: two seeds, the whole way (reach, push the lever down, pull the door open).
+    # Two seeds, the whole way (reach, push the lever down, pull the door open).
     success, nan = _operator_success(door_task, [0, 1], chunk=2)
     assert not nan.any() and success.all(), success
 

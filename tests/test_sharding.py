@@ -3,7 +3,8 @@ devices for:
 
 * ``rollout.batched`` spread over devices, in a collection and in an evaluation sweep (identical outcomes;
   floats equal to ~1e-5, not bitwise, since the sharded program is compiled apart), and repeated calls do
-  not recompile;
+  not recompile (slow, opt-in: the default run spreads rollouts over 2 devices in every collection and
+  evaluation, but does not compare them with 1);
 * data-parallel training: epochs of ``train.make_epoch_fn`` with dropout, and a vmapped ``train.scan``
   (params and losses equal up to float reduction order), and repeated epochs do not recompile.
 
@@ -21,6 +22,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 HORIZON, BATCH, CHUNK = 3, 4, 2  # 2 chunks: spread over 2 devices when there are 2
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -114,45 +116,61 @@ def _flat(prefix, tree) -> dict:
     return {prefix + "/" + "/".join(str(getattr(k, "key", k)) for k in path): np.asarray(leaf) for path, leaf in flat}
 
 
-def compute(workdir: Path) -> dict:
+PARTS = {"rollouts": lambda workdir: rollouts(), "training": training}
+
+
+def compute(workdir: Path, part: str) -> dict:
     import jax
 
     workdir.mkdir(parents=True, exist_ok=True)
-    return rollouts() | training(workdir) | {"devices": np.asarray(jax.local_device_count())}
+    return PARTS[part](workdir) | {"devices": np.asarray(jax.local_device_count())}
 
 
-def test_one_and_two_devices_agree_and_do_not_recompile(tmp_path):
+def both_device_counts(tmp_path: Path, part: str) -> tuple[dict, dict]:
+    """``part`` computed here and, alongside, in a subprocess with the other device count: (1 device,
+    2 or more devices)."""
     import jax
 
-    here = jax.local_device_count()
-    other = 1 if here > 1 else 2
+    other = 1 if jax.local_device_count() > 1 else 2
     env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(other))
     env.pop("XLA_FLAGS", None)
-    proc = subprocess.Popen([sys.executable, __file__, str(tmp_path / "other")], env=env, cwd=ROOT)
+    proc = subprocess.Popen([sys.executable, __file__, str(tmp_path / "other"), part], env=env, cwd=ROOT)
     try:
-        mine = compute(tmp_path / "mine")
+        mine = compute(tmp_path / "mine", part)
         assert proc.wait(timeout=600) == 0, "the subprocess failed"
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     theirs = dict(np.load(tmp_path / "other" / "out.npz"))
+    assert mine.keys() == theirs.keys()
     one, many = (mine, theirs) if int(mine["devices"]) == 1 else (theirs, mine)
     assert int(one["devices"]) == 1 and int(many["devices"]) >= 2
-    assert int(many["collect_shards"]) == 2, "the batch was not spread over both devices"
+    return one, many
+
+
+def test_training_on_one_and_two_devices_agrees_and_does_not_recompile(tmp_path):
+    one, many = both_device_counts(tmp_path, "training")
     assert int(one["train/shards"]) == 1 and int(many["train/shards"]) >= 2, "training was not data-parallel"
-    assert mine.keys() == theirs.keys()
-    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan", "sweep/successes", "train/steps"):
-        np.testing.assert_array_equal(mine[k], theirs[k], err_msg=k)  # same seeds -> same outcomes
-    for k in sorted(set(mine) - {"devices", "collect_shards", "train/shards"}):
-        if k.startswith(("train/", "scan/")):
-            # Data-parallel training sums the gradient over devices: equal up to float reduction order.
-            np.testing.assert_allclose(one[k], many[k], rtol=1e-5, atol=2e-6, err_msg=k)
-        else:
-            # Not bitwise: the sharded program is compiled apart and may fuse differently.
-            np.testing.assert_allclose(mine[k], theirs[k], rtol=1e-4, atol=1e-5, err_msg=k)
-    for r in (mine, theirs):  # no recompilation on repeat
-        assert int(r["cache_size"]) == 1 and int(r["train/cache_size"]) == 1
+    np.testing.assert_array_equal(one["train/steps"], many["train/steps"])
+    for k in sorted(set(one) - {"devices", "train/shards", "train/steps", "train/cache_size"}):
+        # Data-parallel training sums the gradient over devices: equal up to float reduction order.
+        np.testing.assert_allclose(one[k], many[k], rtol=1e-5, atol=2e-6, err_msg=k)
+    for r in (one, many):  # no recompilation on repeat
+        assert int(r["train/cache_size"]) == 1
+
+
+@pytest.mark.slow  # two MJX collections and two sweeps compiled, one pair per process: about 7 minutes
+def test_rollouts_on_one_and_two_devices_agree_and_do_not_recompile(tmp_path):
+    one, many = both_device_counts(tmp_path, "rollouts")
+    assert int(many["collect_shards"]) == 2, "the batch was not spread over both devices"
+    for k in ("success", "t", "rec/valid", "rec/success", "rec/nan", "sweep/successes"):
+        np.testing.assert_array_equal(one[k], many[k], err_msg=k)  # same seeds -> same outcomes
+    for k in sorted(set(one) - {"devices", "collect_shards", "cache_size"}):
+        # Not bitwise: the sharded program is compiled apart and may fuse differently.
+        np.testing.assert_allclose(one[k], many[k], rtol=1e-4, atol=1e-5, err_msg=k)
+    for r in (one, many):  # no recompilation on repeat
+        assert int(r["cache_size"]) == 1
 
 
 if __name__ == "__main__":
@@ -165,4 +183,4 @@ if __name__ == "__main__":
     jax.config.update("jax_compilation_cache_dir", os.path.join(ROOT, ".jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
     out = Path(sys.argv[1])
-    np.savez(out / "out.npz", **compute(out))
+    np.savez(out / "out.npz", **compute(out, sys.argv[2]))

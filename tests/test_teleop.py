@@ -138,7 +138,8 @@ def test_dataset_round_trip_and_bad_input(tmp_path, collected):
     assert not list(out.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("arch", ["MA", "WA"])
+# MA compiles its own vmapped step (about 1.3 minutes); WA uses the session's
+@pytest.mark.parametrize("arch", [pytest.param("MA", marks=pytest.mark.slow), "WA"])
 def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vstep, arch):
     # The labels a policy learns (means over each 20 Hz step) are enough to redo the demo open loop
     # through the architecture's own controller and hold/ramp: perfect imitation would succeed. (MA's ramp

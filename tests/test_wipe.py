@@ -264,8 +264,9 @@ def test_render_helper_paints_the_mask(wipe_wa, reset):
     np.testing.assert_allclose(d.site_xpos[m.site("tcp").id], s.data.site_xpos[0], atol=1e-4)
 
 
+@pytest.mark.slow  # compiles Wipe's collection: about 1.5 minutes
 def test_operator_starts_wiping():
-    # CI-sized: two tables (sliding friction 0.03 and 0.59) for 10 s; the operator reaches the table and
+    # Two tables (sliding friction 0.03 and 0.59) for 10 s; the operator reaches the table and
     # wipes without touching it with the arm, pressing too hard or blowing up.
     task = tasks.make("wipe", arch="WA", horizon=200)
     fn = data.collect_batch_fn(task, task.default_params(), operators.make("wipe"), 2)

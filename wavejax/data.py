@@ -125,8 +125,9 @@ def collect_batch_fn(task, params, operator, chunk: int):
     demonstrations through the same compiled program, which reproduces them bitwise in the same layout.
     """
     actor = rollout.teleop_actor(task, params, operator)
-    episode = lambda args: rollout.run_episode(task, params, actor, *args)
-    return jax.jit(lambda keys, scripts: rollout.batched(episode, (keys, scripts), chunk))
+    setup = lambda script: (params, actor, script)  # noqa: E731
+    episodes = lambda args: rollout.run_episodes(task, setup, *args)  # noqa: E731
+    return jax.jit(lambda keys, scripts: rollout.batched(episodes, (keys, scripts), chunk, per_chunk=True))
 
 
 def live_scripts(batch: int, horizon: int) -> "rollout.Script":

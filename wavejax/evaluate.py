@@ -73,11 +73,11 @@ def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = 
         raise ValueError(f"backend = {backend!r}; allowed: {list(BACKENDS)}")
     actor = rollout.policy_actor(task, params, policy_config)
 
-    def one(key, pparams):
-        ts = rollout.run_until_done(task, params, actor, key, pparams, horizon)
+    def run(keys, pparams):
+        ts = rollout.run_until_done_batch(task, lambda _: (params, actor, pparams), keys, horizon=horizon)
         return ts.success, ts.nan, ts.t, ts.reward
 
-    return jax.jit(lambda keys, pparams: rollout.batched(lambda k: one(k, pparams), keys, chunk))
+    return jax.jit(lambda keys, pparams: rollout.batched(lambda k: run(k, pparams), keys, chunk, per_chunk=True))
 
 
 def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, reward: np.ndarray | None = None) -> dict:

@@ -6,8 +6,11 @@ An *actor* decides each policy step and runs it through ``Task.advance`` (or ``T
   or, with an active :class:`Script`, replaying a recorded demonstration's per-tick waves open loop;
 * a learned policy (see ``wavejax.policy``) through the same interface.
 
-:func:`run_episode` is the one loop that collection, replay, training-time rollouts and final evaluation
-share. It is written for one environment; :func:`batched` vmaps it over keys in chunks.
+:func:`run_episode` (a fixed horizon, with records) and :func:`run_until_done` (until the episode ends)
+are the loops that collection, replay, training-time rollouts, evaluation and sweeps share. They are written
+for one environment; :func:`run_episodes` and :func:`run_until_done_batch` compute the same over a batch
+(and trace several times faster than ``vmap`` of them), and :func:`batched` runs a batch in chunks over the
+local devices.
 """
 
 from __future__ import annotations
@@ -78,11 +81,31 @@ def teleop_actor(task: Task, params: TaskParams, operator,
     return Actor(init, step)
 
 
+def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input):
+    """An episode's reset task state, actor state, and the key its steps' keys come from."""
+    k_reset, k_actor, k_steps = jax.random.split(key, 3)
+    return task.reset(params, k_reset), actor.init(k_actor, actor_input), k_steps
+
+
+def _step(actor: Actor, ts: TaskState, astate, key: jax.Array):
+    """One policy step and what it records: (task state, actor state, records)."""
+    new, astate, grip, ticks = actor.step(astate, ts, key)
+    rec = {
+        "obs": ts.obs,
+        "u": jnp.mean(ticks["u"], 0), "v": jnp.mean(ticks["v"], 0), "xd_r": jnp.mean(ticks["xd_r"], 0),
+        "xd_e": jnp.mean(ticks["xd_e"], 0),
+        "u_ticks": ticks["command"], "gripper": jnp.asarray(grip, jnp.float32),
+        "valid": ~ts.done, "success": new.success, "nan": new.nan,
+    }
+    return new, astate, rec
+
+
 def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,
                 horizon: int | None = None):
     """Reset and run one episode for ``horizon`` policy steps (the task's by default).
 
-    ``actor_input`` is handed to ``actor.init`` (a :class:`Script` for teleoperation).
+    ``actor_input`` is handed to ``actor.init`` (a :class:`Script` for teleoperation). For a batch, use
+    :func:`run_episodes`, which computes the same as ``vmap`` of this and traces several times faster.
 
     Returns:
       (final task state, records) where records are stacked over steps (T, ...):
@@ -91,24 +114,79 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
       running when the step began), ``success`` and ``nan`` after the step.
     """
     horizon = horizon or task.horizon
-    k_reset, k_actor, k_steps = jax.random.split(key, 3)
-    ts = task.reset(params, k_reset)
-    astate = actor.init(k_actor, actor_input)
+    ts, astate, k_steps = _start(task, params, actor, key, actor_input)
 
     def body(carry, k):
-        ts, astate = carry
-        new, astate, grip, ticks = actor.step(astate, ts, k)
-        rec = {
-            "obs": ts.obs,
-            "u": jnp.mean(ticks["u"], 0), "v": jnp.mean(ticks["v"], 0), "xd_r": jnp.mean(ticks["xd_r"], 0),
-            "xd_e": jnp.mean(ticks["xd_e"], 0),
-            "u_ticks": ticks["command"], "gripper": jnp.asarray(grip, jnp.float32),
-            "valid": ~ts.done, "success": new.success, "nan": new.nan,
-        }
-        return (new, astate), rec
+        ts, astate, rec = _step(actor, *carry, k)
+        return (ts, astate), rec
 
     (ts, _), recs = jax.lax.scan(body, (ts, astate), jax.random.split(k_steps, horizon))
     return ts, recs
+
+
+# --- batches -----------------------------------------------------------------------------------------
+# run_episodes and run_until_done_batch compute vmap of run_episode and run_until_done, with the loop
+# written over the vmapped policy step rather than vmapped itself. Under vmap, a scan or while_loop is
+# batched by finding which parts of its carry the batch reaches, a fixpoint that batches the whole body
+# (25 ticks of MJX, its solver's loops inside) several times over. A Lift evaluation traced in 48 s
+# that way and in 19 s written batch-first, a collection in 44 s and 18 s, with bitwise the same results
+# (benchmarks/NOTES.md §15). It is the same computation: JAX's batched while_loop also steps every environment and keeps the finished ones'
+# state, and it also batches the whole carry once the loop's condition is batched.
+
+#: ``setup(x) -> (params, actor, actor input)`` of one environment, from its entry of the batch's ``xs``
+Setup = Callable[[object], tuple]
+
+
+def _batch_start(task: Task, setup: Setup, keys, xs):
+    def one(key, x):
+        params, actor, actor_input = setup(x)
+        return _start(task, params, actor, key, actor_input)
+
+    return jax.vmap(one)(keys, xs)
+
+
+def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None):
+    """:func:`run_episode` over a batch: environment ``i`` runs from ``keys[i]`` with ``setup(xs[i])``'s
+    params, actor and actor input. Returns (final task states (B, ...), records (B, T, ...))."""
+    horizon = horizon or task.horizon
+    ts, astate, k_steps = _batch_start(task, setup, keys, xs)
+
+    def one(x, ts, astate, k):
+        return _step(setup(x)[1], ts, astate, k)
+
+    def body(carry, k):
+        ts, astate, rec = jax.vmap(one)(xs, *carry, k)
+        return (ts, astate), rec
+
+    step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
+    (ts, _), recs = jax.lax.scan(body, (ts, astate), step_keys)
+    return ts, jax.tree.map(lambda r: jnp.swapaxes(r, 0, 1), recs)
+
+
+def _freeze(live, new, old):
+    """``new`` where ``live`` (B,), ``old`` elsewhere, leaf by leaf."""
+    return jax.tree.map(lambda n, o: jnp.where(live.reshape(live.shape + (1,) * (n.ndim - 1)), n, o), new, old)
+
+
+def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None):
+    """:func:`run_until_done` over a batch (environments as in :func:`run_episodes`): one ``while_loop``
+    that steps every environment until all are done (or ``horizon``), a finished one's state kept."""
+    horizon = horizon or task.horizon
+    ts, astate, k_steps = _batch_start(task, setup, keys, xs)
+
+    def one(x, astate, ts, k_steps, i):
+        ts, astate, _, _ = setup(x)[1].step(astate, ts, jax.random.fold_in(k_steps, i))
+        return ts, astate
+
+    running = lambda c: (c[2] < horizon) & ~c[0].done  # noqa: E731
+
+    def body(c):
+        ts, astate = jax.vmap(one)(xs, c[1], c[0], k_steps, c[2])
+        return _freeze(running(c), (ts, astate, c[2] + 1), c)
+
+    i = jnp.zeros(keys.shape[0], jnp.int32)
+    ts, _, _ = jax.lax.while_loop(lambda c: jnp.any(running(c)), body, (ts, astate, i))
+    return ts
 
 
 #: widest chunk spread over several CPU devices: at chunk 250 a 2-device Lift rollout hung in XLA's CPU
@@ -126,9 +204,10 @@ def shard_count(chunks: int, chunk: int = 1, devices: int | None = None) -> int:
     return max(k for k in range(1, min(devices, chunks) + 1) if chunks % k == 0)
 
 
-def batched(fn: Callable, xs, chunk: int):
+def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False):
     """``vmap(fn)`` over the leading axis of ``xs``, run as ``lax.map`` over chunks of ``chunk``, with the
-    chunks spread over the local devices.
+    chunks spread over the local devices. With ``per_chunk``, ``fn`` is already batched: it maps a chunk
+    (``chunk``, ...) of ``xs`` to its results (as :func:`run_episodes` does), and is not vmapped.
 
     Each device runs whole chunks of exactly ``chunk`` environments, so an environment is computed with
     the same vmap width (and the same program) whatever the device count: the results do not depend on
@@ -148,7 +227,7 @@ def batched(fn: Callable, xs, chunk: int):
     def run(xs):
         m = jax.tree.leaves(xs)[0].shape[0]
         xs = jax.tree.map(lambda x: x.reshape((m // chunk, chunk) + x.shape[1:]), xs)
-        out = jax.lax.map(jax.vmap(fn), xs)
+        out = jax.lax.map(fn if per_chunk else jax.vmap(fn), xs)
         return jax.tree.map(lambda x: x.reshape((m,) + x.shape[2:]), out)
 
     shards = shard_count(n // chunk, chunk)
@@ -210,12 +289,11 @@ def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array,
     """Reset and run one episode until it is done (or ``horizon``), recording nothing.
 
     A ``while_loop``: under vmap a batch stops once every episode in it is done, which is what makes
-    evaluation cheaper than running every episode to the horizon.
+    evaluation cheaper than running every episode to the horizon. For a batch, use
+    :func:`run_until_done_batch`, which computes the same and traces several times faster.
     """
     horizon = horizon or task.horizon
-    k_reset, k_actor, k_steps = jax.random.split(key, 3)
-    ts = task.reset(params, k_reset)
-    astate = actor.init(k_actor, actor_input)
+    ts, astate, k_steps = _start(task, params, actor, key, actor_input)
 
     def cond(carry):
         ts, _, i = carry

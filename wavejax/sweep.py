@@ -172,20 +172,25 @@ def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, s
     """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
 
     With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
-    otherwise one policy is shared by every rollout (cheaper: its weights are not batched).
+    otherwise one policy is shared by every rollout (no checkpoint axis to gather from).
     ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default).
     """
 
-    def one(g, key, grid: Grid, pparams):
+    def setup(g, grid: Grid, pparams):
+        """Point ``g``'s params, actor and policy."""
         pick = lambda tree: jax.tree.map(lambda a: a[g], tree)
         params = TaskParams(gains=pick(grid.gains), ranges=pick(grid.ranges))
         pp = jax.tree.map(lambda a: a[grid.checkpoint[g]], pparams) if stacked else pparams
         actor = rollout.policy_actor(task, params, policy_config, interpolate=grid.interpolate[g],
                                      latency=grid.latency[g])
-        return measure(rollout.run_until_done(task, params, actor, key, pp, horizon))
+        return params, actor, pp
+
+    def run(idx, keys, grid, pparams):
+        ts = rollout.run_until_done_batch(task, lambda g: setup(g, grid, pparams), keys, idx, horizon)
+        return jax.vmap(measure)(ts)
 
     def fn(grid, idx, keys, pparams):
-        return rollout.batched(lambda x: one(x[0], x[1], grid, pparams), (idx, keys), chunk)
+        return rollout.batched(lambda x: run(x[0], x[1], grid, pparams), (idx, keys), chunk, per_chunk=True)
 
     return jax.jit(fn)
 
