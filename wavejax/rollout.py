@@ -129,9 +129,11 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
 # written over the vmapped policy step rather than vmapped itself. Under vmap, a scan or while_loop is
 # batched by finding which parts of its carry the batch reaches, a fixpoint that batches the whole body
 # (25 ticks of MJX, its solver's loops inside) several times over. A Lift evaluation traced in 48 s
-# that way and in 19 s written batch-first, a collection in 44 s and 18 s, with bitwise the same results
-# (benchmarks/NOTES.md §15). It is the same computation: JAX's batched while_loop also steps every environment and keeps the finished ones'
-# state, and it also batches the whole carry once the loop's condition is batched.
+# that way and in 19 s written batch-first, a collection in 44 s and 18 s (benchmarks/NOTES.md §15). It
+# is the same computation: JAX's batched while_loop also steps every environment and keeps the finished
+# ones' state, and it also batches the whole carry once the loop's condition is batched. The programs are
+# compiled apart, though, so their float rounding may differ: in the runs of §15 the collections were
+# bitwise equal and the evaluations ended alike, with final states apart by up to about 1e-4.
 
 #: ``setup(x) -> (params, actor, actor input)`` of one environment, from its entry of the batch's ``xs``
 Setup = Callable[[object], tuple]
@@ -174,14 +176,14 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
     horizon = horizon or task.horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs)
 
-    def one(x, astate, ts, k_steps, i):
+    def one(x, ts, astate, k_steps, i):
         ts, astate, _, _ = setup(x)[1].step(astate, ts, jax.random.fold_in(k_steps, i))
         return ts, astate
 
     running = lambda c: (c[2] < horizon) & ~c[0].done  # noqa: E731
 
     def body(c):
-        ts, astate = jax.vmap(one)(xs, c[1], c[0], k_steps, c[2])
+        ts, astate = jax.vmap(one)(xs, c[0], c[1], k_steps, c[2])
         return _freeze(running(c), (ts, astate, c[2] + 1), c)
 
     i = jnp.zeros(keys.shape[0], jnp.int32)
