@@ -442,7 +442,7 @@ class Rollouts:
             success, reward, failed = jax.vmap(self._evaluate)(f, c.episode, state)
             finite = ~bad
             t = c.t + 1
-            keep = lambda old, nw: jnp.where(c.done.reshape((-1,) + (1,) * (nw.ndim - 1)), old, nw)
+            keep = lambda old, nw: rollout.freeze(~c.done, nw, old)
             out = Carry(ctrl=cs, data=f, episode=c.episode, task=jax.tree.map(keep, c.task, state), window=window,
                         mask=mask, command=new, gripper=gripper,
                         means={"u": u.mean(0), "v": v.mean(0), "xd_r": xd_r.mean(0)},

@@ -165,7 +165,7 @@ def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: in
     return ts, jax.tree.map(lambda r: jnp.swapaxes(r, 0, 1), recs)
 
 
-def _freeze(live, new, old):
+def freeze(live, new, old):
     """``new`` where ``live`` (B,), ``old`` elsewhere, leaf by leaf."""
     return jax.tree.map(lambda n, o: jnp.where(live.reshape(live.shape + (1,) * (n.ndim - 1)), n, o), new, old)
 
@@ -184,7 +184,7 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
 
     def body(c):
         ts, astate = jax.vmap(one)(xs, c[0], c[1], k_steps, c[2])
-        return _freeze(running(c), (ts, astate, c[2] + 1), c)
+        return freeze(running(c), (ts, astate, c[2] + 1), c)
 
     i = jnp.zeros(keys.shape[0], jnp.int32)
     ts, _, _ = jax.lax.while_loop(lambda c: jnp.any(running(c)), body, (ts, astate, i))
