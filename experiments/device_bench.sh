@@ -10,13 +10,18 @@
 #                                               # (float32, bfloat16) and the Lift loop spend device time,
 #                                               # then bench_train.py in both dtypes next to PyTorch
 #   BASE=dir bash experiments/device_bench.sh train_ab   # the Wipe-size train step profiled (every op, and
-#                                               # the optimised HLO) and timed on a base tree and on this
+#                                               # with HLO=1 the optimised HLO) and timed on a base tree and on this
 #                                               # one, in one call; make the base with
 #                                               #   git archive REV wavejax benchmarks | tar -x -C dir
 #   bash experiments/device_bench.sh lift3m     # benchmarks/run.py: Lift's policy loop at 16k and 64k, with
 #                                               # the scene's solver settings and with 4 + 4 iterations
+#                                               # (BATCHES, CHUNK and PHYSICS_SETS override them)
+#   bash experiments/device_bench.sh levers     # the Wipe-size train step: the float32 profile, then
+#                                               # bench_train.py as it is (with PyTorch), with the rbg PRNG
+#                                               # for dropout, without dropout, and with cuBLAS for every GEMM
 #
-# The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes.
+# The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes. The device tool
+# brings back a limited number of files, so a call that runs several stages should tar $OUT at its end.
 set -uo pipefail
 SITE=${SITE:-/tmp/site}
 OUT=${OUT:-runs/device}
@@ -56,7 +61,7 @@ case "$1" in
     for tree in "$BASE" .; do
       tag=$([ "$tree" = . ] && echo new || echo base)
       python3 "$tree/benchmarks/kernels.py" train --size wipe --batch 300 --reps 3 --top 0 \
-          --hlo "$OUT/hlo_train_$tag.txt" --json "$OUT/kernels_train_$tag.json" > "$OUT/kernels_train_$tag.txt" 2>&1
+          ${HLO:+--hlo "$OUT/hlo_train_$tag.txt"} --json "$OUT/kernels_train_$tag.json" > "$OUT/kernels_train_$tag.txt" 2>&1
       python3 "$tree/benchmarks/bench_train.py" --size wipe --batch 300 --steps 20 --dtypes ${DTYPES:-float32} \
           $([ "$tree" = . ] && echo ${TORCH:+--torch}) --json "$OUT/train_$tag.json" > "$OUT/train_$tag.txt" 2>&1
     done ;;
@@ -67,9 +72,19 @@ case "$1" in
       tag=$(echo "$phys" | sed -e 's/iterations=\([0-9]*\) ls_iterations=\([0-9]*\)/it\1\2/' \
           -e 's/guard_condim=1/guard/' -e 's/ /_/g'); tag=${tag:+_$tag}
       python3 benchmarks/run.py --tasks lift --modes policy --batches ${BATCHES:-16384 65536} --devices 1 \
-          --steps 20 --chunk 65536 ${phys:+--physics $phys} --json "$OUT/lift3m$tag.json" > "$OUT/lift3m$tag.txt" 2>&1
+          --steps 20 --chunk ${CHUNK:-65536} ${phys:+--physics $phys} --json "$OUT/lift3m$tag.json" > "$OUT/lift3m$tag.txt" 2>&1
     done <<< "${PHYSICS_SETS:-$'\niterations=4 ls_iterations=4'}" ;;
+  levers)
+    python3 benchmarks/kernels.py train --size wipe --batch 300 --dtype float32 --reps 3 --top 40 \
+        --json "$OUT/levers_kernels_f32.json" > "$OUT/levers_kernels_f32.txt" 2>&1
+    bt="python3 benchmarks/bench_train.py --size wipe --batch 300 --steps 20"
+    $bt --dtypes float32 bfloat16 --torch --json "$OUT/levers_base.json" > "$OUT/levers_base.txt" 2>&1
+    JAX_DEFAULT_PRNG_IMPL=rbg $bt --dtypes float32 bfloat16 \
+        --json "$OUT/levers_rbg.json" > "$OUT/levers_rbg.txt" 2>&1
+    $bt --dtypes float32 bfloat16 --dropout 0 --torch --json "$OUT/levers_nodrop.json" > "$OUT/levers_nodrop.txt" 2>&1
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_triton_gemm=false" $bt --dtypes float32 \
+        --json "$OUT/levers_cublas.json" > "$OUT/levers_cublas.txt" 2>&1 ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
-  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, lift3m, protocol" >&2; exit 2 ;;
+  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, lift3m, levers, protocol" >&2; exit 2 ;;
 esac

@@ -78,13 +78,41 @@ def _layer_norm_bwd(eps, res, g):
 _layer_norm.defvjp(_layer_norm_fwd, _layer_norm_bwd)
 
 
+def _mix32(x):
+    """A bijective 32-bit integer hash with full avalanche (the "lowbias32" constants of C. Wellons'
+    hash-prospector): every output bit depends on every input bit."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def keep_mask(key, shape, rate):
+    """Bernoulli(1 - rate) keep decisions for dropout, one per element of ``shape``.
+
+    Each element hashes its flat index with two words drawn from ``key``: two rounds of :func:`_mix32`
+    per element, where ``jax.random.bernoulli`` runs a 20-round Threefry-2x32 block per two elements. So
+    the mask is a pure function of (key, index), like Threefry's: the same under ``jit``, ``vmap`` and any
+    device count, and independent between keys as far as the two words are. Threefry's rounds made
+    dropout a visible part of a GPU train step (benchmarks/NOTES.md §16). The keep probability is ``1 - rate`` to within 2^-24.
+    """
+    k = jax.random.bits(key, (2,), jnp.uint32)
+    n = math.prod(shape)
+    index = jax.lax.iota(jnp.uint32, n).reshape(shape)
+    h = _mix32(_mix32(index ^ k[0]) + k[1])
+    # the top 24 bits as a uniform on [0, 1), exactly representable in float32 (as jax.random.uniform)
+    u = (h >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
+    return u >= rate
+
+
 @jax.named_scope("dropout")
-def dropout(key, x, rate: float, train: bool):
-    """Inverted dropout; identity when not training, or rate is 0 (``rate`` may be traced)."""
-    if not train:
+def dropout(key, x, rate, train: bool):
+    """Inverted dropout (mask from :func:`keep_mask`); the identity when not training, or when ``rate``
+    is a Python number equal to 0 (``rate`` may also be traced, for vmapped hyperparameter scans)."""
+    if not train or (isinstance(rate, (int, float)) and rate == 0):
         return x
-    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
-    return jnp.where(keep, x / (1.0 - rate), 0.0)
+    return jnp.where(keep_mask(key, x.shape, rate), x / (1.0 - rate), 0.0)
 
 
 def mlp_init(key, sizes: list[int]) -> dict:
