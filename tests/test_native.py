@@ -53,7 +53,8 @@ def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_vreset, lif
     np.testing.assert_allclose(r["qpos"][:, :12], qpos[:, :12], atol=1e-4)  # arm, fingers, cube position
 
 
-@pytest.mark.parametrize("name", ["lift", "door"])
+# Door's fields (the frame's pose) are opt-in: about 40 s of compiling its reset on this CPU.
+@pytest.mark.parametrize("name", ["lift", pytest.param("door", marks=pytest.mark.slow)])
 def test_episode_model_fields_reach_every_c_simulation(name):
     """Each simulation starts where MJX's reset put it, with its episode's model (Lift's cube size and
     mass, Door's frame pose): every body and site position agrees."""
@@ -72,7 +73,10 @@ def test_episode_model_fields_reach_every_c_simulation(name):
         assert np.ptp(mass) > 0
 
 
-@pytest.mark.parametrize("arch", sorted(set(architectures.ARCHITECTURES) - {"WA"}))  # WA: the tests around
+# WA: the tests around. MA, whose command is a velocity, runs by default; the other wave architectures share
+# WA's physics path and differ in the JAX controller, which test_controllers covers (opt-in: 13-14 s each).
+@pytest.mark.parametrize("arch", [a if a == "MA" else pytest.param(a, marks=pytest.mark.slow)
+                                  for a in sorted(set(architectures.ARCHITECTURES) - {"WA"})])
 def test_every_architecture_runs_on_c_physics(arch):
     task = tasks.make("lift", arch=arch)
     # a tenth of the wave: MA reads the command as a velocity [m/s, rad/s]

@@ -218,6 +218,7 @@ def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
         np.testing.assert_allclose(c["qpos"][i], s.data.qpos, atol=5e-3)
 
 
+@pytest.mark.slow  # about 30 s; test_c_backend_wipes_what_mjx_wipes checks the peak tool force to 1% by default
 def test_c_contact_wrench_is_mjxs_on_the_table(wipe_wa):
     """The tool pressing on the table (the arm let fall under gravity in mujoco C): one tick from the same
     state in C and in MJX gives the same 6-D wrench on the hand, taken as update_task sees it (about the
