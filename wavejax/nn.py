@@ -94,11 +94,14 @@ def keep_mask(key, shape, rate):
     Each element hashes its flat index with two words drawn from ``key``: two rounds of :func:`_mix32`
     per element, where ``jax.random.bernoulli`` runs a 20-round Threefry-2x32 block per two elements. So
     the mask is a pure function of (key, index), like Threefry's: the same under ``jit``, ``vmap`` and any
-    device count, and independent between keys as far as the two words are. Threefry's rounds made
-    dropout a visible part of a GPU train step (benchmarks/NOTES.md §16). The keep probability is ``1 - rate`` to within 2^-24.
+    device count, and independent between keys as far as the two words are. On an H100, Threefry's
+    Bernoulli draw was the largest fusion of a Wipe-size train step (benchmarks/NOTES.md §16). The keep
+    probability is ``1 - rate`` to within 2^-24.
     """
-    k = jax.random.bits(key, (2,), jnp.uint32)
     n = math.prod(shape)
+    if n > 2**32:
+        raise ValueError(f"keep_mask: shape = {shape} has {n} elements; at most 2**32 per key")
+    k = jax.random.bits(key, (2,), jnp.uint32)
     index = jax.lax.iota(jnp.uint32, n).reshape(shape)
     h = _mix32(_mix32(index ^ k[0]) + k[1])
     # the top 24 bits as a uniform on [0, 1), exactly representable in float32 (as jax.random.uniform)
