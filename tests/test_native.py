@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from wavejax import architectures, evaluate, native, policy, tasks
+from wavejax.tasks.base import TICKS
 from conftest import VBATCH
 
 #: a wave down and to the side with the gripper closing (the arm starts slowly: 5 mrad in 8 policy steps)
@@ -100,6 +101,31 @@ def test_c_evaluation_is_deterministic_and_compiles_once(lift_wa):
 def test_a_nan_action_ends_every_episode_as_nan_not_as_failure(lift_held):
     r = lift_held.run(jax.random.split(jax.random.key(0), VBATCH), jnp.full(7, jnp.nan), horizon=4)
     assert r["nan"].all() and not r["success"].any() and (r["steps"] == 1).all()
+
+
+def test_episodes_ended_by_the_task_stop_stepping_in_c(lift_wa, lift_held):
+    """An episode that the task's own verdict ends, a success or a failure rather than a NaN, is no longer
+    stepped in mujoco C: its simulation's clock stops at the step that ended it while the others run to
+    the horizon. The evaluate hook here calls an episode a success where its cube lies at +y, and a
+    failure where it lies beyond the median x, from the first step on."""
+    task = lift_wa
+    keys = jax.random.split(jax.random.key(7), VBATCH)
+    cube = np.asarray(lift_held._reset(lift_held.params, keys).episode.cube_pos)  # the program run() resets with
+    x_cut = float(np.median(cube[:, 0]))
+
+    def evaluate(m, d, ep, s):
+        success = ep.cube_pos[1] > 0.0
+        return success, success.astype(jnp.float32), ep.cube_pos[0] > x_cut
+
+    runner = held(task._replace(spec=task.spec._replace(evaluate=evaluate)))
+    horizon = 4
+    r = runner.run(keys, ACTION, horizon=horizon)
+    success, failure = cube[:, 1] > 0.0, (cube[:, 1] <= 0.0) & (cube[:, 0] > x_cut)
+    assert success.any() and failure.any() and not (success | failure).all()  # the keys split the batch
+    np.testing.assert_array_equal(r["success"], success)
+    assert not r["nan"].any() and (r["steps"] == np.where(success | failure, 1, horizon)).all()
+    clock = np.concatenate([s.batch.bind("time") for s in runner._sims])  # each simulation's own time
+    np.testing.assert_allclose(clock, r["steps"] * TICKS * task.mj_model.opt.timestep, rtol=1e-9)
 
 
 def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa):
