@@ -21,11 +21,16 @@
 #                                               # for dropout, without dropout, and with cuBLAS for every GEMM
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes. The device tool
-# brings back a limited number of files, so a call that runs several stages should tar $OUT at its end.
+# brings back a limited number of files per call (session 17 lost a stage's to it), so with PACK=1 the
+# stage's folder is packed into $OUT.tgz when the script exits, even on failure: run it as
+#   OUT=$OUT/<name> PACK=1 bash experiments/device_bench.sh <stage>
 set -uo pipefail
 SITE=${SITE:-/tmp/site}
 OUT=${OUT:-runs/device}
 mkdir -p "$OUT"
+if [ -n "${PACK:-}" ]; then
+  trap 'tar czf "$OUT.tgz" -C "$(dirname "$OUT")" "$(basename "$OUT")" && rm -rf "$OUT"' EXIT
+fi
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" .whl/*.whl || exit 1
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader > "$OUT/gpu.txt" 2>&1
