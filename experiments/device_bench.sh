@@ -17,8 +17,8 @@
 #                                               # the scene's solver settings and with 4 + 4 iterations
 #                                               # (BATCHES, CHUNK and PHYSICS_SETS override them)
 #   bash experiments/device_bench.sh levers     # the Wipe-size train step: the float32 profile, then
-#                                               # bench_train.py as it is (with PyTorch), with the rbg PRNG
-#                                               # for dropout, without dropout, and with cuBLAS for every GEMM
+#                                               # bench_train.py as it is (with PyTorch), without dropout,
+#                                               # and with cuBLAS for every GEMM
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes. The device tool
 # brings back a limited number of files per call (session 17 lost a stage's to it), so with PACK=1 the
@@ -84,8 +84,6 @@ case "$1" in
         --json "$OUT/levers_kernels_f32.json" > "$OUT/levers_kernels_f32.txt" 2>&1
     bt="python3 benchmarks/bench_train.py --size wipe --batch 300 --steps 20"
     $bt --dtypes float32 bfloat16 --torch --json "$OUT/levers_base.json" > "$OUT/levers_base.txt" 2>&1
-    JAX_DEFAULT_PRNG_IMPL=rbg $bt --dtypes float32 bfloat16 \
-        --json "$OUT/levers_rbg.json" > "$OUT/levers_rbg.txt" 2>&1
     $bt --dtypes float32 bfloat16 --dropout 0 --torch --json "$OUT/levers_nodrop.json" > "$OUT/levers_nodrop.txt" 2>&1
     XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_triton_gemm=false" $bt --dtypes float32 \
         --json "$OUT/levers_cublas.json" > "$OUT/levers_cublas.txt" 2>&1 ;;
