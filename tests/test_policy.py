@@ -91,6 +91,26 @@ def test_bfloat16_matmuls_track_float32_and_keep_float32_outputs_and_grads(param
     assert 0.0 < float(jnp.abs(a - b).max()) < 0.05 * float(jnp.abs(a).max())  # bf16 has 8 mantissa bits
     g = jax.grad(lambda p: jnp.sum(policy.apply(cfg16, p, obs, mask) ** 2))(params)
     assert all(x.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
+    # the products that only feed another matmul (q/k/v, the attention's output, the hidden layer) stay
+    # bfloat16, as under autocast; the logits and the products that join the residual stream are float32
+    jaxpr = jax.make_jaxpr(lambda p: policy.apply(cfg16, p, obs, mask))(params).jaxpr
+    dots = [str(d) for d in _dot_output_dtypes(jaxpr)]
+    # 3 of each in the layers' scan body (traced once), and the encoder's and head's 2 layers each in float32
+    assert {d: dots.count(d) for d in set(dots)} == {"bfloat16": 3, "float32": 3 + 4}
+
+
+def _dot_output_dtypes(jaxpr):
+    """The output dtype of every dot_general in ``jaxpr``, nested jaxprs (scan, pjit, custom_vjp) included."""
+    out = []
+    for e in jaxpr.eqns:
+        if e.primitive.name == "dot_general":
+            out.append(e.outvars[0].aval.dtype)
+        for v in e.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else [v]):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    out += _dot_output_dtypes(inner)
+    return out
 
 
 def test_residual_policy_predicts_the_change_from_the_previous_action():

@@ -155,8 +155,11 @@ def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 
     return jax.vmap(block)(jax.random.split(key, layers))
 
 
-#: compute dtypes of the transformer's matmuls (inputs and weights are cast to it; products accumulate and
-#: return in float32, and the residual stream, LayerNorm and softmax stay float32).
+#: compute dtypes of the transformer's matmuls. Inputs and weights are cast to it and products accumulate in
+#: float32. A product that only feeds another matmul (q, k, v, the attention's output, the feed-forward's
+#: hidden layer and its activation) stays in the compute dtype, as under PyTorch's autocast; the attention
+#: logits and whatever joins the residual stream return in float32, and the residual stream, LayerNorm and
+#: softmax stay float32.
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
@@ -167,8 +170,9 @@ def compute_dtype(name: str):
         raise ValueError(f"compute_dtype = {name!r} is unknown; allowed: {sorted(COMPUTE_DTYPES)}") from None
 
 
-def _matmul(spec: str, a, b, dtype):
-    return jnp.einsum(spec, a.astype(dtype), b.astype(dtype), preferred_element_type=jnp.float32)
+def _matmul(spec: str, a, b, dtype, out=jnp.float32):
+    """``einsum`` of ``a`` and ``b`` cast to ``dtype``, returned in ``out``."""
+    return jnp.einsum(spec, a.astype(dtype), b.astype(dtype), preferred_element_type=out)
 
 
 def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.float32):
@@ -200,16 +204,17 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
         with jax.named_scope("attention"):
             # one (D, 3H, hd) projection: a single wide matmul reads h once
-            qkv = _matmul("td,dhk->thk", h, jnp.concatenate([bp["wq"], bp["wk"], bp["wv"]], axis=1), dtype)
+            qkv = _matmul("td,dhk->thk", h, jnp.concatenate([bp["wq"], bp["wk"], bp["wv"]], axis=1), dtype, dtype)
             q, kk, v = jnp.split(qkv, 3, axis=1)                          # (T, H, hd) each
             logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, T, T)
             logits = jnp.where(allowed[None], logits, -1e30)
             att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
-            o = _matmul("hts,shk->thk", att, v, dtype)
+            o = _matmul("hts,shk->thk", att, v, dtype, dtype)
             o = _matmul("thk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
         x = x + dropout(k2, o, rate, train)
         with jax.named_scope("mlp"):
-            h = act(_matmul("td,df->tf", layer_norm(bp["ln2"], x), bp["fc1"]["w"], dtype) + bp["fc1"]["b"])
+            h = _matmul("td,df->tf", layer_norm(bp["ln2"], x), bp["fc1"]["w"], dtype, dtype)
+            h = act(h + bp["fc1"]["b"].astype(dtype))
             h = _matmul("tf,fd->td", h, bp["fc2"]["w"], dtype) + bp["fc2"]["b"]
         x = x + dropout(k3, h, rate, train)
         return x, None
