@@ -113,8 +113,8 @@ def main(argv=None):
         else:
             act, act_input, keys_obs = (lambda a, w, m: a), wave, policy.obs_keys_for(task, task.arch.name)
         for devices, nthread in layouts:
-            runner = native.Rollouts(task, p, act, keys_obs, pcfg.context, horizon=steps, devices=devices,
-                                     nthread=nthread)
+            runner = native.Rollouts(task, p, native.policy_driver(task, act, keys_obs, pcfg.context), horizon=steps,
+                                     devices=devices, nthread=nthread)
             t0 = time.perf_counter()
             runner.run(keys, act_input)     # compiles
             first = time.perf_counter() - t0

@@ -182,8 +182,9 @@ def bench_native(task, batch: int, steps: int, policy_size: str = "cpu"):
 
     pcfg, pparams = untrained_policy(task, policy_size)
     try:
-        runner = native.Rollouts(task, task.default_params(), lambda pp, w, m: policy.act(pcfg, pp, w, m),
-                                 pcfg.obs_keys, pcfg.context, horizon=steps)
+        act = lambda pp, w, m: policy.act(pcfg, pp, w, m)  # noqa: E731
+        runner = native.Rollouts(task, task.default_params(), native.policy_driver(task, act, pcfg.obs_keys, pcfg.context),
+                                 horizon=steps)
     except NotImplementedError as e:
         print(f"# {task.name}: c-policy skipped: {e}", file=sys.stderr)
         return None

@@ -13,6 +13,8 @@
 #                                               # with HLO=1 the optimised HLO) and timed on a base tree and on this
 #                                               # one, in one call; make the base with
 #                                               #   git archive REV wavejax benchmarks | tar -x -C dir
+#   TREES="dir ..." bash experiments/device_bench.sh trees   # the Wipe-size train step timed on each tree
+#                                               # ("." this one; PROFILE=1 profiles each too), PyTorch once
 #   bash experiments/device_bench.sh lift3m     # benchmarks/run.py: Lift's policy loop at 16k and 64k, with
 #                                               # the scene's solver settings and with 4 + 4 iterations
 #                                               # (BATCHES, CHUNK and PHYSICS_SETS override them)
@@ -70,6 +72,19 @@ case "$1" in
       python3 "$tree/benchmarks/bench_train.py" --size wipe --batch 300 --steps 20 --dtypes ${DTYPES:-float32} \
           $([ "$tree" = . ] && echo ${TORCH:+--torch}) --json "$OUT/train_$tag.json" > "$OUT/train_$tag.txt" 2>&1
     done ;;
+  trees)
+    # the Wipe-size train step timed on several trees in one call (TREES: folders holding wavejax and
+    # benchmarks, "." for this one), with PyTorch after the first; PROFILE=1 adds each tree's profile
+    first=1
+    for tree in ${TREES:?TREES="dir ..." names the trees}; do
+      tag=$([ "$tree" = . ] && echo this || basename "$tree")
+      [ -z "${PROFILE:-}" ] || { cp benchmarks/kernels.py "$tree/benchmarks/" 2>/dev/null
+        python3 "$tree/benchmarks/kernels.py" train --size wipe --batch 300 --reps 3 --top 0 \
+            --json "$OUT/kernels_$tag.json" > "$OUT/kernels_$tag.txt" 2>&1; }
+      python3 "$tree/benchmarks/bench_train.py" --size wipe --batch 300 --steps 20 --dtypes ${DTYPES:-float32} \
+          $([ -n "$first" ] && echo ${TORCH:+--torch}) --json "$OUT/train_$tag.json" > "$OUT/train_$tag.txt" 2>&1
+      first=
+    done ;;
   lift3m)
     # the 3M target: Lift's policy loop at the widest batches, the scene's solver and a cheaper one
     # PHYSICS_SETS: one solver setting per line ("" is the scene's); the tag names the file
@@ -89,5 +104,5 @@ case "$1" in
         --json "$OUT/levers_cublas.json" > "$OUT/levers_cublas.txt" 2>&1 ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
-  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, lift3m, levers, protocol" >&2; exit 2 ;;
+  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, trees, lift3m, levers, protocol" >&2; exit 2 ;;
 esac

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import architectures, evaluate, native, policy, tasks
+from wavejax import architectures, evaluate, native, policy, rollout, tasks
 from wavejax.tasks.base import TICKS
 from conftest import VBATCH
 
@@ -17,8 +17,8 @@ ACTION = jnp.array([0.8, 0.0, -0.8, 0.0, 0.0, 0.3, 1.0])
 def held(task, horizon=None):
     """Rollouts whose actor holds the action it is given (its ``act_input``)."""
     keys = policy.obs_keys_for(task, task.arch.name)
-    return native.Rollouts(task, task.default_params(), lambda action, w, m: action, keys, context=2,
-                           horizon=horizon)
+    driver = native.policy_driver(task, lambda action, w, m: action, keys, context=2)
+    return native.Rollouts(task, task.default_params(), driver, horizon=horizon)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_vreset, lif
     p = lift_wa.default_params()
     keys = jax.random.split(jax.random.key(3), VBATCH)
     params = jax.tree.map(lambda x: jnp.broadcast_to(x, (VBATCH,) + x.shape), p)
-    s0 = lift_vreset(params, keys)
+    s0 = lift_vreset(params, jax.vmap(lambda k: rollout.episode_keys(k)[0])(keys))  # as run() resets
     s = s0
     for _ in range(8):
         s = lift_vstep(params, s, jnp.broadcast_to(ACTION, (VBATCH, 7)))

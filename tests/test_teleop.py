@@ -26,6 +26,28 @@ def test_operator_succeeds_on_95_percent_of_50_seeds(collected):
     assert success.mean() >= 0.95, success.mean()
 
 
+def test_c_collection_teleoperates_mjxs_episodes(lift_wa, collected):
+    """Collecting with the physics in mujoco C gives each episode the reset and operator keys MJX's
+    collection gives it, so the demonstrations are MJX's to within the two engines' difference: here the
+    same lengths and gripper commands, the hand and cube within 3 mm over the whole demo (1-1.5 mm
+    measured), the waves within 3% of their peak. The recorded labels are the tick-means of the per-tick
+    waves, as in MJX's records."""
+    _, (_, ts, recs) = collected
+    n = 4
+    assert np.asarray(ts.success)[:n].all()
+    mjx = data.demo_arrays(jax.tree.map(np.asarray, recs), np.arange(n))
+    c, stats = data.collect(lift_wa, operators.make("lift"), n, batch=n, backend="c")
+    assert (stats.kept, stats.attempted, stats.nan) == (n, n, 0) and list(c["episode"]) == list(range(n))
+    np.testing.assert_array_equal(c["key"], np.asarray(jax.random.key_data(_keys(0, n))))
+    np.testing.assert_array_equal(c["length"], mjx["length"])
+    np.testing.assert_array_equal(c["gripper"], mjx["gripper"])
+    for k in ("obs/ee_pos", "obs/cube_pos"):
+        np.testing.assert_allclose(c[k], mjx[k], atol=3e-3, err_msg=k)
+    for k in ("u", "v"):
+        np.testing.assert_allclose(c[k], mjx[k], atol=0.03 * np.abs(mjx[k]).max(), err_msg=k)
+    np.testing.assert_allclose(c["u"], c["u_ticks"].mean(2), atol=1e-5)
+
+
 @pytest.mark.slow
 def test_operator_succeeds_on_95_percent_of_100_seeds(lift_wa, collected):
     fn, (_, ts, _) = collected

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from wavejax import data, native, operators, policy, robot, spatial, tasks
+from wavejax import data, native, operators, policy, robot, rollout, spatial, tasks
 from wavejax.tasks import wipe
 
 
@@ -175,7 +175,7 @@ def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_wa):
         stop = (obs["force"][2] > 3.0) & (obs["tool_to_centroid"][1] > 0)
         return jnp.where(stop, jnp.nan, seek(obs))
 
-    runner = native.Rollouts(task, p, act, keys, context=2)
+    runner = native.Rollouts(task, p, native.policy_driver(task, act, keys, 2))
     env_keys = jax.random.split(jax.random.key(5), 4)
     long = runner.run(env_keys, None, horizon=120)
     ended = long["nan"]
@@ -203,12 +203,13 @@ def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
     def act(_, window, mask):
         return seek(latest(window))
 
-    env_keys = jax.random.split(jax.random.key(3), 2)
-    c = native.Rollouts(task, p, act, keys, context=2).run(env_keys, None, horizon=horizon)
+    # two episodes in which this actor wipes within the 5 s (35 and 22 blobs in MJX; many do not yet)
+    env_keys = jnp.stack([jax.random.split(jax.random.key(4), 2)[1], jax.random.split(jax.random.key(8), 2)[0]])
+    c = native.Rollouts(task, p, native.policy_driver(task, act, keys, 2)).run(env_keys, None, horizon=horizon)
     assert not c["nan"].any() and not c["warnings"].any() and (c["steps"] == horizon).all()
     seek = jax.jit(seek)
     for i, key in enumerate(env_keys):
-        s = reset(p, key)
+        s = reset(p, rollout.episode_keys(key)[0])  # as the C rollouts reset
         for _ in range(horizon):
             s = step(p, s, jnp.concatenate([seek(s.obs), jnp.zeros(1)]))
         assert not bool(s.nan) and float(s.task.max_force) > 10.0  # it pressed

@@ -88,15 +88,16 @@ def cmd_collect(args) -> int:
     _setup_jax(not args.no_cache)
     import jax
 
-    from wavejax import architectures, data, tasks
+    from wavejax import architectures, data, evaluate, tasks
 
     tasks.get(args.task, "task")
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation "
-          f"(slave {architectures.get(args.arch).controller}, batch {args.batch}, {jax.devices()[0].platform})")
+          f"(slave {architectures.get(args.arch).controller}, batch {args.batch}, {jax.devices()[0].platform}, "
+          f"physics in {_backend_name(evaluate.resolve_backend(args.backend))})")
     manifest, stats = data.collect_dataset(args.out, args.task, args.demos, arch=args.arch, seed=args.seed,
                                            batch=args.batch, chunk=args.chunk, horizon=args.horizon,
                                            progress=lambda k, a, s: _progress(k, a, s, args.demos),
-                                           physics=_physics(args))
+                                           physics=_physics(args), backend=evaluate.resolve_backend(args.backend))
     print()
     if stats.kept == 0:
         print("no successful demonstration; nothing written", file=sys.stderr)
@@ -227,6 +228,7 @@ def cmd_quickstart(args) -> int:
 
     root = Path(args.out)
     physics = _physics(args)
+    backend = evaluate.resolve_backend(args.backend)
     t_start = time.perf_counter()
     rows, datasets, trained = [], {}, {}
     for arch in args.arch:
@@ -243,10 +245,11 @@ def cmd_quickstart(args) -> int:
             print(f"[1/3] reusing the dataset in {ds}")
         else:
             print(f"[1/3] collecting {args.demos} Lift demonstrations (slave "
-                  f"{architectures.get(teleop_arch).controller})")
+                  f"{architectures.get(teleop_arch).controller}, physics in {_backend_name(backend)})")
             data.collect_dataset(ds, "lift", args.demos, arch=teleop_arch, seed=args.seed,
                                  batch=args.demos_batch, chunk=args.demos_batch,
-                                 progress=lambda k, a, s: _progress(k, a, s, args.demos), physics=physics)
+                                 progress=lambda k, a, s: _progress(k, a, s, args.demos), physics=physics,
+                                 backend=backend)
             print()
         datasets[teleop_arch] = ds
         twin = next((a for a in trained if architectures.same_training(a, arch)), None)
@@ -263,9 +266,8 @@ def cmd_quickstart(args) -> int:
             summary = train.train(tcfg, pcfg, resume=True,
                                   progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
             ckpt = trained[arch] = summary["checkpoint"]
-        backend = evaluate.resolve_backend(args.backend)
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments, physics in "
-              f"{'mujoco C' if backend == 'c' else 'MJX'}")
+              f"{_backend_name(backend)}")
         result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch,
                            physics=physics, backend=backend)
         rows.append(result)
@@ -527,12 +529,16 @@ def _physics(args) -> dict | None:
     return tasks.parse_physics(args.physics) if args.physics else None
 
 
-def _add_backend(p, default: str) -> None:
+def _add_backend(p, default: str, what: str = "the evaluation's") -> None:
     p.add_argument("--backend", default=default, choices=("auto", "mjx", "c"),  # "auto" + evaluate.BACKENDS
-                   help="where the evaluation's physics runs: mjx; c, mujoco C on the host's cores (every task; "
+                   help=f"where {what} physics runs: mjx; c, mujoco C on the host's cores (every task; "
                         "several times faster on a CPU at hundreds of rollouts, slower at tens; README, "
                         "'Evaluation with the physics in mujoco C'); auto, c where JAX's default device is a "
                         "CPU and mjx elsewhere")
+
+
+def _backend_name(backend: str) -> str:
+    return "mujoco C" if backend == "c" else "MJX"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -549,6 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", default="WA", help="whose slave controller the robot runs while teleoperated: WA "
                    "(impedance; its demos serve MA, WA and WA_INT), WA_OSC or WA_FORCE")
     _add_physics(p, "to collect with (recorded in the manifest; training takes it up)")
+    _add_backend(p, "mjx", "the collection's")
     p.add_argument("--no-cache", action="store_true", help="disable JAX's persistent compilation cache")
     p.set_defaults(func=cmd_collect)
 
@@ -637,7 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs", type=_positive("--envs"), default=50, help="fixed environments per seed")
     p.add_argument("--chunk", type=_positive("--chunk"), default=50,
                    help="evaluation rollouts vmapped at once (MJX)")
-    _add_backend(p, "auto")
+    _add_backend(p, "auto", "the collection's and the evaluation's")
     p.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and of training")
     _add_physics(p, "for collection, training and evaluation")
     p.add_argument("--no-cache", action="store_true", help="disable JAX's persistent compilation cache")

@@ -162,29 +162,60 @@ def demo_arrays(recs: dict, keep: np.ndarray) -> dict:
     return out
 
 
+#: where a collection's physics runs: MJX (jitted with the operator; any device), or mujoco C
+#: (``wavejax.native``; the operator, master and controller in JAX on the CPU)
+BACKENDS = ("mjx", "c")
+
+
+def c_collect_fn(task, params, operator):
+    """``keys (B,) -> (success, nan, records)`` of live teleoperated episodes with the physics in mujoco C
+    (``native.Rollouts`` with ``native.teleop_driver``), records as :func:`collect_batch_fn`'s but over the
+    steps until the batch's last episode ended. Episode ``i`` gets the reset and the operator's keys that
+    MJX's collection gives it from ``keys[i]``; the physics is float64 C, so a demonstration is close to
+    MJX's, not equal to it."""
+    from wavejax import native
+
+    runner = native.Rollouts(task, params, native.teleop_driver(task, params, operator), record=True)
+
+    def fn(keys):
+        r = runner.run(keys, None)
+        return r["success"], r["nan"], r["records"]
+
+    return fn
+
+
 def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk: int = 32,
-            max_attempts: int | None = None, params=None, progress: Callable | None = None):
+            max_attempts: int | None = None, params=None, progress: Callable | None = None,
+            backend: str = "mjx"):
     """Collect ``n_demos`` successful teleoperated demonstrations.
 
     Episodes run ``batch`` at a time (one compiled function); episode ``i`` uses the key
-    ``fold_in(key(seed), i)``. Failed and NaN episodes are discarded.
+    ``fold_in(key(seed), i)``. Failed and NaN episodes are discarded. ``backend`` (:data:`BACKENDS`) "c"
+    steps the physics in mujoco C (:func:`c_collect_fn`; ``chunk`` is unused).
 
     Returns:
       (arrays for :func:`save`, :class:`CollectStats`).
     """
     params = params or task.default_params()
     max_attempts = max_attempts or 4 * n_demos + batch
-    fn = collect_batch_fn(task, params, operator, min(chunk, batch))
-    scripts = live_scripts(batch, task.horizon)
+    if backend == "c":
+        fn = c_collect_fn(task, params, operator)
+    elif backend == "mjx":
+        mjx_fn, scripts = collect_batch_fn(task, params, operator, min(chunk, batch)), live_scripts(batch, task.horizon)
+
+        def fn(keys):
+            ts, recs = mjx_fn(keys, scripts)
+            return np.asarray(ts.success), np.asarray(ts.nan), recs
+    else:
+        raise ValueError(f"backend = {backend!r}; allowed: {list(BACKENDS)}")
     root = jax.random.key(seed)
     parts, attempted, nan, kept, succeeded = [], 0, 0, 0, 0
     t0 = time.perf_counter()
     while kept < n_demos and attempted < max_attempts:
         idx = np.arange(attempted, attempted + batch)
         keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(idx))
-        ts, recs = fn(keys, scripts)
-        success = np.asarray(ts.success)
-        nan += int(np.asarray(ts.nan).sum())
+        success, nans, recs = fn(keys)
+        nan += int(nans.sum())
         succeeded += int(success.sum())
         keep = np.flatnonzero(success)[: n_demos - kept]
         if len(keep):
@@ -202,11 +233,11 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
 
 def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: int = 0, batch: int = 64,
                     chunk: int = 32, horizon: int | None = None, progress: Callable | None = None,
-                    physics: dict | None = None):
+                    physics: dict | None = None, backend: str = "mjx"):
     """Teleoperate ``n_demos`` demonstrations of ``task_name`` through ``arch``'s slave controller and write
     them to the dataset folder ``out`` with their manifest (how, where and how well they were collected;
     ``physics``, the solver overrides of :func:`wavejax.tasks.make`, is recorded there, and training on the
-    dataset takes it up).
+    dataset takes it up; so is ``backend``, where the physics ran, :data:`BACKENDS`).
 
     Returns (manifest, :class:`CollectStats`); nothing is written if no episode succeeded.
     """
@@ -219,12 +250,12 @@ def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: i
                          "demonstrations)")
     task = tasks.make(task_name, arch=arch, horizon=horizon, physics=physics)
     arrays, stats = collect(task, operators.make(task_name), n_demos, seed=seed, batch=batch, chunk=chunk,
-                            progress=progress)
+                            progress=progress, backend=backend)
     gains = {k: [float(x) for x in np.ravel(v)] for k, v in task.default_params().gains._asdict().items()}
     manifest = {
         "task": task_name, "seed": seed, "horizon": task.horizon, "batch": batch,
         "controller": controller, "arch": arch, "loop": task.loop, "gains": gains,
-        "physics": dict(physics or {}),
+        "physics": dict(physics or {}), "backend": backend,
         "kept": stats.kept, "succeeded": stats.succeeded, "attempted": stats.attempted, "nan": stats.nan,
         "seconds": round(stats.seconds, 2), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "device": str(jax.devices()[0]),

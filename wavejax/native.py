@@ -52,6 +52,7 @@ import numpy as np
 from jax.experimental import io_callback
 
 from wavejax import controllers, robot as robot_lib, rollout
+from wavejax.controllers import DT
 from wavejax.tasks.base import TICKS, Task, TaskParams, hold_or_ramp
 
 #: MuJoCo C's warnings of an unstable simulation; it resets the simulation's data when it raises them
@@ -287,6 +288,91 @@ class Physics:
         self._warnings = count
         return self.fields(), self.bad.copy()
 
+class Driver(NamedTuple):
+    """What acts in one environment of :class:`Rollouts`, in JAX: a policy (:func:`policy_driver`) or a
+    teleoperator (:func:`teleop_driver`).
+
+    - ``init(key, act_input, obs) -> state`` at the reset, ``obs`` the first observation (a dict);
+    - ``act(act_input, state, obs, view, key) -> (gripper command, state)`` at each policy step, from the
+      observation ``obs`` and ``view`` (the episode and the task's state, under ``_episode`` and ``_task``);
+    - ``source(state, controller state, k) -> (command (6,), state)`` at each tick ``k`` of the step, as
+      ``Task.advance``'s command source; the state it leaves is the next step's.
+
+    ``with_force``: whether ``obs`` holds the contact wrench ``"force"``.
+    """
+
+    init: Callable
+    act: Callable
+    source: Callable
+    with_force: bool
+
+
+def policy_driver(task: Task, act: Callable, obs_keys: tuple, context: int) -> Driver:
+    """An actor that maps a context window to an action, as ``rollout.policy_actor`` runs a policy.
+
+    ``act(act_input, window (T, O), mask (T,)) -> action`` (7,) (6-D command, gripper) or (6,), for one
+    environment; ``act_input`` (the policy's params) is the same for the whole batch. The window holds the
+    ``obs_keys`` entries of the last ``context`` observations (``policy.flatten_obs``), with the actor's
+    own last action as the previous action (``task.arch.action_obs[0]``), and the command is held or ramped
+    from the last action to the new one as the architecture says.
+    """
+    from wavejax import policy
+
+    obs_keys, prev_key = tuple(obs_keys), task.arch.action_obs[0]
+    hold = hold_or_ramp(task.arch.interpolate)
+
+    def flat(obs, last):
+        return policy.flatten_obs({**obs, prev_key: last}, obs_keys)
+
+    def init(key, act_input, obs):
+        del key, act_input
+        zero = jnp.zeros(6, jnp.float32)
+        window = jnp.zeros((context, flat(obs, zero).shape[-1]), jnp.float32)
+        return window, jnp.zeros(context, bool), zero, zero
+
+    def step(act_input, state, obs, view, key):
+        del view, key
+        window, mask, _, last = state
+        window, mask = rollout.push_window(window, mask, flat(obs, last))
+        action = act(act_input, window, mask)
+        grip = action[6] if action.shape[-1] > 6 else jnp.float32(0.0)
+        return grip, (window, mask, last, action[:6])
+
+    def source(state, cs, k):
+        return hold(state[2:], cs, k)[0], state
+
+    return Driver(init, step, source, with_force="force" in obs_keys)
+
+
+def teleop_driver(task: Task, params: TaskParams, operator, master=None) -> Driver:
+    """A scripted operator (``wavejax.operators``) moving a virtual master device, whose waves reach the
+    robot, as ``rollout.teleop_actor`` runs one live: the operator sees the whole observation (the contact
+    wrench included) and the scene, and the master closes the channel tick by tick on the slave's
+    reflected wave."""
+    from wavejax import teleop
+
+    mp = (master or teleop.MasterConfig()).arrays()
+    b = params.gains.b
+
+    def init(key, act_input, obs):
+        del act_input, obs
+        return operator.init(key), teleop.init_master(), jnp.zeros(6, jnp.float32)
+
+    def step(act_input, state, obs, view, key):
+        del act_input
+        op_state, ms, _ = state
+        velocity, grip, op_state = operator.step(op_state, {**obs, **view}, key)
+        return grip, (op_state, ms, velocity)
+
+    def source(state, cs, k):
+        del k
+        op_state, ms, velocity = state
+        u_m, ms = teleop.master_tick(mp, b, ms, velocity * DT, cs.v)
+        return u_m, (op_state, ms, velocity)
+
+    return Driver(init, step, source, with_force=True)
+
+
 class Carry(NamedTuple):
     """The state of a batch between policy steps (leading axis: environments)."""
 
@@ -294,11 +380,9 @@ class Carry(NamedTuple):
     data: dict          # Physics.fields
     episode: Any
     task: Any           # the task's own state (Wipe's WipeState; () for Lift and Door)
-    window: jax.Array   # (n, context, obs) the policy's context window
-    mask: jax.Array     # (n, context)
-    command: jax.Array  # (n, 6) the command in force
+    actor: Any          # the driver's state
+    obs: dict           # the observation after the last step
     gripper: jax.Array  # (n,)
-    means: dict         # the last step's tick-mean waves u, v, xd_r, (n, 6) each
     success: jax.Array
     reward: jax.Array
     nan: jax.Array
@@ -307,33 +391,37 @@ class Carry(NamedTuple):
 
 
 class Rollouts:
-    """Batched rollouts of an actor that maps a context window to an action, physics in mujoco C.
+    """Batched rollouts of a :class:`Driver`, physics in mujoco C.
+
+    Environment ``i`` starts as ``rollout`` starts one from ``keys[i]`` (``rollout.episode_keys``): the
+    reset from the first key, the driver's state from the second, and the driver's key at step ``t`` is
+    the third split ``horizon`` ways, as in ``rollout.run_episodes``. So an evaluation here and one in MJX
+    see the same environments, and a teleoperator the same keys.
 
     Args:
       task: the task (any whose hooks read what :func:`data_fields` can provide: Lift, Door, Wipe).
       params: the task's params.
-      act: ``act(act_input, window (T, O), mask (T,)) -> action`` (7,) (6-D command, gripper) or (6,),
-        for one environment; ``act_input`` (the policy's params) is the same for the whole batch.
-      obs_keys: the observation keys the actor's window is made of, in order (``policy.flatten_obs``).
-      context: the window's length T.
+      driver: what acts (:func:`policy_driver`, :func:`teleop_driver`).
       horizon: policy steps per episode; the task's if None. :meth:`run` may override it (no recompile).
       devices: XLA CPU devices to split the batch over (the most that divides the batch, up to this); all
         local CPU devices if None.
       nthread: threads of each device's ``Batch``; the CPUs divided among the devices if None.
+      record: whether :meth:`run` returns each step's records, as ``rollout.run_episodes`` does.
     """
 
-    def __init__(self, task: Task, params: TaskParams, act: Callable, obs_keys: tuple, context: int,
-                 horizon: int | None = None, devices: int | None = None, nthread: int | None = None):
-        self.task, self.params, self.act = task, params, act
-        self.obs_keys, self.context = tuple(obs_keys), int(context)
-        self.with_force = "force" in self.obs_keys
+    def __init__(self, task: Task, params: TaskParams, driver: Driver, horizon: int | None = None,
+                 devices: int | None = None, nthread: int | None = None, record: bool = False):
+        self.task, self.params, self.driver, self.record = task, params, driver, bool(record)
+        self.with_force = driver.with_force
         self.horizon = int(horizon or task.horizon)
         self.cpus = jax.devices("cpu")
         self.devices = min(devices or len(self.cpus), len(self.cpus))
         self.nthread = nthread
         self.read = data_fields(task, self.with_force)
         self.model = c_model(task)
-        self._reset = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))
+        self._reset = jax.jit(jax.vmap(lambda p, key: task.reset(p, rollout.episode_keys(key)[0]), in_axes=(None, 0)))
+        self._step_keys = jax.jit(lambda keys, horizon: jax.random.key_data(jax.vmap(
+            lambda k: jax.random.split(rollout.episode_keys(k)[2], horizon))(keys)), static_argnums=1)
         self._episode_fields = episode_fields_fn(task)
         self._steps: dict[int, Callable] = {}
         self._inits: dict[int, Callable] = {}
@@ -346,15 +434,8 @@ class Rollouts:
     def _kinematics(self, f):
         return robot_lib.kinematics(None, self.task.robot, CData(f), f["mass"])
 
-    def _observe(self, f, episode, state, means, last_action):
-        """The flat observation the actor sees: ``Task.observe``, with the actor's own last action as the
-        previous action (as ``rollout.policy_actor`` does)."""
-        from wavejax import policy
-
-        task = self.task
-        obs = task.observe(self._m_ep(episode), CData(f), episode, state, means, with_force=self.with_force)
-        obs[task.arch.action_obs[0]] = last_action
-        return policy.flatten_obs(obs, self.obs_keys)
+    def _observe(self, f, episode, state, means):
+        return self.task.observe(self._m_ep(episode), CData(f), episode, state, means, with_force=self.with_force)
 
     def _init_task(self, f, episode):
         return self.task.spec.init_task(self._m_ep(episode), CData(f), episode)
@@ -376,84 +457,90 @@ class Rollouts:
 
     def _init_fn(self, shards):
         if shards not in self._inits:
-            def init(f, episode, gripper):
+            driver = self.driver
+
+            def init(f, episode, gripper, keys, act_input):
                 n = gripper.shape[0]
+                _, k_actor, _ = jax.vmap(rollout.episode_keys)(keys)
                 cs = jax.vmap(lambda f: controllers.init_state(self._kinematics(f)))(f)
                 state = jax.vmap(self._init_task)(f, episode)
                 zero = jnp.zeros((n, 6), jnp.float32)
-                means = {"u": zero, "v": zero, "xd_r": zero}
-                obs = jax.vmap(self._observe)(f, episode, state, means, zero)
+                obs = jax.vmap(self._observe)(f, episode, state, {"u": zero, "v": zero, "xd_r": zero})
+                actor = jax.vmap(driver.init, in_axes=(0, None, 0))(k_actor, act_input, obs)
                 false = jnp.zeros(n, bool)
-                return Carry(ctrl=cs, data=f, episode=episode, task=state,
-                             window=jnp.zeros((n, self.context, obs.shape[-1]), jnp.float32),
-                             mask=jnp.zeros((n, self.context), bool), command=zero, gripper=gripper, means=means,
+                return Carry(ctrl=cs, data=f, episode=episode, task=state, actor=actor, obs=obs, gripper=gripper,
                              success=false, reward=jnp.zeros(n, jnp.float32), nan=false, done=false,
                              t=jnp.zeros(n, jnp.int32))
 
             P = jax.sharding.PartitionSpec
-            self._inits[shards] = self._sharded(init, shards, (P("batch"),) * 3)
+            self._inits[shards] = self._sharded(init, shards, (P("batch"),) * 4 + (P(),))
         return self._inits[shards]
 
     def _step_fn(self, shards):
         if shards in self._steps:
             return self._steps[shards]
-        task, params, rb = self.task, self.params, self.task.robot
+        task, params, driver, record = self.task, self.params, self.driver, self.record
         controller = controllers.CONTROLLERS[task.arch.controller]
-        tau_limit = jnp.asarray(rb.tau_limit, jnp.float32)
-        hold = hold_or_ramp(task.arch.interpolate)
+        tau_limit = jnp.asarray(task.robot.tau_limit, jnp.float32)
         sims = self._sims
 
         def host_tick(shard, tau, fingers, active):
             return sims[int(shard)].tick(tau, fingers, active)
 
-        def step(c: Carry, act_input, horizon):
+        def step(c: Carry, act_input, horizon, key_data):
             width = c.t.shape[0]
             shapes = (jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), c.data),
                       jax.ShapeDtypeStruct((width,), jnp.bool_))
-            obs = jax.vmap(self._observe)(c.data, c.episode, c.task, c.means, c.command)
-            window, mask = jax.vmap(rollout.push_window)(c.window, c.mask, obs)
-            action = jax.vmap(lambda w, m: self.act(act_input, w, m))(window, mask)
-            new = action[:, :6]
-            grip = action[:, 6] if action.shape[-1] > 6 else jnp.zeros(width)
+            keys = jax.random.wrap_key_data(key_data)
+            view = {"_episode": c.episode, "_task": c.task}
+            grip, actor = jax.vmap(driver.act, in_axes=(None, 0, 0, 0, 0))(act_input, c.actor, c.obs, view, keys)
             gripper = jax.vmap(task.move_gripper)(c.gripper, grip)
             fingers = jax.vmap(task.finger_target)(gripper)
             shard = jax.lax.axis_index("batch")
             active = ~c.done
 
             def tick(carry, k):
-                cs, f, state, _ = carry
-                command = jax.vmap(lambda old, nw: hold((old, nw), None, k)[0])(c.command, new)
+                cs, f, state, actor, _ = carry
+                command, actor = jax.vmap(driver.source, in_axes=(0, 0, None))(actor, cs, k)
 
                 def control(cs, f, command):
-                    return controller(params.gains, cs, command, self._kinematics(f), tau_limit=tau_limit,
-                                      loop=task.loop)
+                    kin = self._kinematics(f)
+                    tau, cs = controller(params.gains, cs, command, kin, tau_limit=tau_limit, loop=task.loop)
+                    return tau, cs, kin.twist
 
-                tau, cs = jax.vmap(control)(cs, f, command)
+                tau, cs, twist = jax.vmap(control)(cs, f, command)
                 start = f
                 f, bad = io_callback(host_tick, shapes, shard, tau, fingers, active)
                 # as Task.advance's update_task sees the tick: the new state, the kinematics of its start and
                 # the contact forces of its solve
                 after = {**start, **{k: f[k] for k in ("qpos", "qvel", CONTACT) if k in f}}
                 state = jax.vmap(self._update_task)(after, c.episode, state)
-                return (cs, f, state, bad), (cs.u, cs.v, cs.xd_r)
+                return (cs, f, state, actor, bad), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r,
+                                                    "xd_e": twist}
 
-            (cs, f, state, bad), (u, v, xd_r) = jax.lax.scan(
-                tick, (c.ctrl, c.data, c.task, jnp.zeros(width, bool)), jnp.arange(TICKS, dtype=jnp.float32))
+            (cs, f, state, actor, bad), ticks = jax.lax.scan(
+                tick, (c.ctrl, c.data, c.task, actor, jnp.zeros(width, bool)), jnp.arange(TICKS, dtype=jnp.float32))
+            means = {k: v.mean(0) for k, v in ticks.items() if k != "command"}
+            obs = jax.vmap(self._observe)(f, c.episode, state, means)
             success, reward, failed = jax.vmap(self._evaluate)(f, c.episode, state)
             finite = ~bad
             t = c.t + 1
             keep = lambda old, nw: rollout.freeze(~c.done, nw, old)
-            out = Carry(ctrl=cs, data=f, episode=c.episode, task=jax.tree.map(keep, c.task, state), window=window,
-                        mask=mask, command=new, gripper=gripper,
-                        means={"u": u.mean(0), "v": v.mean(0), "xd_r": xd_r.mean(0)},
+            out = Carry(ctrl=cs, data=f, episode=c.episode, task=keep(c.task, state), actor=keep(c.actor, actor),
+                        obs=keep(c.obs, obs), gripper=gripper,
                         success=keep(c.success, success & finite),
                         reward=keep(c.reward, jnp.where(finite, reward, 0.0)),
                         nan=keep(c.nan, bad), done=c.done | success | failed | bad | (t >= horizon),
                         t=keep(c.t, t))
-            return out
+            if not record:
+                return out, {}
+            # what rollout.run_episodes records of a step, for each environment
+            rec = {"obs": c.obs, **means, "u_ticks": jnp.swapaxes(ticks["command"], 0, 1),
+                   "gripper": jnp.asarray(grip, jnp.float32), "valid": ~c.done, "success": out.success, "nan": out.nan}
+            return out, rec
 
         P = jax.sharding.PartitionSpec
-        self._steps[shards] = self._sharded(step, shards, (P("batch"), P(), P()))
+        self._steps[shards] = self._sharded(step, shards, (P("batch"), P(), P(), P("batch")))
         return self._steps[shards]
 
     def _cache_size(self) -> int:
@@ -467,7 +554,9 @@ class Rollouts:
 
         Returns numpy arrays over environments: ``success``, ``nan``, ``steps`` (policy steps taken),
         ``reward`` (the task's final reward), ``qpos`` (n, nq) at the end, ``warnings`` (n, mjNWARNING),
-        MuJoCo C's warning counts, and ``task``, the task's own state at the end (a pytree of arrays).
+        MuJoCo C's warning counts, and ``task``, the task's own state at the end (a pytree of arrays). With
+        ``record``, also ``records``: those of ``rollout.run_episodes`` (n, T, ...), ``T`` the steps run
+        until every episode was done.
         """
         horizon = int(horizon or self.horizon)
         if horizon < 1:
@@ -485,16 +574,25 @@ class Rollouts:
                                  self.read, self.model, nthread) for i in range(shards)]
         per_sim = [s.fields() for s in self._sims]
         f = {k: np.concatenate([x[k] for x in per_sim]) for k in per_sim[0]}
-        carry = self._init_fn(shards)(f, ts.episode, ts.gripper)
+        carry = self._init_fn(shards)(f, ts.episode, ts.gripper, keys, act_input)
+        # the driver's keys, (n, horizon, 2) uint32 on the host: passed as key data, since typed keys made the
+        # step compile a second program on the next run (JAX 0.10.2)
+        step_keys = np.asarray(self._step_keys(keys, horizon))
         step = self._step_fn(shards)
-        for _ in range(horizon):
-            carry = step(carry, act_input, np.int32(horizon))
+        records = []
+        for i in range(horizon):
+            carry, rec = step(carry, act_input, np.int32(horizon), step_keys[:, i])
+            if self.record:
+                records.append(jax.tree.map(np.asarray, rec))
             if np.asarray(carry.done).all():
                 break
-        return {"success": np.asarray(carry.success), "nan": np.asarray(carry.nan), "steps": np.asarray(carry.t),
-                "reward": np.asarray(carry.reward), "qpos": np.concatenate([s.views["qpos"] for s in self._sims]),
-                "warnings": np.concatenate([s.warnings() for s in self._sims]),
-                "task": jax.tree.map(np.asarray, carry.task)}
+        out = {"success": np.asarray(carry.success), "nan": np.asarray(carry.nan), "steps": np.asarray(carry.t),
+               "reward": np.asarray(carry.reward), "qpos": np.concatenate([s.views["qpos"] for s in self._sims]),
+               "warnings": np.concatenate([s.warnings() for s in self._sims]),
+               "task": jax.tree.map(np.asarray, carry.task)}
+        if self.record:
+            out["records"] = jax.tree.map(lambda *steps: np.stack(steps, 1), *records)
+        return out
 
 
 def make_eval_fn(task: Task, params: TaskParams, policy_config, horizon: int | None = None,
@@ -503,8 +601,9 @@ def make_eval_fn(task: Task, params: TaskParams, policy_config, horizon: int | N
     the physics in mujoco C. The whole batch runs at once (no chunks)."""
     from wavejax import policy
 
-    runner = Rollouts(task, params, lambda pparams, w, m: policy.act(policy_config, pparams, w, m),
-                      policy_config.obs_keys, policy_config.context, horizon, devices, nthread)
+    act = lambda pparams, w, m: policy.act(policy_config, pparams, w, m)  # noqa: E731
+    runner = Rollouts(task, params, policy_driver(task, act, policy_config.obs_keys, policy_config.context),
+                      horizon, devices, nthread)
 
     def fn(keys, pparams):
         r = runner.run(keys, pparams)

@@ -81,9 +81,14 @@ def teleop_actor(task: Task, params: TaskParams, operator,
     return Actor(init, step)
 
 
+def episode_keys(key: jax.Array):
+    """An episode's keys from its own: (the reset's, the actor's, the one its steps' keys come from)."""
+    return tuple(jax.random.split(key, 3))
+
+
 def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input):
     """An episode's reset task state, actor state, and the key its steps' keys come from."""
-    k_reset, k_actor, k_steps = jax.random.split(key, 3)
+    k_reset, k_actor, k_steps = episode_keys(key)
     return task.reset(params, k_reset), actor.init(k_actor, actor_input), k_steps
 
 
