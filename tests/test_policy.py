@@ -91,12 +91,13 @@ def test_bfloat16_matmuls_track_float32_and_keep_float32_outputs_and_grads(param
     assert 0.0 < float(jnp.abs(a - b).max()) < 0.05 * float(jnp.abs(a).max())  # bf16 has 8 mantissa bits
     g = jax.grad(lambda p: jnp.sum(policy.apply(cfg16, p, obs, mask) ** 2))(params)
     assert all(x.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
-    # the products that only feed another matmul (q/k/v, the attention's output, the hidden layer) stay
-    # bfloat16, as under autocast; the logits and the products that join the residual stream are float32
+    # the products that only feed another matmul stay bfloat16, as under autocast
     jaxpr = jax.make_jaxpr(lambda p: policy.apply(cfg16, p, obs, mask))(params).jaxpr
     dots = [str(d) for d in _dot_output_dtypes(jaxpr)]
-    # 3 of each in the layers' scan body (traced once), and the encoder's and head's 2 layers each in float32
-    assert {d: dots.count(d) for d in set(dots)} == {"bfloat16": 3, "float32": 3 + 4}
+    # in the layers' scan body (traced once) q, k, v, the attention's output and the hidden layer in bfloat16,
+    # the logits and the two products that join the residual stream in float32; the encoder's and head's 2
+    # layers each in float32
+    assert {d: dots.count(d) for d in set(dots)} == {"bfloat16": 5, "float32": 3 + 4}
 
 
 def _dot_output_dtypes(jaxpr):

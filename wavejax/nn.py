@@ -43,8 +43,8 @@ def layer_norm(p: dict, x, eps: float = 1e-5):
     and the backward its two row means together, so each can be one fused reduction. Differentiating the
     two-pass ``jnp.var`` form chains reductions instead (the variance waits for the mean). The one-pass
     variance loses precision when a row's mean dwarfs its spread; the residual stream it normalises is
-    not like that. With the fused q/k/v projection below, a Lift-size train step on the CPU got 1.3x
-    faster (benchmarks/NOTES.md §8.3); the GPU's gain is not measured yet.
+    not like that. With a fused q/k/v projection (since taken back), a Lift-size train step on the CPU got
+    1.3x faster (benchmarks/NOTES.md §8.3).
     """
     return _layer_norm(x, p["scale"], p["bias"], eps)
 
@@ -203,9 +203,12 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         k1, k2, k3 = jax.random.split(k, 3)
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
         with jax.named_scope("attention"):
-            # one (D, 3H, hd) projection: a single wide matmul reads h once
-            qkv = _matmul("td,dhk->thk", h, jnp.concatenate([bp["wq"], bp["wk"], bp["wv"]], axis=1), dtype, dtype)
-            q, kk, v = jnp.split(qkv, 3, axis=1)                          # (T, H, hd) each
+            # Three projections, not one of the concatenated weights: on an H100 the fused one's split of its
+            # output and, backward, the concatenation of the three gradients copied q/k/v-sized arrays,
+            # 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1). On the CPU the two are alike.
+            q = _matmul("td,dhk->thk", h, bp["wq"], dtype, dtype)        # (T, H, hd) each
+            kk = _matmul("td,dhk->thk", h, bp["wk"], dtype, dtype)
+            v = _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype)
             logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, T, T)
             logits = jnp.where(allowed[None], logits, -1e30)
             att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
