@@ -36,6 +36,8 @@ def test_c_collection_teleoperates_mjxs_episodes(lift_wa, collected):
     n = 4
     assert np.asarray(ts.success)[:n].all()
     mjx = data.demo_arrays(jax.tree.map(np.asarray, recs), np.arange(n))
+    with pytest.raises(ValueError, match=r"backend = 'gpu'; allowed: \['mjx', 'c'\]"):
+        data.collect(lift_wa, operators.make("lift"), n, backend="gpu")
     c, stats = data.collect(lift_wa, operators.make("lift"), n, batch=n, backend="c")
     assert (stats.kept, stats.attempted, stats.nan) == (n, n, 0) and list(c["episode"]) == list(range(n))
     np.testing.assert_array_equal(c["key"], np.asarray(jax.random.key_data(_keys(0, n))))

@@ -6,10 +6,10 @@ and each policy step is one jitted call: what acts decides (a :class:`Driver`: a
 window, or a scripted teleoperator whose master device closes the wave channel tick by tick), then 25
 ticks, each of them the driver's command, the architecture's controller (``controllers.CONTROLLERS``,
 vmapped) and an ``io_callback`` that writes the torques, steps the batch once and returns, at the new
-state, what the controller and the task's hooks read (:class:`CData`). A tick is the same ``mj_step1`` / control / ``mj_step2`` split as MJX's
-``tasks.base.physics_tick``; what differs is float64 physics and MuJoCo C's own contact and solver code,
-so trajectories agree with MJX's closely over a few steps (the tests check 1e-4 m) and then, in closed
-loop, part as two float precisions do.
+state, what the controller and the task's hooks read (:class:`CData`). A tick is the same ``mj_step1`` /
+control / ``mj_step2`` split as MJX's ``tasks.base.physics_tick``; what differs is float64 physics and
+MuJoCo C's own contact and solver code, so trajectories agree with MJX's closely over a few steps (the
+tests check 1e-4 m) and then, in closed loop, part as two float precisions do.
 
 The batch is split over the XLA CPU devices (``shard_map``, one device per core by default; see
 ``wavejax.cli.set_xla_flags``), each with its own one-thread ``Batch`` for its slice, so one core's
