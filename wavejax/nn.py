@@ -204,8 +204,9 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
         with jax.named_scope("attention"):
             # Three projections, not one of the concatenated weights: on an H100 the fused one's split of its
-            # output and, backward, the concatenation of the three gradients copied q/k/v-sized arrays,
-            # 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1). On the CPU the two are alike.
+            # output and, backward, the concatenation of the three gradients moved q/k/v-sized arrays between
+            # layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1; the saving is not
+            # measured yet). On the CPU the two are alike.
             q = _matmul("td,dhk->thk", h, bp["wq"], dtype, dtype)        # (T, H, hd) each
             kk = _matmul("td,dhk->thk", h, bp["wk"], dtype, dtype)
             v = _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype)
