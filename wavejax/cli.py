@@ -91,13 +91,14 @@ def cmd_collect(args) -> int:
     from wavejax import architectures, data, evaluate, tasks
 
     tasks.get(args.task, "task")
+    backend = evaluate.resolve_backend(args.backend)
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation "
           f"(slave {architectures.get(args.arch).controller}, batch {args.batch}, {jax.devices()[0].platform}, "
-          f"physics in {_backend_name(evaluate.resolve_backend(args.backend))})")
+          f"physics in {_backend_name(backend)})")
     manifest, stats = data.collect_dataset(args.out, args.task, args.demos, arch=args.arch, seed=args.seed,
                                            batch=args.batch, chunk=args.chunk, horizon=args.horizon,
                                            progress=lambda k, a, s: _progress(k, a, s, args.demos),
-                                           physics=_physics(args), backend=evaluate.resolve_backend(args.backend))
+                                           physics=_physics(args), backend=backend)
     print()
     if stats.kept == 0:
         print("no successful demonstration; nothing written", file=sys.stderr)

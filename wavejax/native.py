@@ -53,7 +53,6 @@ import numpy as np
 from jax.experimental import io_callback
 
 from wavejax import controllers, robot as robot_lib, rollout
-from wavejax.controllers import DT
 from wavejax.tasks.base import TICKS, Task, TaskParams, hold_or_ramp
 
 #: MuJoCo C's warnings of an unstable simulation; it resets the simulation's data when it raises them
@@ -366,9 +365,8 @@ def teleop_driver(task: Task, params: TaskParams, operator, master=None) -> Driv
         return grip, (op_state, ms, velocity)
 
     def source(state, cs, k):
-        del k
         op_state, ms, velocity = state
-        u_m, ms = teleop.master_tick(mp, b, ms, velocity * DT, cs.v)
+        u_m, ms = teleop.master_source(mp, b, velocity)(ms, cs, k)
         return u_m, (op_state, ms, velocity)
 
     return Driver(init, step, source, with_force=True)
