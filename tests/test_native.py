@@ -159,6 +159,29 @@ def test_the_data_read_is_found_by_tracing_the_hooks(lift_wa):
     assert shapes["site_xmat"].shape == (1, 3, 3) and shapes[native.CONTACT].shape == (9,)  # MJX's layout
 
 
+def test_a_ticks_packing_round_trips_every_field_and_flag():
+    """The tick's callback carries one array each way (native.TickPacking); what goes through it comes back
+    bit for bit, NaN torques included, and a field that is not float32 is refused by name."""
+    n, rng = 5, np.random.default_rng(0)
+    fields = {"qpos": rng.normal(size=(n, 16)), "site_xmat": rng.normal(size=(n, 1, 3, 3)), "mass": rng.normal(size=(n, 7, 7))}
+    fields = {k: v.astype(np.float32) for k, v in fields.items()}
+    packing = native.TickPacking(fields)
+    bad = np.array([False, True, False, False, True])
+    f, flags = packing.unpack(jnp.asarray(packing.pack_out(fields, bad)))
+    for k, v in fields.items():
+        np.testing.assert_array_equal(np.asarray(f[k]), v)
+    np.testing.assert_array_equal(np.asarray(flags), bad)
+    tau = rng.normal(size=(n, 7)).astype(np.float32)
+    tau[2, 3] = np.nan
+    fingers, active = rng.normal(size=n).astype(np.float32), ~bad
+    x = np.asarray(packing.pack_in(jnp.int32(1), tau, fingers, active))
+    assert packing.shard(x) == 1
+    for got, want in zip(packing.unpack_in(x), (tau, fingers, active)):
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(TypeError, match=r"float32 to be packed; got \['qpos \(float64\)'\]"):
+        native.TickPacking({**fields, "qpos": fields["qpos"].astype(np.float64)})
+
+
 def test_the_c_model_is_the_tasks_with_a_sensor():
     """Solver overrides made on the task's model reach the C model, and it steps exactly as the task's own
     model does: only the sensor is added."""

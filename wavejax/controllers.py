@@ -227,7 +227,9 @@ def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
     b = triangular_solve(chol, kin.jac.T, lower=True)          # (7, 6)
     delta = SINGULAR_DAMPING * jnp.sqrt(jnp.sum(b * b))
     r_inv = triangular_inverse(damped_triangular(b, jnp.maximum(delta, jnp.finfo(b.dtype).tiny)))
-    lam = r_inv @ r_inv.T
+    # R^-1 R^-T as a broadcast and a sum, not a matmul: under vmap on the CPU a batched (6, 6) product is a
+    # GEMM call per matrix, 0.32 ms of a C-backend tick at 250 environments (benchmarks/NOTES.md §18.1)
+    lam = jnp.sum(r_inv[:, None, :] * r_inv[None, :, :], axis=-1)
     minv_jt = triangular_solve(chol.T, b, lower=False)         # L^-T L^-1 J^T
     return 0.5 * (lam + lam.T), minv_jt
 
@@ -240,9 +242,10 @@ def joint_torques(gains: Gains, state: ControllerState, kin: Kinematics, wrench:
     so the posture torques do not disturb the end effector.
     """
     lam, minv_jt = task_inertia(kin)
-    jbar = minv_jt @ lam                                        # (7, 6)
     posture = kin.mass @ (gains.null_kp * (state.q_posture - kin.q) - gains.null_kv * kin.qd)
-    null = posture - kin.jac.T @ (jbar.T @ posture)
+    # Jbar^T posture = Lambda (M^-1 J^T)^T posture (Lambda is symmetric): matrix-vector products only, since
+    # forming Jbar was a batched (7, 6, 6) matmul, as costly as Lambda's on the CPU (benchmarks/NOTES.md §18.1)
+    null = posture - kin.jac.T @ (lam @ (minv_jt.T @ posture))
     tau = kin.jac.T @ wrench + kin.bias + null
     return jnp.clip(tau, -tau_limit, tau_limit)
 

@@ -372,6 +372,57 @@ def teleop_driver(task: Task, params: TaskParams, operator, master=None) -> Driv
     return Driver(init, step, source, with_force=True)
 
 
+class TickPacking:
+    """One array each way for a tick's callback: a callback's cost grows with its operands and results (about
+    0.5 ms for the four operands and ten fields of a Lift tick at 250 simulations, 0.2 ms packed, on a 2-core
+    EPYC; ``benchmarks/NOTES.md`` §18), so the torques, finger targets, active flags and device index go in as
+    one (n, 7 + 3) float32 array and every field, with the unstable flags, comes back as one (n, W) float32.
+
+    Args:
+      fields: one device's batch of :meth:`Physics.fields` (arrays or shape structs, leading axis n), whose
+        float32 fields set the layout.
+    """
+
+    def __init__(self, fields: dict):
+        bad = [f"{k} ({v.dtype})" for k, v in fields.items() if v.dtype != jnp.float32]
+        if bad:
+            raise TypeError(f"the tick's data fields must be float32 to be packed; got {bad}")
+        self.n = n = next(iter(fields.values())).shape[0]
+        self.names = sorted(fields)
+        self.shapes = [fields[k].shape[1:] for k in self.names]
+        self.sizes = [int(np.prod(sh)) for sh in self.shapes]
+        self.offsets = np.cumsum([0] + self.sizes).tolist()
+        self.out_shape = jax.ShapeDtypeStruct((n, self.offsets[-1] + 1), jnp.float32)
+
+    # in JAX
+    def pack_in(self, shard, tau, fingers, active) -> jax.Array:
+        col = lambda x: jnp.asarray(x, jnp.float32).reshape(self.n, 1)  # noqa: E731
+        return jnp.concatenate([tau.astype(jnp.float32), col(fingers), col(active),
+                                jnp.broadcast_to(jnp.asarray(shard, jnp.float32), (self.n, 1))], axis=1)
+
+    def unpack(self, x: jax.Array) -> tuple[dict, jax.Array]:
+        f = {k: x[:, o:o + size].reshape((self.n,) + sh)
+             for k, sh, size, o in zip(self.names, self.shapes, self.sizes, self.offsets)}
+        return f, x[:, -1] > 0.5
+
+    # on the host
+    @staticmethod
+    def shard(x) -> int:
+        return int(np.asarray(x)[0, -1])
+
+    @staticmethod
+    def unpack_in(x) -> tuple:
+        x = np.asarray(x)
+        return x[:, :-3], x[:, -3], x[:, -2] > 0.5
+
+    def pack_out(self, fields: dict, bad) -> np.ndarray:
+        out = np.empty(self.out_shape.shape, np.float32)
+        for k, size, o in zip(self.names, self.sizes, self.offsets):
+            out[:, o:o + size] = fields[k].reshape(self.n, size)
+        out[:, -1] = bad
+        return out
+
+
 class Carry(NamedTuple):
     """The state of a batch between policy steps (leading axis: environments)."""
 
@@ -483,13 +534,9 @@ class Rollouts:
         tau_limit = jnp.asarray(task.robot.tau_limit, jnp.float32)
         sims = self._sims
 
-        def host_tick(shard, tau, fingers, active):
-            return sims[int(shard)].tick(tau, fingers, active)
-
         def step(c: Carry, act_input, horizon, key_data):
             width = c.t.shape[0]
-            shapes = (jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), c.data),
-                      jax.ShapeDtypeStruct((width,), jnp.bool_))
+            packing = TickPacking(c.data)
             keys = jax.random.wrap_key_data(key_data)
             view = {"_episode": c.episode, "_task": c.task}
             grip, actor = jax.vmap(driver.act, in_axes=(None, 0, 0, 0, 0))(act_input, c.actor, c.obs, view, keys)
@@ -509,7 +556,9 @@ class Rollouts:
 
                 tau, cs, twist = jax.vmap(control)(cs, f, command)
                 start = f
-                f, bad = io_callback(host_tick, shapes, shard, tau, fingers, active)
+                f, bad = packing.unpack(io_callback(
+                    lambda x: packing.pack_out(*sims[packing.shard(x)].tick(*packing.unpack_in(x))),
+                    packing.out_shape, packing.pack_in(shard, tau, fingers, active)))
                 # as Task.advance's update_task sees the tick: the new state, the kinematics of its start and
                 # the contact forces of its solve
                 after = {**start, **{k: f[k] for k in ("qpos", "qvel", CONTACT) if k in f}}
