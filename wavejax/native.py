@@ -374,7 +374,7 @@ def teleop_driver(task: Task, params: TaskParams, operator, master=None) -> Driv
 
 class TickPacking:
     """One array each way for a tick's callback: a callback's cost grows with its operands and results (about
-    0.5 ms for the four operands and ten fields of a Lift tick at 250 simulations, 0.2 ms packed, on a 2-core
+    0.5 ms for the four operands and eleven results of a Lift tick at 250 simulations, 0.2 ms packed, on a 2-core
     EPYC; ``benchmarks/NOTES.md`` §18), so the torques, finger targets, active flags and device index go in as
     one (n, 7 + 3) float32 array and every field, with the unstable flags, comes back as one (n, W) float32.
 
@@ -537,6 +537,11 @@ class Rollouts:
         def step(c: Carry, act_input, horizon, key_data):
             width = c.t.shape[0]
             packing = TickPacking(c.data)
+
+            def host_tick(x):
+                f, bad = sims[packing.shard(x)].tick(*packing.unpack_in(x))
+                return packing.pack_out(f, bad)
+
             keys = jax.random.wrap_key_data(key_data)
             view = {"_episode": c.episode, "_task": c.task}
             grip, actor = jax.vmap(driver.act, in_axes=(None, 0, 0, 0, 0))(act_input, c.actor, c.obs, view, keys)
@@ -556,9 +561,8 @@ class Rollouts:
 
                 tau, cs, twist = jax.vmap(control)(cs, f, command)
                 start = f
-                f, bad = packing.unpack(io_callback(
-                    lambda x: packing.pack_out(*sims[packing.shard(x)].tick(*packing.unpack_in(x))),
-                    packing.out_shape, packing.pack_in(shard, tau, fingers, active)))
+                x = io_callback(host_tick, packing.out_shape, packing.pack_in(shard, tau, fingers, active))
+                f, bad = packing.unpack(x)
                 # as Task.advance's update_task sees the tick: the new state, the kinematics of its start and
                 # the contact forces of its solve
                 after = {**start, **{k: f[k] for k in ("qpos", "qvel", CONTACT) if k in f}}
