@@ -124,7 +124,8 @@ def main(argv=None):
             t.join()
         return (time.perf_counter() - t0) / n
 
-    times = {k: [] for k in ("loop", "jax side", "controller", "physics, one batch alone", "physics, all batches at once")}
+    rows = ("loop", "jax side", "controller", "physics, one batch alone", "physics, all batches at once")
+    times = {k: [] for k in rows}
     for _ in range(args.reps):
         s, done = loop(real_tick)
         times["loop"].append(s / ticks)

@@ -163,8 +163,8 @@ def test_a_ticks_packing_round_trips_every_field_and_flag():
     """The tick's callback carries one array each way (native.TickPacking); what goes through it comes back
     bit for bit, NaN torques included, and a field that is not float32 is refused by name."""
     n, rng = 5, np.random.default_rng(0)
-    fields = {"qpos": rng.normal(size=(n, 16)), "site_xmat": rng.normal(size=(n, 1, 3, 3)), "mass": rng.normal(size=(n, 7, 7))}
-    fields = {k: v.astype(np.float32) for k, v in fields.items()}
+    shapes = {"qpos": (16,), "site_xmat": (1, 3, 3), "mass": (7, 7)}
+    fields = {k: rng.normal(size=(n, *sh)).astype(np.float32) for k, sh in shapes.items()}
     packing = native.TickPacking(fields)
     bad = np.array([False, True, False, False, True])
     f, flags = packing.unpack(jnp.asarray(packing.pack_out(fields, bad)))
