@@ -175,7 +175,7 @@ def _matmul(spec: str, a, b, dtype, out=jnp.float32):
     return jnp.einsum(spec, a.astype(dtype), b.astype(dtype), preferred_element_type=out)
 
 
-def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.float32):
+def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.float32, last_only: bool = False):
     """Causal transformer over one sequence.
 
     Args:
@@ -187,10 +187,17 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
       key: PRNG key for dropout (ignored when not training).
       train: whether dropout is on.
       dtype: compute dtype of the matmuls (see :data:`COMPUTE_DTYPES`).
+      last_only: compute the last block for the last position alone, and return (1, D). The earlier blocks
+        still run over every position, since the last one attends to their keys and values. This is what
+        acting needs (one action, from the newest step), and it saves the last block's work at the T - 1
+        other positions: a fraction 1/layers of the forward, less its keys and values. Not for training: the
+        dropout masks would differ from the full forward's.
 
     Returns:
-      (T, D) outputs; output t depends only on inputs at positions <= t.
+      (T, D) outputs, or (1, D) with ``last_only``; output t depends only on inputs at positions <= t.
     """
+    if last_only and train:
+        raise ValueError("transformer: last_only = True is for inference; it needs train = False")
     T = x.shape[0]
     allowed = jnp.tril(jnp.ones((T, T), bool)) & mask[None, :]
     # A row with nothing to attend to (a padded position) attends to itself, so softmax stays finite.
@@ -198,7 +205,8 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
     layers = jax.tree.leaves(p)[0].shape[0]
     keys = jax.random.split(key, layers)
 
-    def block(x, args):
+    def block(x, args, rows=slice(None)):
+        """One block; its output is at positions ``rows`` (every position, or the last one)."""
         bp, k = args
         k1, k2, k3 = jax.random.split(k, 3)
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
@@ -207,15 +215,15 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
             # output and, backward, the concatenation of the three gradients moved q/k/v-sized arrays between
             # layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1; the saving is not
             # measured yet). On the CPU the two are alike.
-            q = _matmul("td,dhk->thk", h, bp["wq"], dtype, dtype)        # (T, H, hd) each
+            q = _matmul("td,dhk->thk", h[rows], bp["wq"], dtype, dtype)  # (Tq, H, hd); k and v (T, H, hd)
             kk = _matmul("td,dhk->thk", h, bp["wk"], dtype, dtype)
             v = _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype)
-            logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, T, T)
-            logits = jnp.where(allowed[None], logits, -1e30)
+            logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, Tq, T)
+            logits = jnp.where(allowed[rows][None], logits, -1e30)
             att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
             o = _matmul("hts,shk->thk", att, v, dtype, dtype)
             o = _matmul("thk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
-        x = x + dropout(k2, o, rate, train)
+        x = x[rows] + dropout(k2, o, rate, train)
         with jax.named_scope("mlp"):
             h = _matmul("td,df->tf", layer_norm(bp["ln2"], x), bp["fc1"]["w"], dtype, dtype)
             h = act(h + bp["fc1"]["b"].astype(dtype))
@@ -226,5 +234,9 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
     # Unrolled: a rolled scan over layers stacks every layer's saved activations into (layers, ...) buffers
     # and slices them back out in the backward pass; on an H100 those copies took a fifth of a Wipe-size
     # train step (benchmarks/NOTES.md §7).
-    x, _ = jax.lax.scan(block, x, (p, keys), unroll=True)
-    return x
+    if not last_only:
+        x, _ = jax.lax.scan(block, x, (p, keys), unroll=True)
+        return x
+    if layers > 1:
+        x, _ = jax.lax.scan(block, x, jax.tree.map(lambda a: a[:-1], (p, keys)), unroll=True)
+    return block(x, jax.tree.map(lambda a: a[-1], (p, keys)), rows=slice(T - 1, T))[0]

@@ -150,7 +150,8 @@ def fit_norm(obs: np.ndarray, actions: np.ndarray, base: np.ndarray | None = Non
             "act_base": jnp.asarray(base, jnp.float32)}
 
 
-def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: bool = False, dropout=None):
+def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: bool = False, dropout=None,
+          last_only: bool = False):
     """Normalised actions (T, action_dim) for one sequence of raw observations.
 
     Args:
@@ -158,6 +159,8 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
       mask_T: (T,) bool, which positions hold real steps (False before an episode's start).
       key: dropout key (needed when ``train``).
       dropout: the dropout rate, overriding ``config.dropout`` (may be traced, for vmapped scans).
+      last_only: the action at the last position alone, (1, action_dim), computed without the last block's
+        work at the other positions (``nn.transformer``); inference only.
     """
     T = obs_TxO.shape[0]
     n = params["norm"]
@@ -167,7 +170,7 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
         h = nn.mlp(params["encoder"], x, act) + params["pos"][:T]
     key = jax.random.key(0) if key is None else key
     h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout if dropout is None else dropout,
-                       key=key, train=train, dtype=nn.compute_dtype(config.compute_dtype))
+                       key=key, train=train, dtype=nn.compute_dtype(config.compute_dtype), last_only=last_only)
     with jax.named_scope("head"):
         return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
 
@@ -188,4 +191,4 @@ def normalize_actions(params: dict, act, obs):
 
 def act(config: PolicyConfig, params: dict, obs_TxO, mask_T):
     """The action to take now: the de-normalised output at the last position of the window."""
-    return denormalize(params, apply(config, params, obs_TxO, mask_T)[-1], obs_TxO[-1])
+    return denormalize(params, apply(config, params, obs_TxO, mask_T, last_only=True)[-1], obs_TxO[-1])
