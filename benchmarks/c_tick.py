@@ -142,14 +142,14 @@ def main(argv=None):
 
     best = {k: min(v) * 1e3 for k, v in times.items()}
     print(f"# {task.name} {args.arch}, batch {args.batch} over {shards} XLA devices ({width} each), "
-          f"{args.steps} policy steps; cpu: {run_bench.cpu_name()}")
+          f"{args.steps} policy steps; cpu: {run_bench.cpu_name()}; code: {run_bench.code_version()}")
     print(f"{'row':32} {'ms/tick':>8} {'/ loop':>7}")
     for k, v in best.items():
         print(f"{k:32} {v:>8.3f} {v / best['loop']:>7.2f}")
     print(f"loop: {args.batch / (best['loop'] / 1e3):,.0f} physics steps/s (every episode ran the "
           f"{args.steps} steps: {done >= args.steps})")
     out = {"task": task.name, "arch": args.arch, "batch": args.batch, "shards": shards, "steps": args.steps,
-           "cpu": run_bench.cpu_name(), "best_ms_per_tick": best,
+           "cpu": run_bench.cpu_name(), "code": run_bench.code_version(), "best_ms_per_tick": best,
            "ms_per_tick": {k: [1e3 * x for x in v] for k, v in times.items()}}
     if args.profile:
         import kernels

@@ -60,6 +60,20 @@ def cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
+def code_version() -> dict:
+    """Which wavejax a run imported (its folder) and, from a git checkout, its commit ("-dirty" with
+    uncommitted changes): an A/B against another tree must say which code each side ran."""
+    import wavejax
+
+    where = os.path.dirname(os.path.dirname(os.path.abspath(wavejax.__file__)))
+    git = lambda *a: subprocess.run(["git", "-C", where, *a], capture_output=True, text=True)  # noqa: E731
+    head = git("rev-parse", "--short", "HEAD")
+    if head.returncode:
+        return {"wavejax": where, "commit": None}
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", "wavejax", "benchmarks").stdout.strip()
+    return {"wavejax": where, "commit": head.stdout.strip() + ("-dirty" if dirty else "")}
+
+
 def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None = None) -> tuple[float, float]:
     """(physics steps per wall second, per CPU second) of mujoco C stepping the task's model from its keyframe-free initial state, zero
     control, on ``os.cpu_count()`` threads."""
@@ -334,7 +348,7 @@ def main(argv=None):
     machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "mujoco": mujoco.__version__,
                "date": time.strftime("%Y-%m-%d"), "load_avg_1m_at_end": os.getloadavg()[0],
                "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch,
-               "physics": tasks.parse_physics(args.physics)}
+               "physics": tasks.parse_physics(args.physics), "code": code_version()}
     print(f"machine: {machine}")
     print(f"{'task':6} {'backend':36} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
           f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}")
