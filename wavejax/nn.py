@@ -221,8 +221,9 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
             logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, Tq, T)
             logits = jnp.where(allowed[rows][None], logits, -1e30)
             att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
-            # heads first, as the product's batch dimension leaves it: on the CPU, "hts,shk->thk" spent twice
-            # as long transposing its output as multiplying (benchmarks/NOTES.md §19.2)
+            # heads first, as the product's batch dimension leaves it: on the CPU, asking for "thk" added a
+            # transpose of the output that ran the product about ten times slower than the logits' product
+            # of the same size (benchmarks/NOTES.md §19.3)
             o = _matmul("hts,shk->htk", att, v, dtype, dtype)
             o = _matmul("htk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
         x = x[rows] + dropout(k2, o, rate, train)
