@@ -1,5 +1,7 @@
 """The transformer policy: causality, gradients, masking, and jit/vmap equivalence."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,19 +72,18 @@ def test_dropout_only_when_training(params):
 def test_acting_computes_the_full_forwards_last_position(layers, dtype):
     """``act`` runs the last block at the last position alone (``last_only``): its action is the full
     forward's at that position, for windows with padding in front, at any depth and in bfloat16."""
-    import dataclasses
-
     cfg = dataclasses.replace(CFG, layers=layers, compute_dtype=dtype)
+    atol = 1e-5 if dtype == "float32" else 1e-4
     p = policy.init(cfg, jax.random.key(6), OBS)
     obs = jax.random.normal(jax.random.key(7), (4, cfg.context, OBS))
     mask = jnp.arange(cfg.context)[None, :] >= jnp.array([0, 1, 5, 7])[:, None]  # the last: one real step
     full = jax.vmap(lambda o, m: policy.apply(cfg, p, o, m)[-1])(obs, mask)
     last = jax.vmap(lambda o, m: policy.apply(cfg, p, o, m, last_only=True))(obs, mask)
     assert last.shape == (4, 1, cfg.action_dim)
-    np.testing.assert_allclose(last[:, 0], full, atol=1e-5 if dtype == "float32" else 1e-4)
+    np.testing.assert_allclose(last[:, 0], full, atol=atol)
     acted = jax.vmap(lambda o, m: policy.act(cfg, p, o, m))(obs, mask)
     np.testing.assert_allclose(acted, jax.vmap(lambda a, o: policy.denormalize(p, a, o[-1]))(full, obs),
-                               atol=1e-5 if dtype == "float32" else 1e-4)
+                               atol=atol)
     with pytest.raises(ValueError, match="last_only = True is for inference"):
         policy.apply(cfg, p, obs[0], mask[0], jax.random.key(0), train=True, last_only=True)
 
