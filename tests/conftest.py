@@ -133,6 +133,19 @@ def lift_vreset(lift_wa):
     return jax.jit(jax.vmap(lift_wa.reset))
 
 
+def vreset(lift_vreset, task, keys):
+    """Reset ``task`` at its default params, one environment per key, through the session's ``lift_vreset``
+    program (VBATCH wide, so the keys are padded and the batch cut back) where the task is Lift WA's:
+    a reset of another width or ``in_axes`` is another program, about 15 s of compiling on this CPU."""
+    n = keys.shape[0]
+    params = task.default_params()
+    if task.name != "lift" or task.arch.name != "WA" or n > VBATCH:
+        return jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(params, keys)
+    keys = jax.numpy.concatenate([keys, jax.random.split(jax.random.key(0), VBATCH - n)])
+    params = jax.tree.map(lambda x: jax.numpy.broadcast_to(x, (VBATCH,) + x.shape), params)
+    return jax.tree.map(lambda x: x[:n], lift_vreset(params, keys))
+
+
 @pytest.fixture(scope="session")
 def lift_vstep(lift_wa):
     """``jit(vmap(step))`` over (params, states, actions), VBATCH environments (see ``lift_vreset``)."""

@@ -8,7 +8,7 @@ import pytest
 
 from wavejax import architectures, evaluate, native, policy, rollout, tasks
 from wavejax.tasks.base import TICKS
-from conftest import VBATCH
+from conftest import VBATCH, vreset
 
 #: a wave down and to the side with the gripper closing (the arm starts slowly: 5 mrad in 8 policy steps)
 ACTION = jnp.array([0.8, 0.0, -0.8, 0.0, 0.0, 0.3, 1.0])
@@ -56,12 +56,11 @@ def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_vreset, lif
 
 # Door's fields (the frame's pose) are opt-in: about 40 s of compiling its reset on this CPU.
 @pytest.mark.parametrize("name", ["lift", pytest.param("door", marks=pytest.mark.slow)])
-def test_episode_model_fields_reach_every_c_simulation(name):
+def test_episode_model_fields_reach_every_c_simulation(name, lift_vreset):
     """Each simulation starts where MJX's reset put it, with its episode's model (Lift's cube size and
     mass, Door's frame pose): every body and site position agrees."""
     task = tasks.make(name)
-    keys = jax.random.split(jax.random.key(0), 4)
-    ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), keys)
+    ts = vreset(lift_vreset, task, jax.random.split(jax.random.key(0), 4))
     fields = native.episode_fields_fn(task)(ts.episode)
     assert set(fields) == ({"geom_size", "body_mass", "body_inertia"} if name == "lift" else {"body_pos", "body_quat"})
     read = {k: jax.ShapeDtypeStruct(getattr(ts.data, k).shape[1:], jnp.float32) for k in ("xpos", "site_xpos")}
@@ -128,11 +127,11 @@ def test_episodes_ended_by_the_task_stop_stepping_in_c(lift_wa, lift_held):
     np.testing.assert_allclose(clock, r["steps"] * TICKS * task.mj_model.opt.timestep, rtol=1e-9)
 
 
-def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa):
+def test_unstable_simulations_are_flagged_and_no_longer_stepped(lift_wa, lift_vreset):
     """A blow-up (MuJoCo C warns and resets the data) and a non-finite torque each end their simulation
     alone; the others step on."""
     task = lift_wa
-    ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), jax.random.split(jax.random.key(0), 3))
+    ts = vreset(lift_vreset, task, jax.random.split(jax.random.key(0), 3))
     sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl),
                          native.episode_fields_fn(task)(ts.episode))
     sim.batch.qvel[1, 0] = 1e12

@@ -97,6 +97,16 @@ def test_nan_is_flagged_and_ends_the_episode(lift_wa, lift_reset, lift_step):
     assert int(lift_step(p, s, jnp.zeros(7)).t) == int(s.t)
 
 
+def test_an_action_without_the_gripper_command_is_refused(lift_wa, lift_reset, lift_step):
+    """A 6-D action would read its gripper command past the end (JAX clamps the index): refused, with the
+    layout named, before anything compiles."""
+    p = lift_wa.default_params()
+    s = lift_reset(p, jax.random.key(0))
+    for bad in (jnp.zeros(6), jnp.zeros((2, 7))):
+        with pytest.raises(ValueError, match=r"action.shape = .*must be \(7,\)"):
+            lift_step(p, s, bad)
+
+
 def test_physics_overrides_reach_the_model_and_bad_ones_name_the_field():
     m = tasks.mj_model("lift", {"iterations": 3, "ls_iterations": 4, "solver": "cg", "tolerance": 1e-6})
     assert (m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance) == (3, 4, 1e-6)

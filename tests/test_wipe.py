@@ -22,6 +22,7 @@ def reset(wipe_wa):
 
 @pytest.fixture(scope="module")
 def step(wipe_wa):
+    """The module's jitted step: every test hands it (7,) actions, so it compiles once."""
     return jax.jit(wipe_wa.step)
 
 
@@ -83,7 +84,7 @@ def test_hovering_wipes_nothing(wipe_wa, reset, step):
     # Every blob right under the hovering tool.
     s = s._replace(episode=s.episode._replace(blobs=jnp.tile(jnp.asarray(pos[:2]), (wipe.N_BLOBS, 1))))
     for _ in range(10):
-        s = step(p, s, jnp.zeros(6))
+        s = step(p, s, jnp.zeros(7))
     assert not bool(s.task.wiped.any()) and not bool(s.task.contact)
     assert float(s.obs["proportion_wiped"][0]) == 0.0 and not bool(s.done)
 
@@ -106,7 +107,8 @@ def test_pressing_wipes_exactly_the_blobs_under_the_face(wipe_wa, reset, step):
     for u, n in ((-1.0, 88), (-0.3, 20)):
         for _ in range(n):
             level = spatial.quat_log(spatial.quat_mul(operators.Q_TOOL_DOWN, spatial.quat_conj(s.obs["ee_quat"])))
-            s = step(p, s, jnp.concatenate([jnp.array([0.0, 0.0, u]), jnp.clip(20.0 * level, -3.0, 3.0)]))
+            s = step(p, s, jnp.concatenate([jnp.array([0.0, 0.0, u]), jnp.clip(20.0 * level, -3.0, 3.0),
+                                            jnp.zeros(1)]))
     assert bool(s.task.contact), "the tool never reached the table"
     assert not bool(s.task.arm_touch) and not bool(s.done), (bool(s.task.arm_touch), float(s.task.max_force))
     wiped = np.asarray(s.task.wiped)
@@ -137,7 +139,7 @@ def test_arm_on_the_table_ends_the_episode(wipe_wa, reset, step):
     # Shoulder forward, elbow folded: the wrist (link7) goes 3 cm into the table top.
     qpos = s.data.qpos.at[1].set(1.3).at[3].set(-1.5)
     s = s._replace(data=s.data.replace(qpos=qpos))
-    s = step(p, s, jnp.zeros(6))
+    s = step(p, s, jnp.zeros(7))
     assert bool(s.task.arm_touch) and bool(s.done) and not bool(s.success)
 
 

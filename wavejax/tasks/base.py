@@ -282,8 +282,12 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         return new, source_state, ticks
 
     def step(params: TaskParams, state: TaskState, action: jax.Array) -> TaskState:
-        """Apply a 20 Hz action (7,): the 6-D command of the architecture, then the gripper command."""
+        """Apply a 20 Hz action (7,): the 6-D command of the architecture, then the gripper command (which a
+        task without a gripper ignores, but which must be there: one action layout for every task)."""
         action = jnp.asarray(action, jnp.float32)
+        if action.shape != (7,):
+            raise ValueError(f"{spec.name} step: action.shape = {action.shape}; must be (7,), the 6-D command "
+                             "then the gripper command (vmap the step for a batch)")
         source = hold_or_ramp(arch_.interpolate)
         new, _, _ = advance(params, state, action[6], source, (state.command, action[:6]))
         return new
