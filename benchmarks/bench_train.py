@@ -284,7 +284,10 @@ def main(argv=None):
         mfu = f"{r['mfu']:.3f}" if r["mfu"] is not None else "n/a"
         print(f"{r['framework'][:24]:24} {r['device'][:28]:28} {1e3 * r['step_s']:>9.2f} {r['windows_per_s']:>10,.0f} "
               f"{r['tflops']:>8.2f} {mfu:>6} {r['compile_s']:>9.1f}")
-    result = {"size": args.size, "batch": args.batch, "flops_per_step": flops, "rows": rows}
+    from run import code_version  # benchmarks/run.py: stdlib only at import
+
+    result = {"size": args.size, "batch": args.batch, "flops_per_step": flops, "rows": rows, "code": code_version()}
+    print(f"code: {result['code']}")
     if args.devices:
         result["data_parallel"] = dp = []
         for n in args.devices:

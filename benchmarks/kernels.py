@@ -274,7 +274,9 @@ def main(argv=None):
                  f"({25 * args.steps} physics ticks) a call, policy size {args.policy_size}")
     r = profile(fn, fargs, args.reps, args.top, args.hlo)
     r["config"] = vars(args)
+    r["code"] = run_bench.code_version()
     print_report(title, r)
+    print(f"code: {r['code']}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(r, f, indent=2)

@@ -102,7 +102,10 @@ def main(argv=None) -> int:
     rows = []
     header = f"{'task':5} {'arch':7} {'rollouts':>8} {'horizon':>7} {'steps':>7} {'compile s':>9} " \
              f"{'steady s':>8} {'physics steps/s':>15}"
-    print(f"# device: {device_name()} ({jax.default_backend()}), host {platform.node()}, jax {jax.__version__}")
+    from run import code_version
+
+    print(f"# device: {device_name()} ({jax.default_backend()}), host {platform.node()}, jax {jax.__version__}, "
+          f"code {code_version()}")
     print(header, flush=True)
     for t in args.tasks:
         for a in args.archs:
@@ -126,7 +129,9 @@ def main(argv=None) -> int:
 def _dump(args, rows, total=None):
     import jax
 
-    meta = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__,
+    from run import code_version
+
+    meta = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__, "code": code_version(),
             "date": time.strftime("%Y-%m-%d"), "command": "python benchmarks/protocol.py " + " ".join(sys.argv[1:])}
     tmp = args.json + ".tmp"
     with open(tmp, "w") as f:

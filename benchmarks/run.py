@@ -21,8 +21,8 @@ figure that other load on a shared machine disturbs far less than wall time: com
 * ``c-policy``: the ``policy`` mode's loop, the same net and params, with the physics in mujoco C
   (``wavejax.native.Rollouts``, the ``--backend c`` of evaluation): the controller and policy in JAX, each
   tick's physics in a ``mujoco.batch.Batch``, the whole batch at once over the XLA devices (no chunks).
-  Its timed call includes the reset and building the batches, as an evaluation call does. Tasks it does
-  not run (Wipe) are skipped.
+  Its timed call includes the reset and building the batches, as an evaluation call does. A task it cannot
+  run is skipped, with the reason on stderr (all three run since session 14).
 
 ``teleop`` and ``policy`` run ``rollout.run_episodes`` for ``--steps`` policy steps, and all three modes go
 through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
