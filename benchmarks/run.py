@@ -67,7 +67,10 @@ def code_version() -> dict:
 
     where = os.path.dirname(os.path.dirname(os.path.abspath(wavejax.__file__)))
     git = lambda *a: subprocess.run(["git", "-C", where, *a], capture_output=True, text=True)  # noqa: E731
-    head = git("rev-parse", "--short", "HEAD")
+    try:
+        head = git("rev-parse", "--short", "HEAD")
+    except OSError:  # no git on this machine (the device's copy of the tree, say)
+        return {"wavejax": where, "commit": None}
     if head.returncode:
         return {"wavejax": where, "commit": None}
     dirty = git("status", "--porcelain", "--untracked-files=no", "--", "wavejax", "benchmarks").stdout.strip()
