@@ -2,11 +2,15 @@
 
     python benchmarks/run.py [--tasks lift ...] [--batches 1 64 500] [--devices 1 2]
                              [--modes teleop policy] [--json out.json] [--plot out.png]
+                             [--robosuite-python PATH] [--robosuite-steps 200]
 
 Prints ONE table: task, backend, device, batch, physics steps/s, env steps/s, ratio to the baseline measured
 in the same run (mujoco C stepping the same model open loop, physics only, on all cores through
 ``mujoco.rollout``) and compile seconds; and, last, physics steps per CPU-second of the process (a
-figure that other load on a shared machine disturbs far less than wall time: compare it across runs). Modes:
+figure that other load on a shared machine disturbs far less than wall time: compare it across runs).
+Where robosuite is importable (by this interpreter, or by ``--robosuite-python``'s), the paper's own platform
+is a second baseline, measured in the same run: its environment of the task, one environment, its OSC_POSE
+controller (``benchmarks/robosuite_baseline.py``), and the table gains a column of ratios to it. Modes:
 
 * ``teleop``: the collection loop, a scripted operator moving the wave master, physics and the
   controller fused in every 2 ms tick (``rollout.teleop_actor``); tasks with no operator are skipped;
@@ -101,6 +105,23 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None 
         r.rollout(mj_model, data, state0, ctrl)
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     return batch * nstep / dt, batch * nstep / cpu
+
+
+def bench_robosuite(task_name: str, python: str, steps: int) -> dict | None:
+    """The robosuite baseline row of a task (``benchmarks/robosuite_baseline.py``, run by ``python``), or
+    None, with the reason on stderr, where that interpreter has no robosuite or it fails."""
+    script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "robosuite_baseline.py")
+    p = subprocess.run([python, script, task_name, "--steps", str(steps)], capture_output=True, text=True)
+    if p.returncode:
+        why = "not installed" if p.returncode == 3 else "failed: " + (p.stderr.strip().splitlines() or ["?"])[-1]
+        print(f"# {task_name}: robosuite {why} ({python}); no robosuite row", file=sys.stderr)
+        return None
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    rate = r["physics_steps_per_s"]
+    return {"task": task_name, "mode": "physics", "backend": f"robosuite {r['robosuite']} {r['env']} OSC_POSE, 1 env",
+            "device": "cpu", "batch": 1, "devices": 1, "shards": 1, "physics_steps_per_s": rate,
+            "env_steps_per_s": rate / TICKS, "compile_s": 0.0, "physics_steps_per_cpu_s": r["physics_steps_per_cpu_s"],
+            "robosuite": r}
 
 
 def untrained_policy(task, policy_size: str = "cpu"):
@@ -281,7 +302,7 @@ def plot(rows: list[dict], path: str) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    baseline = lambda r: r["backend"].startswith("mujoco C rollout")
+    baseline = lambda r: r["backend"].startswith(("mujoco C rollout", "robosuite"))
     curves = sorted({(r["task"], r["mode"]) for r in rows if not baseline(r)})
     fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 4), squeeze=False)
     for ax, (task, mode) in zip(axes[0], curves):
@@ -289,9 +310,8 @@ def plot(rows: list[dict], path: str) -> bool:
         for shards in sorted({r["shards"] for r in mine}):
             pts = sorted((r["batch"], r["physics_steps_per_s"]) for r in mine if r["shards"] == shards)
             ax.plot(*zip(*pts), marker="o", label=f"{shards} device(s)")
-        base = [r for r in rows if r["task"] == task and baseline(r)]
-        if base:
-            ax.axhline(base[0]["physics_steps_per_s"], ls="--", c="k", label=base[0]["backend"])
+        for b, style in zip((r for r in rows if r["task"] == task and baseline(r)), ("--", ":")):
+            ax.axhline(b["physics_steps_per_s"], ls=style, c="k", label=b["backend"])
         ax.set(xscale="log", yscale="log", xlabel="batch", ylabel="physics steps / s", title=f"{task}, {mode}")
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -317,6 +337,11 @@ def main(argv=None):
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
     ap.add_argument("--cache", action="store_true",
                     help="use the persistent compilation cache (repeat runs; compile s then is a cache load)")
+    ap.add_argument("--robosuite-python", default=sys.executable,
+                    help="interpreter that has robosuite, for its baseline row (robosuite 1.5.1 fails with "
+                         "mujoco 4: give it a virtual environment of its own); default this one")
+    ap.add_argument("--robosuite-steps", type=int, default=200,
+                    help="environment steps the robosuite baseline times; 0 skips it")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -343,8 +368,16 @@ def main(argv=None):
                      "device": "cpu", "batch": 64, "devices": 1, "shards": 1, "physics_steps_per_s": rate,
                      "env_steps_per_s": rate / TICKS, "compile_s": 0.0,
                      "physics_steps_per_cpu_s": per_cpu})
+    robosuite = {}
+    for name in args.tasks if args.robosuite_steps > 0 else ():
+        r = bench_robosuite(name, args.robosuite_python, args.robosuite_steps)
+        if r is not None:
+            robosuite[name] = r["physics_steps_per_s"]
+            rows.append(r)
     for r in rows:
         r["ratio_to_mujoco_c"] = r["physics_steps_per_s"] / baselines[r["task"]]
+        if r["task"] in robosuite:
+            r["ratio_to_robosuite"] = r["physics_steps_per_s"] / robosuite[r["task"]]
 
     import mujoco
 
@@ -353,12 +386,15 @@ def main(argv=None):
                "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch,
                "physics": tasks.parse_physics(args.physics), "code": code_version()}
     print(f"machine: {machine}")
+    # "ratio" is to mujoco C; "x robosuite" to robosuite's one environment, where it was measured
+    rs = (lambda r: f" {r['ratio_to_robosuite']:>11.2f}" if "ratio_to_robosuite" in r else f" {'-':>11}") \
+        if robosuite else (lambda r: "")
     print(f"{'task':6} {'backend':36} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
-          f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}")
+          f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}" + (f" {'x robosuite':>11}" if robosuite else ""))
     for r in rows:
         print(f"{r['task']:6} {r['backend'][:36]:36} {r['device']:8} {r['batch']:>6} "
               f"{r['physics_steps_per_s']:>13,.0f} {r['env_steps_per_s']:>12,.1f} {r['ratio_to_mujoco_c']:>7.3f} "
-              f"{r['compile_s']:>9.1f} {r['physics_steps_per_cpu_s']:>11,.0f}")
+              f"{r['compile_s']:>9.1f} {r['physics_steps_per_cpu_s']:>11,.0f}" + rs(r))
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": machine, "rows": rows}, f, indent=2)
