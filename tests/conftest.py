@@ -11,6 +11,7 @@ from wavejax.cli import set_xla_flags
 set_xla_flags()
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
@@ -135,14 +136,15 @@ def lift_vreset(lift_wa):
 
 def vreset(lift_vreset, task, keys):
     """Reset ``task`` at its default params, one environment per key, through the session's ``lift_vreset``
-    program (VBATCH wide, so the keys are padded and the batch cut back) where the task is Lift WA's:
-    a reset of another width or ``in_axes`` is another program, about 15 s of compiling on this CPU."""
+    program (VBATCH wide, so the keys are padded and the batch cut back) where the task is Lift WA at the
+    scene's own physics: a reset of another width or ``in_axes`` is another program, about 15 s of compiling
+    on this CPU."""
     n = keys.shape[0]
     params = task.default_params()
     if task.name != "lift" or task.arch.name != "WA" or n > VBATCH:
         return jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(params, keys)
-    keys = jax.numpy.concatenate([keys, jax.random.split(jax.random.key(0), VBATCH - n)])
-    params = jax.tree.map(lambda x: jax.numpy.broadcast_to(x, (VBATCH,) + x.shape), params)
+    keys = jnp.concatenate([keys, jax.random.split(jax.random.key(0), VBATCH - n)])
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (VBATCH,) + x.shape), params)
     return jax.tree.map(lambda x: x[:n], lift_vreset(params, keys))
 
 
