@@ -386,9 +386,13 @@ def main(argv=None):
                "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch,
                "physics": tasks.parse_physics(args.physics), "code": code_version()}
     print(f"machine: {machine}")
-    # "ratio" is to mujoco C; "x robosuite" to robosuite's one environment, where it was measured
-    rs = (lambda r: f" {r['ratio_to_robosuite']:>11.2f}" if "ratio_to_robosuite" in r else f" {'-':>11}") \
-        if robosuite else (lambda r: "")
+
+    def rs(r):
+        """The "x robosuite" column (the ratio to robosuite's one environment), where it was measured."""
+        if not robosuite:
+            return ""
+        return f" {r['ratio_to_robosuite']:>11.2f}" if "ratio_to_robosuite" in r else f" {'-':>11}"
+
     print(f"{'task':6} {'backend':36} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
           f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}" + (f" {'x robosuite':>11}" if robosuite else ""))
     for r in rows:
