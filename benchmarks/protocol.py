@@ -104,8 +104,9 @@ def main(argv=None) -> int:
              f"{'steady s':>8} {'physics steps/s':>15}"
     from run import code_version
 
+    code = code_version()  # once: the JSON is rewritten after every evaluation
     print(f"# device: {device_name()} ({jax.default_backend()}), host {platform.node()}, jax {jax.__version__}, "
-          f"code {code_version()}")
+          f"code {code}")
     print(header, flush=True)
     for t in args.tasks:
         for a in args.archs:
@@ -116,22 +117,20 @@ def main(argv=None) -> int:
             print(f"{t:5} {a:7} {r['rollouts']:>8} {r['horizon']:>7} {r['mean_steps']:>7.0f} {r['compile_s']:>9.1f} "
                   f"{r['steady_s']:>8.1f} {r['physics_steps_per_s']:>15,.0f}", flush=True)
             if args.json:  # progressively, so a run cut short keeps what it measured
-                _dump(args, rows)
+                _dump(args, rows, code)
     total = {"compile_s": sum(r["compile_s"] for r in rows), "steady_s": sum(r["steady_s"] for r in rows),
              "rollouts": sum(r["rollouts"] for r in rows)}
     print(f"total: {total['rollouts']} rollouts, steady state {total['steady_s']:.1f} s, "
           f"compile {total['compile_s']:.1f} s")
     if args.json:
-        _dump(args, rows, total)
+        _dump(args, rows, code, total)
     return 0
 
 
-def _dump(args, rows, total=None):
+def _dump(args, rows, code, total=None):
     import jax
 
-    from run import code_version
-
-    meta = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__, "code": code_version(),
+    meta = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__, "code": code,
             "date": time.strftime("%Y-%m-%d"), "command": "python benchmarks/protocol.py " + " ".join(sys.argv[1:])}
     tmp = args.json + ".tmp"
     with open(tmp, "w") as f:
