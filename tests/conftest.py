@@ -1,5 +1,5 @@
-"""Shared fixtures, and the notebooks' background runs. XLA's CPU flag for MJX must be set before jax is
-imported (see README)."""
+"""Shared fixtures, the notebooks' runs, and the order and grouping of tests over xdist workers. XLA's CPU
+flag for MJX must be set before jax is imported (see README)."""
 
 import os
 import threading
@@ -22,11 +22,39 @@ def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
 
 
+#: this process's name as a pytest-xdist worker ("gw0", ...), or None when the session runs in one process
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+#: test modules that share an expensive session fixture, and so run on one xdist worker (``--dist loadgroup``),
+#: which compiles it once: the teleoperated Lift demos (``collected``), and the vmapped Lift step and reset
+XDIST_GROUPS = {"test_teleop": "collected", "test_train": "collected",
+                "test_native": "lift_vstep", "test_tasks": "lift_vstep"}
+
+
+def _xdist_group(item) -> str:
+    """The xdist group of a test: its notebook's, its module's shared fixture's (:data:`XDIST_GROUPS`), or
+    its module's."""
+    mark = item.get_closest_marker("notebook")
+    if mark is not None:
+        return "notebook_" + Path(mark.args[0]).stem
+    module = Path(str(item.fspath)).stem
+    return XDIST_GROUPS.get(module, module)
+
+
 def pytest_collection_modifyitems(config, items):
-    # The notebook tests come last, since they only wait for the notebooks started when collection
-    # finished; then the tests that compile a program a notebook compiled, which by then is in the cache.
-    items.sort(key=lambda item: 2 if item.get_closest_marker("after_notebooks") else
-               1 if item.get_closest_marker("notebook") else 0)
+    if XDIST_WORKER:
+        # Each group runs whole on one worker (pyproject's ``--dist loadgroup``), the groups handed out in
+        # this order (``--no-loadscope-reorder``): the longest first, the quickstart notebook (run by its
+        # test, below) and then the two merged groups, so that the tail is made of short modules.
+        first = ["notebook_quickstart", "collected", "lift_vstep"]
+        for item in items:
+            item.add_marker(pytest.mark.xdist_group(_xdist_group(item)))
+        rank = lambda g: first.index(g) if g in first else len(first)  # noqa: E731
+        items.sort(key=lambda item: (rank(_xdist_group(item)), bool(item.get_closest_marker("after_notebooks"))))
+    else:
+        # The notebook tests come last, since they only wait for the notebooks started when collection
+        # finished; then the tests that compile a program a notebook compiled, which by then is in the cache.
+        items.sort(key=lambda item: 2 if item.get_closest_marker("after_notebooks") else
+                   1 if item.get_closest_marker("notebook") else 0)
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow; run with --runslow")
@@ -36,9 +64,10 @@ def pytest_collection_modifyitems(config, items):
 
 
 # --- notebooks --------------------------------------------------------------------------------------
-# Each notebook runs top to bottom in a kernel of its own, started in a background thread as soon as
-# collection finishes: XLA compiles on one thread, so on a 2-core machine the kernel uses the core the
-# tests leave idle. The kernels share this session's persistent compilation cache, so a program already
+# Each notebook runs top to bottom in a kernel of its own. In one process (-n 0) the kernels start in a
+# background thread as soon as collection finishes: XLA compiles on one thread, so on a 2-core machine a
+# kernel uses the core the tests leave idle. Under xdist the other worker has that core, and a notebook's
+# test runs its notebook. The kernels share this session's persistent compilation cache, so a program already
 # compiled by a test (or by the kernel first, for a test) is loaded instead of compiled again.
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +99,9 @@ def execute_notebook(name: str, out: Path):
 
 def pytest_collection_finish(session):
     names = list(dict.fromkeys(m.args[0] for item in session.items for m in item.iter_markers("notebook")))
-    if not names or session.config.option.collectonly:
+    # Under xdist every worker collects every test, so a background run here would run each notebook once per
+    # worker: there the notebook fixture runs its notebook when its test comes.
+    if not names or session.config.option.collectonly or XDIST_WORKER:
         return
     import tempfile
 
@@ -98,11 +129,16 @@ def pytest_unconfigure(config):
 
 
 @pytest.fixture
-def notebook(request):
+def notebook(request, tmp_path):
     """The run of the notebook named by the test's ``notebook`` mark: (executed notebook, its output folder,
-    seconds the run took)."""
+    seconds the run took). It was started in the background when collection finished or, under xdist, it
+    runs now."""
     name = request.node.get_closest_marker("notebook").args[0]
-    runs = request.config.stash[NOTEBOOKS]
+    runs = request.config.stash.get(NOTEBOOKS, None)
+    if runs is None:
+        out = tmp_path / Path(name).stem
+        nb, seconds = execute_notebook(name, out)
+        return nb, out, seconds
     nb, seconds = runs["futures"][name].result(timeout=1800)
     return nb, runs["root"] / Path(name).stem, seconds
 

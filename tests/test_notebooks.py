@@ -1,6 +1,7 @@
 """The notebooks run top to bottom (tiny, via WAVEJAX_NOTEBOOK_SMALL=1), so a broken one fails the build, and
-they hold what notebooks/build.py writes. The runs start in the background when collection finishes
-(conftest.py); these tests wait for them and check what they printed and wrote."""
+they hold what notebooks/build.py writes. In one process the runs start in the background when collection
+finishes, and these tests wait for them; under xdist each test runs its notebook (conftest.py). They check
+what the notebooks printed and wrote."""
 
 import importlib.util
 from pathlib import Path
