@@ -28,6 +28,8 @@ XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 #: which compiles it once: the teleoperated Lift demos (``collected``), and the vmapped Lift step and reset
 XDIST_GROUPS = {"test_teleop": "collected", "test_train": "collected",
                 "test_native": "lift_vstep", "test_tasks": "lift_vstep"}
+#: the groups handed out first, longest first (the rest follow in collection order)
+XDIST_FIRST = ["notebook_quickstart", "collected", "lift_vstep"]
 
 
 def _xdist_group(item) -> str:
@@ -45,10 +47,9 @@ def pytest_collection_modifyitems(config, items):
         # Each group runs whole on one worker (pyproject's ``--dist loadgroup``), the groups handed out in
         # this order (``--no-loadscope-reorder``): the longest first, the quickstart notebook (run by its
         # test, below) and then the two merged groups, so that the tail is made of short modules.
-        first = ["notebook_quickstart", "collected", "lift_vstep"]
         for item in items:
             item.add_marker(pytest.mark.xdist_group(_xdist_group(item)))
-        rank = lambda g: first.index(g) if g in first else len(first)  # noqa: E731
+        rank = lambda g: XDIST_FIRST.index(g) if g in XDIST_FIRST else len(XDIST_FIRST)  # noqa: E731
         items.sort(key=lambda item: (rank(_xdist_group(item)), bool(item.get_closest_marker("after_notebooks"))))
     else:
         # The notebook tests come last, since they only wait for the notebooks started when collection
