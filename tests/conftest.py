@@ -32,12 +32,17 @@ XDIST_GROUPS = {"test_teleop": "collected", "test_train": "collected",
 XDIST_FIRST = ["notebook_quickstart", "collected", "lift_vstep"]
 
 
+def notebook_group(name: str) -> str:
+    """The xdist group of the test of ``notebooks/<name>``."""
+    return "notebook_" + Path(name).stem
+
+
 def _xdist_group(item) -> str:
     """The xdist group of a test: its notebook's, its module's shared fixture's (:data:`XDIST_GROUPS`), or
     its module's."""
     mark = item.get_closest_marker("notebook")
     if mark is not None:
-        return "notebook_" + Path(mark.args[0]).stem
+        return notebook_group(mark.args[0])
     module = Path(str(item.fspath)).stem
     return XDIST_GROUPS.get(module, module)
 
@@ -47,10 +52,11 @@ def pytest_collection_modifyitems(config, items):
         # Each group runs whole on one worker (pyproject's ``--dist loadgroup``), the groups handed out in
         # this order (``--no-loadscope-reorder``): the longest first, the quickstart notebook (run by its
         # test, below) and then the two merged groups, so that the tail is made of short modules.
+        group = {item.nodeid: _xdist_group(item) for item in items}
         for item in items:
-            item.add_marker(pytest.mark.xdist_group(_xdist_group(item)))
+            item.add_marker(pytest.mark.xdist_group(group[item.nodeid]))
         rank = lambda g: XDIST_FIRST.index(g) if g in XDIST_FIRST else len(XDIST_FIRST)  # noqa: E731
-        items.sort(key=lambda item: (rank(_xdist_group(item)), bool(item.get_closest_marker("after_notebooks"))))
+        items.sort(key=lambda item: (rank(group[item.nodeid]), bool(item.get_closest_marker("after_notebooks"))))
     else:
         # The notebook tests come last, since they only wait for the notebooks started when collection
         # finished; then the tests that compile a program a notebook compiled, which by then is in the cache.
