@@ -109,11 +109,11 @@ def main(argv=None):
     layouts = [(1, args.nthread)] + ([(ndev, 1)] if ndev > 1 and n % ndev == 0 else [])
     for with_policy in (False, True):
         if with_policy:
-            act, act_input, keys_obs = (lambda pp, w, m: policy.act(pcfg, pp, w, m)), pparams, pcfg.obs_keys
+            memory, act_input, keys_obs = policy.memory(pcfg), pparams, pcfg.obs_keys
         else:
-            act, act_input, keys_obs = (lambda a, w, m: a), wave, policy.obs_keys_for(task, task.arch.name)
+            memory, act_input, keys_obs = policy.window_memory(pcfg.context, lambda a, w, m: a), wave, policy.obs_keys_for(task, task.arch.name)
         for devices, nthread in layouts:
-            runner = native.Rollouts(task, p, native.policy_driver(task, act, keys_obs, pcfg.context), horizon=steps,
+            runner = native.Rollouts(task, p, native.policy_driver(task, memory, keys_obs), horizon=steps,
                                      devices=devices, nthread=nthread)
             t0 = time.perf_counter()
             runner.run(keys, act_input)     # compiles

@@ -62,8 +62,7 @@ def main(argv=None):
     task = tasks.make(args.task, arch=args.arch)
     params = task.default_params()
     pcfg, pparams = run_bench.untrained_policy(task)
-    act = lambda p, w, m: policy.act(pcfg, p, w, m)  # noqa: E731
-    runner = native.Rollouts(task, params, native.policy_driver(task, act, pcfg.obs_keys, pcfg.context),
+    runner = native.Rollouts(task, params, native.policy_driver(task, policy.memory(pcfg), pcfg.obs_keys),
                              horizon=args.steps)
     keys = jax.random.split(jax.random.key(0), args.batch)
     shards = rollout.shard_count(args.batch, 1, runner.devices)

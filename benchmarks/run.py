@@ -124,22 +124,23 @@ def bench_robosuite(task_name: str, python: str, steps: int) -> dict | None:
             "robosuite": r}
 
 
-def untrained_policy(task, policy_size: str = "cpu"):
+def untrained_policy(task, policy_size: str = "cpu", attention: str = "window"):
     """(config, params) of the freshly initialised policy the ``policy`` mode runs: the task's default
-    observations, ``policy_size`` one of ``cli.MODEL_SIZES`` (``"paper"``: the task's own)."""
+    observations, ``policy_size`` one of ``cli.MODEL_SIZES`` (``"paper"``: the task's own), and
+    ``attention`` one of ``policy.ATTENTIONS``."""
     import jax
 
     from wavejax import cli, policy
 
     keys = policy.obs_keys_for(task, task.arch.name)
-    pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0,
+    pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0, attention=attention,
                                action_dim=7 if task.has_gripper else 6,
                                **cli.MODEL_SIZES[task.name if policy_size == "paper" else policy_size])
     obs = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
     return pcfg, policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
 
 
-def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
+def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu", attention: str = "window"):
     """(keys (B,) -> final qpos (B, nq)) running ``steps`` policy steps of ``mode`` over a batch; None if the
     task lacks it."""
     import jax
@@ -153,7 +154,7 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
         actor = rollout.teleop_actor(task, p, operators.make(task.name))
         actor_input = rollout.empty_script(steps)
     elif mode == "policy":
-        pcfg, actor_input = untrained_policy(task, policy_size)
+        pcfg, actor_input = untrained_policy(task, policy_size, attention)
         actor = rollout.policy_actor(task, p, pcfg)
     elif mode == "physics":
         from mujoco import mjx
@@ -182,13 +183,14 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu"):
     return episodes
 
 
-def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu"):
+def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu",
+                  attention: str = "window"):
     import jax
     import numpy as np
 
     from wavejax import rollout
 
-    episode = episode_fn(task, mode, steps, policy_size)
+    episode = episode_fn(task, mode, steps, policy_size, attention)
     if episode is None:
         return None
     chunk = max(c for c in range(1, min(chunk, batch) + 1) if batch % c == 0)  # widest that divides
@@ -212,16 +214,15 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
             "nan_rollouts": nan}
 
 
-def bench_native(task, batch: int, steps: int, policy_size: str = "cpu"):
+def bench_native(task, batch: int, steps: int, policy_size: str = "cpu", attention: str = "window"):
     """The ``c-policy`` mode: ``steps`` policy steps of an untrained policy, physics in mujoco C."""
     import jax
 
     from wavejax import native, policy, rollout
 
-    pcfg, pparams = untrained_policy(task, policy_size)
+    pcfg, pparams = untrained_policy(task, policy_size, attention)
     try:
-        act = lambda pp, w, m: policy.act(pcfg, pp, w, m)  # noqa: E731
-        runner = native.Rollouts(task, task.default_params(), native.policy_driver(task, act, pcfg.obs_keys, pcfg.context),
+        runner = native.Rollouts(task, task.default_params(), native.policy_driver(task, policy.memory(pcfg), pcfg.obs_keys),
                                  horizon=steps)
     except NotImplementedError as e:
         print(f"# {task.name}: c-policy skipped: {e}", file=sys.stderr)
@@ -259,17 +260,18 @@ def worker(args) -> list[dict]:
         for mode in args.modes:
             for batch in args.batches:
                 if mode == "c-policy":
-                    r = bench_native(task, batch, args.steps, args.policy_size)
+                    r = bench_native(task, batch, args.steps, args.policy_size, args.attention)
                     if r is None:
                         break
                 else:
-                    r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size)
+                    r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size, args.attention)
                 if r is None:
                     print(f"# {name}: no scripted operator; {mode} mode skipped", file=sys.stderr)
                     break
-                r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size,
+                net = args.policy_size + ("" if args.attention == "window" else f" {args.attention}")
+                r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size, attention=args.attention,
                          backend={"physics": "mjx physics only", "c-policy": "mujoco C + jax policy"}.get(
-                             mode, f"mjx {mode}") + (f" ({args.policy_size} net)" if "policy" in mode else ""),
+                             mode, f"mjx {mode}") + (f" ({net} net)" if "policy" in mode else ""),
                          devices=jax.local_device_count(), device=f"{jax.devices()[0].platform} x{r['shards']}")
                 rows.append(r)
                 print(f"# {name} {mode} batch {batch} devices {r['shards']}: "
@@ -285,7 +287,7 @@ def run_workers(args) -> list[dict]:
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
                    "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size,
-                   "--physics", *args.physics]
+                   "--attention", args.attention, "--physics", *args.physics]
             cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             subprocess.run(cmd, env=env, check=True)
@@ -331,6 +333,8 @@ def main(argv=None):
     ap.add_argument("--arch", default="WA")
     ap.add_argument("--policy-size", default="cpu", choices=["cpu", "paper"],
                     help="policy mode's network: the cpu preset, or the task's paper size (SPEC §5)")
+    ap.add_argument("--attention", default="window", choices=["window", "stream"],
+                    help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=3 ls_iterations=4")
     ap.add_argument("--json", default=None)
@@ -393,10 +397,10 @@ def main(argv=None):
             return ""
         return f" {r['ratio_to_robosuite']:>11.2f}" if "ratio_to_robosuite" in r else f" {'-':>11}"
 
-    print(f"{'task':6} {'backend':36} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
+    print(f"{'task':6} {'backend':42} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
           f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}" + (f" {'x robosuite':>11}" if robosuite else ""))
     for r in rows:
-        print(f"{r['task']:6} {r['backend'][:36]:36} {r['device']:8} {r['batch']:>6} "
+        print(f"{r['task']:6} {r['backend'][:42]:42} {r['device']:8} {r['batch']:>6} "
               f"{r['physics_steps_per_s']:>13,.0f} {r['env_steps_per_s']:>12,.1f} {r['ratio_to_mujoco_c']:>7.3f} "
               f"{r['compile_s']:>9.1f} {r['physics_steps_per_cpu_s']:>11,.0f}" + rs(r))
     if args.json:

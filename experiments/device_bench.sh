@@ -18,6 +18,8 @@
 #   bash experiments/device_bench.sh lift3m     # benchmarks/run.py: Lift's policy loop at 16k and 64k, with
 #                                               # the scene's solver settings and with 4 + 4 iterations
 #                                               # (BATCHES, CHUNK and PHYSICS_SETS override them)
+#   bash experiments/device_bench.sh stream     # benchmarks/run.py: the paper-size policy loop with the
+#                                               # window attention and the cached stream (TASKS, BATCHES)
 #   bash experiments/device_bench.sh levers     # the Wipe-size train step: the float32 profile, then
 #                                               # bench_train.py as it is (with PyTorch), without dropout,
 #                                               # and with cuBLAS for every GEMM
@@ -94,6 +96,14 @@ case "$1" in
       python3 benchmarks/run.py --tasks lift --modes policy --batches ${BATCHES:-16384 65536} --devices 1 \
           --steps 20 --chunk ${CHUNK:-65536} ${phys:+--physics $phys} --json "$OUT/lift3m$tag.json" > "$OUT/lift3m$tag.txt" 2>&1
     done <<< "${PHYSICS_SETS:-$'\niterations=4 ls_iterations=4'}" ;;
+  stream)
+    for t in ${TASKS:-lift wipe}; do
+      for a in window stream; do
+        python3 benchmarks/run.py --tasks "$t" --modes policy --policy-size paper --attention "$a" \
+            --batches ${BATCHES:-2000} --devices 1 --steps 8 --chunk ${CHUNK:-2000} \
+            --json "$OUT/stream_${t}_$a.json" > "$OUT/stream_${t}_$a.txt" 2>&1
+      done
+    done ;;
   levers)
     python3 benchmarks/kernels.py train --size wipe --batch 300 --dtype float32 --reps 3 --top 40 \
         --json "$OUT/levers_kernels_f32.json" > "$OUT/levers_kernels_f32.txt" 2>&1
@@ -104,5 +114,5 @@ case "$1" in
         --json "$OUT/levers_cublas.json" > "$OUT/levers_cublas.txt" 2>&1 ;;
   protocol)
     python3 benchmarks/protocol.py ${PROTOCOL_ARGS:-} --json "$OUT/protocol.json" 2>&1 | tee "$OUT/protocol.txt" ;;
-  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, trees, lift3m, levers, protocol" >&2; exit 2 ;;
+  *) echo "stage = $1; allowed: loop, train, netcost, profile, train_ab, trees, lift3m, stream, levers, protocol" >&2; exit 2 ;;
 esac

@@ -2,8 +2,8 @@
 
     python experiments/gripper_timing.py RUN/last.ckpt
 
-Teacher-forced: every window comes from the demonstration itself, so this reads what the network learned,
-not what it does in closed loop. For each validation demo it prints the step(s) where the label's close
+Teacher-forced: every window (or, for the stream attention, the whole episode) comes from the
+demonstration itself, so this reads what the network learned, not what it does in closed loop. For each validation demo it prints the step(s) where the label's close
 command switches sign and where the prediction's does, and the motion channel's mean relative error.
 A prediction that switches exactly one step after every label is reading the fingers, not the scene
 (results/quickstart_cpu.md).
@@ -33,8 +33,15 @@ def main(path: str) -> None:
         obs, _, mask = data.window(seq, demo, t, pcfg.context)
         return policy.act(pcfg, params, obs, mask)
 
-    T = seq.obs.shape[1]
-    pred = np.asarray(jax.jit(jax.vmap(jax.vmap(predict, (None, 0)), (0, None)))(jnp.arange(len(val)), jnp.arange(T)))
+    def predict_episode(demo):  # the stream attention: its sequence forward over the whole demo
+        obs, _, mask = data.episode(seq, demo)
+        return policy.denormalize(params, policy.apply(pcfg, params, obs, mask), obs)
+
+    T, demos = seq.obs.shape[1], jnp.arange(len(val))
+    if pcfg.attention == "stream":
+        pred = np.asarray(jax.jit(jax.vmap(predict_episode))(demos))
+    else:
+        pred = np.asarray(jax.jit(jax.vmap(jax.vmap(predict, (None, 0)), (0, None)))(demos, jnp.arange(T)))
     act, length = np.asarray(seq.act), np.asarray(seq.length)
     for i, d in enumerate(val):
         L = length[i]

@@ -17,7 +17,7 @@ ACTION = jnp.array([0.8, 0.0, -0.8, 0.0, 0.0, 0.3, 1.0])
 def held(task, horizon=None):
     """Rollouts whose actor holds the action it is given (its ``act_input``)."""
     keys = policy.obs_keys_for(task, task.arch.name)
-    driver = native.policy_driver(task, lambda action, w, m: action, keys, context=2)
+    driver = native.policy_driver(task, policy.window_memory(2, lambda action, w, m: action), keys)
     return native.Rollouts(task, task.default_params(), driver, horizon=horizon)
 
 
@@ -27,10 +27,10 @@ def lift_held(lift_wa):
     return held(lift_wa)
 
 
-def small_policy(task, context=4):
+def small_policy(task, context=4, **kw):
     keys = policy.obs_keys_for(task, task.arch.name)
-    cfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0, action_dim=7, layers=1, heads=2,
-                              embed=16, hidden=16, context=context)
+    cfg = policy.PolicyConfig(**{"arch": task.arch.name, "obs_keys": keys, "dropout": 0.0, "action_dim": 7,
+                                 "layers": 1, "heads": 2, "embed": 16, "hidden": 16, "context": context, **kw})
     obs = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
     return cfg, policy.init(cfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
 
@@ -95,6 +95,27 @@ def test_c_evaluation_is_deterministic_and_compiles_once(lift_wa):
     assert fn._cache_size() == 1
     assert a["per_env_success"] == b["per_env_success"] and a["mean_reward"] == b["mean_reward"]
     assert a["rollouts"] == 6 and a["mean_steps"] == 3 and a["nan_episodes"] == 0 and a["backend"] == "c"
+
+
+def test_a_stream_policy_acts_in_closed_loop_as_its_sequence_forward_over_what_it_saw(lift_wa):
+    """The stream attention in a rollout: from the records of 7 policy steps in mujoco C (context 3, so the
+    cache's ring wraps), the sequence forward over each episode's observations, with the policy's own
+    previous action, gives the actions that were taken."""
+    task, horizon = lift_wa, 7
+    cfg, params = small_policy(task, context=3, layers=2, attention="stream")
+    params["transformer"]["rel_bias"] = jax.random.normal(jax.random.key(2), params["transformer"]["rel_bias"].shape)
+    driver = native.policy_driver(task, policy.memory(cfg), cfg.obs_keys)
+    r = native.Rollouts(task, task.default_params(), driver, horizon=horizon, record=True).run(
+        jax.random.split(jax.random.key(3), 2), params)
+    rec = r["records"]
+    assert rec["valid"].all() and not r["nan"].any()
+    motion = rec["u_ticks"][:, :, -1]                       # (n, T, 6): held, each step's new command
+    prev = np.concatenate([np.zeros_like(motion[:, :1]), motion[:, :-1]], 1)
+    obs = policy.flatten_obs({**rec["obs"], task.arch.action_obs[0]: prev}, cfg.obs_keys)
+    seq = jax.vmap(lambda o: policy.denormalize(params, policy.apply(cfg, params, o, jnp.ones(horizon, bool)), o))(obs)
+    np.testing.assert_allclose(seq[..., :6], motion, atol=1e-5)
+    np.testing.assert_allclose(seq[..., 6], rec["gripper"], atol=1e-5)
+    assert np.abs(np.diff(motion, axis=1)).max() > 1e-3    # the policy's actions change as it sees more
 
 
 def test_a_nan_action_ends_every_episode_as_nan_not_as_failure(lift_held):

@@ -101,6 +101,10 @@ def test_config_errors_name_the_field():
         PolicyConfig(embed=30, heads=8)
     with pytest.raises(ValueError, match="compute_dtype = 'float16' is unknown"):
         PolicyConfig(compute_dtype="float16")
+    with pytest.raises(ValueError, match=r"attention = 'cached'; allowed: \('window', 'stream'\)"):
+        PolicyConfig(attention="cached")
+    with pytest.raises(ValueError, match="attention = 'window'; it needs 'stream'"):
+        policy.stream_memory(CFG)
 
 
 def test_bfloat16_matmuls_track_float32_and_keep_float32_outputs_and_grads(params):
@@ -198,3 +202,62 @@ def test_dropout_mask_keeps_the_right_fraction_independently_and_is_a_function_o
     assert np.asarray(nn.keep_mask(keys[0], (n,), 0.0)).all()
     x = jnp.ones(shape)
     assert nn.dropout(keys[0], x, 0.0, True) is x  # a static rate of 0 adds nothing to the program
+
+
+# --- the stream attention (a variant beyond the paper): banded, relative, run step by step ---------------
+
+STREAM = dataclasses.replace(CFG, attention="stream", context=3, layers=2, dropout=0.0)
+
+
+def _stream_params(cfg, seed=8):
+    """Params of ``cfg`` with a random offset bias (it is zero at init, which would hide a misplaced one)."""
+    p = policy.init(cfg, jax.random.key(seed), OBS)
+    bias = p["transformer"]["rel_bias"]
+    p["transformer"]["rel_bias"] = jax.random.normal(jax.random.key(seed + 1), bias.shape)
+    return p
+
+
+def test_stream_attention_sees_a_band_and_not_where_the_sequence_starts():
+    """Banded by ``context`` with no absolute positions: output t depends on inputs t - L (W - 1) .. t alone
+    (L layers, band W), and is the same whatever the sequence's first step, once that band is inside it."""
+    p, T = _stream_params(STREAM), 12
+    assert "pos" not in p and p["transformer"]["rel_bias"].shape == (STREAM.layers, STREAM.heads, STREAM.context)
+    obs = jax.random.normal(jax.random.key(9), (T, OBS))
+    mask = jnp.ones(T, bool)
+    apply = jax.jit(lambda p, o, m: policy.apply(STREAM, p, o, m))
+    jac = jax.jit(jax.jacrev(lambda o: apply(p, o, mask)))(obs)              # (T, A, T, O)
+    influence = np.asarray(jnp.abs(jac).sum(axis=(1, 3)))                    # (T out, T in)
+    back = np.arange(T)[:, None] - np.arange(T)[None, :]
+    reach = STREAM.layers * (STREAM.context - 1)
+    inside = (back >= 0) & (back <= reach)
+    assert influence[~inside].max() == 0.0 and influence[inside].min() > 0.0
+    np.testing.assert_allclose(apply(p, obs[3:], mask[3:])[reach:], apply(p, obs, mask)[3 + reach:], atol=1e-5)
+    g = jax.jit(jax.grad(lambda q: jnp.sum(apply(q, obs, mask) ** 2)))(p)
+    assert float(jnp.abs(g["transformer"]["rel_bias"]).min()) > 0.0          # every offset's bias learns
+
+
+@pytest.mark.parametrize("layers,dtype", [(1, "float32"), (3, "float32"), (2, "bfloat16")])
+def test_a_streamed_policy_acts_as_its_sequence_forward_over_the_episode(layers, dtype):
+    """``policy.memory`` of the stream attention runs one step at a time on its keys-and-values cache:
+    jitted and vmapped over episodes, every step's action is the one the sequence forward (what training
+    sees) gives at that step of the episode so far, past the point where the ring has wrapped several times."""
+    cfg = dataclasses.replace(STREAM, layers=layers, compute_dtype=dtype)
+    p, B, T = _stream_params(cfg), 3, 11
+    obs = jax.random.normal(jax.random.key(10), (B, T, OBS))
+    mem = policy.memory(cfg)
+
+    @jax.jit
+    def streamed(obs):
+        def one(o):
+            return jax.lax.scan(lambda s, x: mem.step(p, s, x)[::-1], mem.init(OBS), o)[1]
+        return jax.vmap(one)(obs)
+
+    seq = jax.vmap(lambda o: policy.denormalize(p, policy.apply(cfg, p, o, jnp.ones(T, bool)), o))(obs)
+    np.testing.assert_allclose(streamed(obs), seq, atol=1e-5 if dtype == "float32" else 2e-2)
+    # the window memory, for comparison, is the paper's act on the last ``context`` steps
+    wcfg = dataclasses.replace(cfg, attention="window")
+    wp, wmem = policy.init(wcfg, jax.random.key(8), OBS), policy.memory(wcfg)
+    state = wmem.init(OBS)
+    for t in range(4):
+        a, state = wmem.step(wp, state, obs[0, t])
+    np.testing.assert_allclose(a, policy.act(wcfg, wp, obs[0, 1:4], jnp.ones(3, bool)), atol=1e-6)

@@ -50,6 +50,27 @@ def test_tiny_overfit(synthetic, tmp_path):
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
 
 
+def test_the_stream_attention_trains_on_whole_demonstrations(synthetic, tmp_path):
+    """With ``attention = "stream"`` an example is a whole demonstration, padded after its end; the net fits
+    the synthetic labels as the window net does, and its checkpoint rebuilds it."""
+    cfg = dataclasses.replace(SMALL, attention="stream", context=3)
+    arrays, _ = data.load(synthetic)
+    seq = data.sequences(arrays, ("ee_pos",), "WA", True)
+    L = arrays["length"]
+    np.testing.assert_array_equal(train.examples(cfg, seq), np.stack([np.arange(len(L)), L - 1], -1))
+    obs, act, mask = data.episode(seq, 2)
+    np.testing.assert_array_equal(mask, np.arange(obs.shape[0]) < L[2])
+    np.testing.assert_array_equal(obs[:L[2]], arrays["obs/ee_pos"][2, :L[2]])
+    np.testing.assert_array_equal(obs[L[2]:], 0.0)
+    np.testing.assert_array_equal(act[:L[2], 6], arrays["gripper"][2, :L[2]])
+    s = train.train(_cfg(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0, batch=2), cfg)
+    losses = [r["loss"] for r in s["history"]]
+    assert s["steps_per_epoch"] == 6                                   # 12 demonstrations, 2 a step
+    assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
+    _, pcfg, params = train.load_policy(tmp_path / "run" / "last.ckpt")
+    assert pcfg.attention == "stream" and "pos" not in params
+
+
 def test_resume_continues_to_the_same_result(synthetic, tmp_path):
     full = train.train(_cfg(synthetic, tmp_path / "a"), SMALL)
     # Interrupted by the wall-clock budget after one epoch, off the evaluation schedule: it still checkpoints.

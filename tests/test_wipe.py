@@ -177,7 +177,7 @@ def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_wa):
         stop = (obs["force"][2] > 3.0) & (obs["tool_to_centroid"][1] > 0)
         return jnp.where(stop, jnp.nan, seek(obs))
 
-    runner = native.Rollouts(task, p, native.policy_driver(task, act, keys, 2))
+    runner = native.Rollouts(task, p, native.policy_driver(task, policy.window_memory(2, act), keys))
     env_keys = jax.random.split(jax.random.key(5), 4)
     long = runner.run(env_keys, None, horizon=120)
     ended = long["nan"]
@@ -207,7 +207,7 @@ def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
 
     # two episodes in which this actor wipes within the 5 s (35 and 22 blobs in MJX; many do not yet)
     env_keys = jnp.stack([jax.random.split(jax.random.key(4), 2)[1], jax.random.split(jax.random.key(8), 2)[0]])
-    c = native.Rollouts(task, p, native.policy_driver(task, act, keys, 2)).run(env_keys, None, horizon=horizon)
+    c = native.Rollouts(task, p, native.policy_driver(task, policy.window_memory(2, act), keys)).run(env_keys, None, horizon=horizon)
     assert not c["nan"].any() and not c["warnings"].any() and (c["steps"] == horizon).all()
     seek = jax.jit(seek)
     for i, key in enumerate(env_keys):

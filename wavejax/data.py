@@ -335,6 +335,16 @@ def window(seq: Sequences, demo, end, context: int):
     return obs, act, mask
 
 
+def episode(seq: Sequences, demo):
+    """The whole of ``demo``, padded after its end to the longest demonstration's length T.
+
+    Returns (obs (T, obs_dim), act (T, action_dim), mask (T,)), as :func:`window` does: what the stream
+    attention trains on (``wavejax.policy``). Jittable and vmappable.
+    """
+    mask = jnp.arange(seq.obs.shape[1]) < seq.length[demo]
+    return (jnp.where(mask[:, None], seq.obs[demo], 0.0), jnp.where(mask[:, None], seq.act[demo], 0.0), mask)
+
+
 def training_subset(src, out, task_name: str, archs) -> dict:
     """Copy the dataset ``src`` to ``out`` with only the arrays that training ``archs`` on ``task_name``
     reads (their observations and labels, the gripper command and the per-demo arrays): no ``u_ticks``, so

@@ -2,8 +2,8 @@
 
 On a CPU, MJX's constraint solver costs most of a tick, and mujoco C steps the same model several times
 faster (benchmarks/NOTES.md §11). Here every simulation is one ``MjData`` of a ``mujoco.batch.Batch``,
-and each policy step is one jitted call: what acts decides (a :class:`Driver`: a policy on its context
-window, or a scripted teleoperator whose master device closes the wave channel tick by tick), then 25
+and each policy step is one jitted call: what acts decides (a :class:`Driver`: a policy on what it
+remembers, or a scripted teleoperator whose master device closes the wave channel tick by tick), then 25
 ticks, each of them the driver's command, the architecture's controller (``controllers.CONTROLLERS``,
 vmapped) and an ``io_callback`` that writes the torques, steps the batch once and returns, at the new
 state, what the controller and the task's hooks read (:class:`CData`). A tick is the same ``mj_step1`` /
@@ -307,14 +307,15 @@ class Driver(NamedTuple):
     with_force: bool
 
 
-def policy_driver(task: Task, act: Callable, obs_keys: tuple, context: int) -> Driver:
-    """An actor that maps a context window to an action, as ``rollout.policy_actor`` runs a policy.
+def policy_driver(task: Task, memory, obs_keys: tuple) -> Driver:
+    """An actor that acts on what it remembers, as ``rollout.policy_actor`` runs a policy.
 
-    ``act(act_input, window (T, O), mask (T,)) -> action`` (7,) (6-D command, gripper) or (6,), for one
-    environment; ``act_input`` (the policy's params) is the same for the whole batch. The window holds the
-    ``obs_keys`` entries of the last ``context`` observations (``policy.flatten_obs``), with the actor's
-    own last action as the previous action (``task.arch.action_obs[0]``), and the command is held or ramped
-    from the last action to the new one as the architecture says.
+    ``memory`` (a ``policy.Memory``: ``policy.memory(config)`` for a learned policy, or
+    ``policy.window_memory(context, act)`` for a scripted actor that reads its history) gives an action (7,)
+    (6-D command, gripper) or (6,) for one environment from ``act_input`` (the policy's params, the same for
+    the whole batch) and the ``obs_keys`` entries of each new observation (``policy.flatten_obs``), with the
+    actor's own last action as the previous action (``task.arch.action_obs[0]``). The command is held or
+    ramped from the last action to the new one as the architecture says.
     """
     from wavejax import policy
 
@@ -327,19 +328,17 @@ def policy_driver(task: Task, act: Callable, obs_keys: tuple, context: int) -> D
     def init(key, act_input, obs):
         del key, act_input
         zero = jnp.zeros(6, jnp.float32)
-        window = jnp.zeros((context, flat(obs, zero).shape[-1]), jnp.float32)
-        return window, jnp.zeros(context, bool), zero, zero
+        return memory.init(flat(obs, zero).shape[-1]), zero, zero
 
     def step(act_input, state, obs, view, key):
         del view, key
-        window, mask, _, last = state
-        window, mask = rollout.push_window(window, mask, flat(obs, last))
-        action = act(act_input, window, mask)
+        mstate, _, last = state
+        action, mstate = memory.step(act_input, mstate, flat(obs, last))
         grip = action[6] if action.shape[-1] > 6 else jnp.float32(0.0)
-        return grip, (window, mask, last, action[:6])
+        return grip, (mstate, last, action[:6])
 
     def source(state, cs, k):
-        return hold(state[2:], cs, k)[0], state
+        return hold(state[1:], cs, k)[0], state
 
     return Driver(init, step, source, with_force="force" in obs_keys)
 
@@ -653,8 +652,7 @@ def make_eval_fn(task: Task, params: TaskParams, policy_config, horizon: int | N
     the physics in mujoco C. The whole batch runs at once (no chunks)."""
     from wavejax import policy
 
-    act = lambda pparams, w, m: policy.act(policy_config, pparams, w, m)  # noqa: E731
-    runner = Rollouts(task, params, policy_driver(task, act, policy_config.obs_keys, policy_config.context),
+    runner = Rollouts(task, params, policy_driver(task, policy.memory(policy_config), policy_config.obs_keys),
                       horizon, devices, nthread)
 
     def fn(keys, pparams):

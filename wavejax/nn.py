@@ -1,6 +1,13 @@
 """Neural-network building blocks over plain dict params: dense, LayerNorm, GELU, dropout, and a causal
 pre-LayerNorm transformer whose layers are stacked on a leading axis and run with an unrolled ``lax.scan``.
 
+The transformer attends in one of two ways. Without a band (the paper's), every position attends to every
+earlier one of its sequence, and positions are told apart by the caller's absolute embeddings. With a band
+of width ``W`` (:func:`transformer_init`'s ``band``), position ``t`` attends to ``t - W + 1 .. t`` only, with a
+learned bias per head and offset, and no absolute positions: a position's output then does not depend on
+where its sequence began, so a stream can be run one step at a time with each layer's keys and values kept
+(:func:`transformer_step`), and gives what the whole sequence gives.
+
 Everything is written for one sequence (T, D); batch with ``vmap``.
 """
 
@@ -133,8 +140,12 @@ def mlp(p: dict, x, act, final_act: bool = False):
     return x
 
 
-def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 4) -> dict:
-    """Stacked params of ``layers`` pre-LN blocks; every leaf has a leading (layers,) axis."""
+def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 4, band: int = 0) -> dict:
+    """Stacked params of ``layers`` pre-LN blocks; every leaf has a leading (layers,) axis.
+
+    ``band`` > 0 makes the attention banded (module docstring): each block gets ``rel_bias`` (heads, band),
+    the logit bias of each head at offsets 0 .. band - 1, zero at init.
+    """
     if width % heads:
         raise ValueError(f"embed = {width} must be a multiple of heads = {heads}")
     hd = width // heads
@@ -150,9 +161,16 @@ def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 
             "bo": jnp.zeros(width),
             "fc1": dense_init(k1, width, mlp_ratio * width),
             "fc2": dense_init(k2, mlp_ratio * width, width, out_scale),
-        }
+        } | ({"rel_bias": jnp.zeros((heads, band))} if band > 0 else {})
 
+    if band < 0:
+        raise ValueError(f"transformer_init: band = {band}; allowed 0 (unbanded) or a width >= 1")
     return jax.vmap(block)(jax.random.split(key, layers))
+
+
+def band_width(p: dict) -> int:
+    """The attention band of stacked block params ``p``; 0 if unbanded."""
+    return p["rel_bias"].shape[-1] if "rel_bias" in p else 0
 
 
 #: compute dtypes of the transformer's matmuls. Inputs and weights are cast to it and products accumulate in
@@ -175,6 +193,44 @@ def _matmul(spec: str, a, b, dtype, out=jnp.float32):
     return jnp.einsum(spec, a.astype(dtype), b.astype(dtype), preferred_element_type=out)
 
 
+def _attention(bp: dict, h_q, kk, v, allowed, offset, dtype, drop):
+    """One block's attention for queries at ``h_q`` (Tq, D) over keys ``kk`` and values ``v`` (S, H, hd).
+
+    ``allowed`` (Tq, S) bool says who attends to whom, ``offset`` (Tq, S) int how far back each key is (it
+    picks the block's ``rel_bias``; unused when unbanded), ``drop`` applies dropout to the attention weights.
+    Returns what joins the residual stream, (Tq, D) float32.
+    """
+    with jax.named_scope("attention"):
+        # Three projections, not one of the concatenated weights: on an H100 the fused one's split of its
+        # output and, backward, the concatenation of the three gradients moved q/k/v-sized arrays between
+        # layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1; the saving is not
+        # measured yet). On the CPU the two are alike.
+        q = _matmul("td,dhk->thk", h_q, bp["wq"], dtype, dtype)                 # (Tq, H, hd)
+        logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, Tq, S)
+        if "rel_bias" in bp:
+            logits = logits + bp["rel_bias"][:, offset]
+        att = drop(jax.nn.softmax(jnp.where(allowed[None], logits, -1e30), axis=-1))
+        # heads first, as the product's batch dimension leaves it: on the CPU, asking for "thk" added a
+        # transpose of the output that ran the product about ten times slower than the logits' product
+        # of the same size (benchmarks/NOTES.md §19.3)
+        o = _matmul("hts,shk->htk", att, v, dtype, dtype)
+        return _matmul("htk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
+
+
+def _keys_values(bp: dict, h, dtype):
+    """One block's keys and values (T, H, hd) at the normalised inputs ``h`` (T, D), in ``dtype``."""
+    with jax.named_scope("attention"):
+        return (_matmul("td,dhk->thk", h, bp["wk"], dtype, dtype),
+                _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype))
+
+
+def _feed_forward(bp: dict, x, act, dtype):
+    with jax.named_scope("mlp"):
+        h = _matmul("td,df->tf", layer_norm(bp["ln2"], x), bp["fc1"]["w"], dtype, dtype)
+        h = act(h + bp["fc1"]["b"].astype(dtype))
+        return _matmul("tf,fd->td", h, bp["fc2"]["w"], dtype) + bp["fc2"]["b"]
+
+
 def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.float32, last_only: bool = False):
     """Causal transformer over one sequence.
 
@@ -194,14 +250,18 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         dropout masks would differ from the full forward's.
 
     Returns:
-      (T, D) outputs, or (1, D) with ``last_only``; output t depends only on inputs at positions <= t.
+      (T, D) outputs, or (1, D) with ``last_only``; output t depends only on inputs at positions <= t (and,
+      banded, > t - band).
     """
     if last_only and train:
         raise ValueError("transformer: last_only = True is for inference; it needs train = False")
     T = x.shape[0]
-    allowed = jnp.tril(jnp.ones((T, T), bool)) & mask[None, :]
+    band = band_width(p)
+    offset = jnp.arange(T)[:, None] - jnp.arange(T)[None, :]                   # (T, T): how far back
+    allowed = (offset >= 0) & mask[None, :] & ((offset < band) if band else True)
     # A row with nothing to attend to (a padded position) attends to itself, so softmax stays finite.
-    allowed = allowed | jnp.eye(T, dtype=bool)
+    allowed = allowed | (offset == 0)
+    offset = jnp.clip(offset, 0, max(band - 1, 0))
     layers = jax.tree.leaves(p)[0].shape[0]
     keys = jax.random.split(key, layers)
 
@@ -210,28 +270,11 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         bp, k = args
         k1, k2, k3 = jax.random.split(k, 3)
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
-        with jax.named_scope("attention"):
-            # Three projections, not one of the concatenated weights: on an H100 the fused one's split of its
-            # output and, backward, the concatenation of the three gradients moved q/k/v-sized arrays between
-            # layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1; the saving is not
-            # measured yet). On the CPU the two are alike.
-            q = _matmul("td,dhk->thk", h[rows], bp["wq"], dtype, dtype)  # (Tq, H, hd); k and v (T, H, hd)
-            kk = _matmul("td,dhk->thk", h, bp["wk"], dtype, dtype)
-            v = _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype)
-            logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, Tq, T)
-            logits = jnp.where(allowed[rows][None], logits, -1e30)
-            att = dropout(k1, jax.nn.softmax(logits, axis=-1), rate, train)
-            # heads first, as the product's batch dimension leaves it: on the CPU, asking for "thk" added a
-            # transpose of the output that ran the product about ten times slower than the logits' product
-            # of the same size (benchmarks/NOTES.md §19.3)
-            o = _matmul("hts,shk->htk", att, v, dtype, dtype)
-            o = _matmul("htk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
+        kk, v = _keys_values(bp, h, dtype)
+        o = _attention(bp, h[rows], kk, v, allowed[rows], offset[rows], dtype,
+                       lambda a: dropout(k1, a, rate, train))
         x = x[rows] + dropout(k2, o, rate, train)
-        with jax.named_scope("mlp"):
-            h = _matmul("td,df->tf", layer_norm(bp["ln2"], x), bp["fc1"]["w"], dtype, dtype)
-            h = act(h + bp["fc1"]["b"].astype(dtype))
-            h = _matmul("tf,fd->td", h, bp["fc2"]["w"], dtype) + bp["fc2"]["b"]
-        x = x + dropout(k3, h, rate, train)
+        x = x + dropout(k3, _feed_forward(bp, x, act, dtype), rate, train)
         return x, None
 
     # Unrolled: a rolled scan over layers stacks every layer's saved activations into (layers, ...) buffers
@@ -243,3 +286,54 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
     if layers > 1:
         x, _ = jax.lax.scan(block, x, jax.tree.map(lambda a: a[:-1], (p, keys)), unroll=True)
     return block(x, jax.tree.map(lambda a: a[-1], (p, keys)), rows=slice(T - 1, T))[0]
+
+
+def stream_init(layers: int, band: int, heads: int, head_dim: int, dtype=jnp.float32) -> dict:
+    """The empty cache of a banded transformer, for :func:`transformer_step`.
+
+    ``k``, ``v`` (layers, band, heads, head_dim) in the compute ``dtype`` hold each block's keys and values of
+    the last ``band`` steps in a ring (step ``t`` in slot ``t % band``); ``time`` (band,) int32 the step each
+    slot holds, -1 while empty; ``t`` the next step's index.
+    """
+    if band < 1:
+        raise ValueError(f"stream_init: band = {band}; a stream needs a banded transformer (band >= 1)")
+    zeros = jnp.zeros((layers, band, heads, head_dim), dtype)
+    return {"k": zeros, "v": zeros, "time": jnp.full((band,), -1, jnp.int32), "t": jnp.int32(0)}
+
+
+def transformer_step(p: dict, x, cache: dict, *, act, dtype=jnp.float32):
+    """A banded transformer's output at the next step of a stream, and the cache with that step in it.
+
+    The same as :func:`transformer`'s last output over the whole stream so far (all positions real), at the
+    cost of one position: each block computes the new step's query, key and value, and attends over the
+    cached keys and values of the last ``band`` steps. Inference only (no dropout).
+
+    Args:
+      p: stacked, banded block params.
+      x: (D,) the new step's embedding.
+      cache: from :func:`stream_init` or the previous call.
+      act, dtype: as :func:`transformer`'s.
+
+    Returns:
+      ((D,) output, cache).
+    """
+    band = band_width(p)
+    if cache["k"].shape[1] != band:
+        raise ValueError(f"transformer_step: the cache holds {cache['k'].shape[1]} steps, the band is {band}")
+    t = cache["t"]
+    slot = t % band
+    time = cache["time"].at[slot].set(t)
+    allowed = (time >= 0)[None]                                            # (1, band)
+    offset = jnp.clip(t - time, 0, band - 1)[None]
+
+    def block(x, args):
+        bp, kc, vc = args                                                  # kc, vc (band, H, hd)
+        h = layer_norm(bp["ln1"], x)                                       # (1, D)
+        kk, v = _keys_values(bp, h, dtype)
+        kc = jax.lax.dynamic_update_index_in_dim(kc, kk[0].astype(kc.dtype), slot, 0)
+        vc = jax.lax.dynamic_update_index_in_dim(vc, v[0].astype(vc.dtype), slot, 0)
+        x = x + _attention(bp, h, kc, vc, allowed, offset, dtype, lambda a: a)
+        return x + _feed_forward(bp, x, act, dtype), (kc, vc)
+
+    x, (kc, vc) = jax.lax.scan(block, x[None], (p, cache["k"], cache["v"]), unroll=True)
+    return x[0], {"k": kc, "v": vc, "time": time, "t": t + 1}

@@ -8,6 +8,20 @@ Params are a plain dict::
 The normalisation statistics live with the params (and are not trained). Written for one sequence;
 vmap at the call site.
 
+Two attentions (``PolicyConfig.attention``):
+
+- ``"window"``, the paper's: acting, the transformer reads a rolling window of the last ``context``
+  observations, with learned absolute positions ("pos"), and runs over all of it at every policy step.
+- ``"stream"``, a variant beyond the paper: each position attends to the last ``context`` steps (itself
+  included) with a learned bias per offset instead of absolute positions, so a rollout keeps every
+  layer's keys and values and runs the transformer on the new step alone (``nn.transformer_step``), about
+  1/context of the window's work. What a position sees then reaches further back than ``context`` in the
+  deeper layers, and the network is trained on whole episodes (``train``) rather than on windows. Its action
+  at every step is the one its sequence forward gives over the episode so far.
+
+A rollout holds what the policy remembers between its steps in a :class:`Memory`: :func:`memory`
+gives either one.
+
 The network predicts the action relative to a fixed linear function of the raw observation,
 ``action = obs @ act_base + act_mean + act_std * output``. With ``PolicyConfig.residual`` (the default)
 ``act_base`` picks the previous action out of the observation, so the network predicts the change of the
@@ -26,10 +40,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from typing import Callable, NamedTuple
+
 from wavejax import architectures, nn
 
 ROBOT_OBS = ("ee_pos", "ee_quat")
 MAX_CONTEXT = 60
+ATTENTIONS = ("window", "stream")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +64,8 @@ class PolicyConfig:
       activation: name of the activation function.
       residual: predict the motion channel as a change from the previous action the policy observes
         (see the module docstring); the gripper channel is always predicted outright.
+      compute_dtype: dtype of the transformer's matmuls (``nn.COMPUTE_DTYPES``).
+      attention: ``"window"`` (the paper's) or ``"stream"`` (see the module docstring).
     """
 
     arch: str = "WA"
@@ -61,8 +80,11 @@ class PolicyConfig:
     activation: str = "gelu"
     residual: bool = True
     compute_dtype: str = "float32"
+    attention: str = "window"
 
     def __post_init__(self):
+        if self.attention not in ATTENTIONS:
+            raise ValueError(f"PolicyConfig.attention = {self.attention!r}; allowed: {ATTENTIONS}")
         architectures.get(self.arch)
         nn.activation(self.activation)
         nn.compute_dtype(self.compute_dtype)
@@ -105,14 +127,16 @@ def init(config: PolicyConfig, key, obs_dim: int, norm: dict | None = None) -> d
     """Fresh params; ``norm`` holds training-set statistics (identity if None)."""
     ke, kp, kt, kh = jax.random.split(key, 4)
     D = config.embed
+    stream = config.attention == "stream"
     params = {
         "encoder": nn.mlp_init(ke, [obs_dim, config.hidden, D]),
-        "pos": jax.random.normal(kp, (config.context, D)) * 0.02,
-        "transformer": nn.transformer_init(kt, config.layers, config.heads, D),
+        "transformer": nn.transformer_init(kt, config.layers, config.heads, D, band=config.context if stream else 0),
         "ln_f": nn.layer_norm_init(D),
         "head": nn.mlp_init(kh, [D, config.hidden, config.action_dim]),
         "norm": norm or identity_norm(obs_dim, config.action_dim),
     }
+    if not stream:
+        params["pos"] = jax.random.normal(kp, (config.context, D)) * 0.02
     return params
 
 
@@ -155,7 +179,9 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
     """Normalised actions (T, action_dim) for one sequence of raw observations.
 
     Args:
-      obs_TxO: (T, obs_dim) raw observations, T <= context, oldest first.
+      obs_TxO: (T, obs_dim) raw observations, oldest first: T <= context for the window attention; for the
+        stream attention any T, and the episode from its start (real steps first, padding after them) for
+        the outputs to be what a rollout's :class:`Memory` gives.
       mask_T: (T,) bool, which positions hold real steps (False before an episode's start).
       key: dropout key (needed when ``train``).
       dropout: the dropout rate, overriding ``config.dropout`` (may be traced, for vmapped scans).
@@ -167,7 +193,9 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
     x = (obs_TxO - n["obs_mean"]) / n["obs_std"]
     act = nn.activation(config.activation)
     with jax.named_scope("encoder"):
-        h = nn.mlp(params["encoder"], x, act) + params["pos"][:T]
+        h = nn.mlp(params["encoder"], x, act)
+        if "pos" in params:
+            h = h + params["pos"][:T]
     key = jax.random.key(0) if key is None else key
     h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout if dropout is None else dropout,
                        key=key, train=train, dtype=nn.compute_dtype(config.compute_dtype), last_only=last_only)
@@ -192,3 +220,66 @@ def normalize_actions(params: dict, act, obs):
 def act(config: PolicyConfig, params: dict, obs_TxO, mask_T):
     """The action to take now: the de-normalised output at the last position of the window."""
     return denormalize(params, apply(config, params, obs_TxO, mask_T, last_only=True)[-1], obs_TxO[-1])
+
+
+class Memory(NamedTuple):
+    """What an actor remembers between policy steps, and how it acts on it.
+
+    ``init(obs_dim) -> state`` is the state at an episode's start; ``step(params, state, obs (obs_dim,)) ->
+    (action, state)`` takes the new flat observation (:func:`flatten_obs`) and acts. Both are written for one
+    environment.
+    """
+
+    init: Callable
+    step: Callable
+
+
+def push_window(buf, mask, obs):
+    """The context window ``(buf (T, O), mask (T,))``, oldest first, with ``obs`` (O,) appended and the
+    oldest dropped: the layout of the training windows, steps before the episode's start masked out."""
+    return (jnp.concatenate([buf[1:], obs[None]], axis=0),
+            jnp.concatenate([mask[1:], jnp.ones((1,), bool)]))
+
+
+def window_memory(context: int, act_fn: Callable) -> Memory:
+    """A rolling window of the last ``context`` observations, acted on by ``act_fn(params, window (T, O),
+    mask (T,)) -> action``: how the paper's policy acts, and how a scripted actor can read its history."""
+
+    def init(obs_dim):
+        return jnp.zeros((context, obs_dim), jnp.float32), jnp.zeros((context,), bool)
+
+    def step(params, state, obs):
+        buf, mask = push_window(*state, obs)
+        return act_fn(params, buf, mask), (buf, mask)
+
+    return Memory(init, step)
+
+
+def stream_memory(config: PolicyConfig) -> Memory:
+    """Every layer's keys and values of the last ``config.context`` steps (``nn.stream_init``), for the
+    stream attention: each step runs the network on the new observation alone."""
+    if config.attention != "stream":
+        raise ValueError(f"stream_memory: PolicyConfig.attention = {config.attention!r}; it needs 'stream'")
+    act_fn, dtype = nn.activation(config.activation), nn.compute_dtype(config.compute_dtype)
+
+    def init(obs_dim):
+        del obs_dim
+        return nn.stream_init(config.layers, config.context, config.heads, config.embed // config.heads, dtype)
+
+    def step(params, cache, obs):
+        n = params["norm"]
+        with jax.named_scope("encoder"):
+            h = nn.mlp(params["encoder"], (obs - n["obs_mean"]) / n["obs_std"], act_fn)
+        h, cache = nn.transformer_step(params["transformer"], h, cache, act=act_fn, dtype=dtype)
+        with jax.named_scope("head"):
+            out = nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act_fn)
+        return denormalize(params, out, obs), cache
+
+    return Memory(init, step)
+
+
+def memory(config: PolicyConfig) -> Memory:
+    """How a rollout runs a policy of ``config``: on its window, or on its stream's cache."""
+    if config.attention == "stream":
+        return stream_memory(config)
+    return window_memory(config.context, lambda params, buf, mask: act(config, params, buf, mask))

@@ -245,38 +245,31 @@ def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False):
     return jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(xs)
 
 
-def push_window(buf: jax.Array, mask: jax.Array, obs: jax.Array):
-    """The context window ``(buf (T, O), mask (T,))``, oldest first, with ``obs`` (O,) appended and the
-    oldest dropped: the layout of the training windows, steps before the episode's start masked out."""
-    return (jnp.concatenate([buf[1:], obs[None]], axis=0),
-            jnp.concatenate([mask[1:], jnp.ones((1,), bool)]))
-
-
 def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
     """A learned policy (``wavejax.policy``) acting at 20 Hz, held or ramped as its architecture says.
 
     ``interpolate`` (hold or ramp; the architecture's if None) and ``latency`` [control ticks] may be
     traced, so a sweep can vmap them (see :func:`wavejax.tasks.base.hold_or_ramp`).
 
-    The actor input is the policy's params (so checkpoints can be batched). The actor state is a rolling
-    window of the last ``config.context`` observations, oldest first, with a mask for steps before the
-    episode's start: the same layout as the training windows.
+    The actor input is the policy's params (so checkpoints can be batched). The actor state is what the
+    policy remembers (``policy.memory``): for the paper's window attention, a rolling window of the last
+    ``config.context`` observations, oldest first, with a mask for steps before the episode's start (the
+    layout of the training windows); for the stream attention, its keys and values.
     """
     from wavejax import policy
 
     prev_key = task.arch.action_obs[0]  # the previous action: prev_xd_r (MA) or prev_u (wave archs)
+    memory = policy.memory(config)
 
     def init(key, pparams):
         del key
-        obs_dim = pparams["norm"]["obs_mean"].shape[0]
-        return jnp.zeros((config.context, obs_dim)), jnp.zeros((config.context,), bool), pparams
+        return memory.init(pparams["norm"]["obs_mean"].shape[0]), pparams
 
     def step(astate, ts: TaskState, key):
         del key
-        buf, mask, pparams = astate
-        buf, mask = push_window(buf, mask, policy.flatten_obs(ts.obs, config.obs_keys))
+        mstate, pparams = astate
         with jax.named_scope("policy"):
-            action = policy.act(config, pparams, buf, mask)
+            action, mstate = memory.step(pparams, mstate, policy.flatten_obs(ts.obs, config.obs_keys))
         if action.shape[0] == 6:
             action = jnp.concatenate([action, jnp.zeros(1)])
         source = hold_or_ramp(task.arch.interpolate if interpolate is None else interpolate, latency)
@@ -286,7 +279,7 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
         # rollout the tick-mean would be the midpoint of the old and new commands: half a step stale.
         prev = jnp.where(new.done & ts.done, new.obs[prev_key], action[:6])
         new = new._replace(obs={**new.obs, prev_key: prev})
-        return new, (buf, mask, pparams), action[6], ticks
+        return new, (mstate, pparams), action[6], ticks
 
     return Actor(init, step)
 

@@ -1,12 +1,15 @@
-"""Behaviour cloning (SPEC §6): a jitted epoch of AdamW steps over shuffled windows, validation loss,
+"""Behaviour cloning (SPEC §6): a jitted epoch of AdamW steps over shuffled examples, validation loss,
 periodic in-graph rollouts, early stopping, checkpoints, and exact resume.
+
+An example is a window of ``context`` steps ending at a demonstration's step, for the paper's window
+attention, or a whole demonstration for the stream attention (:func:`examples`).
 
 Randomness is a pure function of (seed, epoch), and the optimiser state carries its step count, so a run
 resumed from a checkpoint continues to the same result as an uninterrupted one.
 
-Data parallelism: each step's batch of windows is split over a 1-D mesh of local devices (axis
+Data parallelism: each step's batch of examples is split over a 1-D mesh of local devices (axis
 :data:`DATA_AXIS`) with ``shard_map``; params and optimiser state are replicated, and the per-device
-gradients are summed with ``psum``. Every window's dropout key is drawn from the step's key before the
+gradients are summed with ``psum``. Every example's dropout key is drawn from the step's key before the
 split, so a run gives the same result on any device count, up to the order of float reductions.
 """
 
@@ -32,8 +35,9 @@ class TrainConfig:
       task, arch: what to learn.
       dataset: folder written by ``wavejax collect``.
       out: run folder for checkpoints.
-      epochs: the most epochs to run; batch: windows per step; passes: passes over the training windows
-        per epoch (SPEC: about 3).
+      epochs: the most epochs to run; batch: examples per step (:func:`examples`: windows, or whole
+        demonstrations for the stream attention); passes: passes over the training examples per epoch
+        (SPEC: about 3).
       lr_max, lr_min, period_epochs: cosine annealing with warm restarts.
       weight_decay, clip_norm: AdamW.
       eval_every: epochs between checkpoints and rollouts; eval_envs: fresh environments per rollout
@@ -139,16 +143,32 @@ def masked_mse(pred, target, mask, count=None):
     return total / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
 
 
-def window_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
-                axis: str | None = None):
-    """Loss of windows ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
-    action units.
+def examples(pcfg: PolicyConfig, seq: data.Sequences) -> jax.Array:
+    """The training examples of ``seq`` as (E, 2) int32 (demo, end step): for the window attention a window
+    ends at every real step (``seq.index``); for the stream attention each demonstration is one example,
+    whole (its end step is its last)."""
+    if pcfg.attention == "stream":
+        return jnp.stack([jnp.arange(seq.length.shape[0], dtype=jnp.int32), seq.length - 1], -1)
+    return seq.index
 
-    ``axis``: inside ``shard_map`` over windows, the mesh axis they are split over. The result is then
+
+def example(pcfg: PolicyConfig, seq: data.Sequences, i):
+    """(obs, act, mask) of example ``i`` = (demo, end step): ``data.window`` or ``data.episode``."""
+    if pcfg.attention == "stream":
+        return data.episode(seq, i[0])
+    return data.window(seq, i[0], i[1], pcfg.context)
+
+
+def example_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
+                 axis: str | None = None):
+    """Loss of examples ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
+    action units (:func:`example`).
+
+    ``axis``: inside ``shard_map`` over examples, the mesh axis they are split over. The result is then
     this shard's share of the whole batch's loss (its squared errors over the batch's count of masked-in
     positions), so that the shards' losses, and their gradients, sum to the batch's.
     """
-    obs, act, mask = jax.vmap(lambda i: data.window(seq, i[0], i[1], pcfg.context))(idx)
+    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i))(idx)
     pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
     m = mask.astype(jnp.float32)
     count = None if axis is None else jax.lax.psum(jnp.sum(m), axis)
@@ -156,12 +176,12 @@ def window_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, trai
 
 
 def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None):
-    """Loss of a batch of windows ``idx`` (B, 2) = (demo, end step), one dropout key per window drawn
+    """Loss of a batch of examples ``idx`` (B, 2) = (demo, end step), one dropout key per example drawn
     from ``key``, in normalised action units."""
-    return window_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout)
+    return example_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout)
 
 
-#: the mesh axis that each step's windows are split over.
+#: the mesh axis that each step's examples are split over.
 DATA_AXIS = "data"
 
 
@@ -186,9 +206,9 @@ def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
 
 
 def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None):
-    """Training loss of the windows ``idx`` (B, 2) and its gradient with respect to ``params``.
+    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``.
 
-    With a ``mesh``, the windows and their dropout keys are split over its :data:`DATA_AXIS`
+    With a ``mesh``, the examples and their dropout keys are split over its :data:`DATA_AXIS`
     (``shard_map``, params replicated); each device differentiates its share of the loss and the shares
     are summed over devices (``psum``), so the result is the batch's loss and gradient on every device.
     The keys are those of :func:`batch_loss`, drawn for the whole batch before the split, so they do not
@@ -200,7 +220,7 @@ def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dro
 
     def shard(params, idx, keys):  # idx (B / devices, 2)
         loss, grads = jax.value_and_grad(
-            lambda p: window_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS))(params)
+            lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS))(params)
         return jax.lax.psum((loss, grads), DATA_AXIS)
 
     P = jax.sharding.PartitionSpec
@@ -208,18 +228,19 @@ def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dro
                          check_vma=False)(params, idx, keys)
 
 
-def steps_per_epoch(tcfg: TrainConfig, n_windows: int) -> int:
-    return max(1, math.ceil(tcfg.passes * n_windows / tcfg.batch))
+def steps_per_epoch(tcfg: TrainConfig, n_examples: int) -> int:
+    return max(1, math.ceil(tcfg.passes * n_examples / tcfg.batch))
 
 
 def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
                adam: optim.AdamWConfig, params, opt, key, hp: Hyper, mesh=None):
-    """One epoch of AdamW steps over shuffled windows: ``-> (params, opt_state, metrics)``.
+    """One epoch of AdamW steps over shuffled examples: ``-> (params, opt_state, metrics)``.
 
     Pure and written for one model; ``hp`` may be traced, so a scan vmaps this over models. With a
-    ``mesh`` (:func:`data_mesh`), each step's windows are split over its devices (:func:`loss_and_grad`).
+    ``mesh`` (:func:`data_mesh`), each step's examples are split over its devices (:func:`loss_and_grad`).
     """
-    W = seq.index.shape[0]
+    index = examples(pcfg, seq)
+    W = index.shape[0]
     n_perm = math.ceil(steps * tcfg.batch / W)
 
     def train_step(carry, args):
@@ -238,7 +259,7 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps
     perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k_perm, n_perm))
     order = perms.reshape(-1)[: steps * tcfg.batch].reshape(steps, tcfg.batch)
     (params, opt), m = jax.lax.scan(
-        train_step, (params, opt), (seq.index[order], jax.random.split(k_drop, steps)))
+        train_step, (params, opt), (index[order], jax.random.split(k_drop, steps)))
     return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
 
 
@@ -279,17 +300,18 @@ def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, st
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
-    """Jitted ``params -> validation loss`` over every window of ``seq`` (without dropout)."""
-    W = seq.index.shape[0]
+    """Jitted ``params -> validation loss`` over every example of ``seq`` (without dropout)."""
+    index = np.asarray(examples(pcfg, seq))
+    W = index.shape[0]
     n = math.ceil(W / batch)
-    idx = np.concatenate([np.asarray(seq.index), np.zeros((n * batch - W, 2), np.int32)]).reshape(n, batch, 2)
+    idx = np.concatenate([index, np.zeros((n * batch - W, 2), np.int32)]).reshape(n, batch, 2)
     weight = (np.arange(n * batch) < W).reshape(n, batch).astype(np.float32)
 
     @jax.jit
     def val(params):
         def one(args):
             i, w = args
-            obs, act, mask = jax.vmap(lambda j: data.window(seq, j[0], j[1], pcfg.context))(i)
+            obs, act, mask = jax.vmap(lambda j: example(pcfg, seq, j))(i)
             pred = jax.vmap(lambda o, m: policy.apply(pcfg, params, o, m))(obs, mask)
             m = mask.astype(jnp.float32) * w[:, None]
             err = jnp.sum(jnp.square(pred - policy.normalize_actions(params, act, obs)), -1) * m
@@ -369,7 +391,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     config = run_config(tcfg, pcfg)
     out = Path(tcfg.out)
     last = out / "last.ckpt"
-    steps = steps_per_epoch(tcfg, int(seq_train.index.shape[0]))
+    steps = steps_per_epoch(tcfg, int(examples(pcfg, seq_train).shape[0]))
     adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
     root = jax.random.key(tcfg.seed)
     obs_dim = int(seq_train.obs.shape[-1])
@@ -483,7 +505,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
 
     Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
     floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
-    Each step's windows are split over :func:`data_devices` devices, as in ``train``.
+    Each step's examples are split over :func:`data_devices` devices, as in ``train``.
     Runs ``tcfg.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
     sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``tcfg.eval_envs`` fresh
     environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
@@ -502,7 +524,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
                                                                        pcfg)
     tcfg = dataclasses.replace(tcfg, physics=resolved.physics)
     cfgs = scan_members(tcfg, pcfg, members)
-    steps = steps_per_epoch(tcfg, int(seq_train.index.shape[0]))
+    steps = steps_per_epoch(tcfg, int(examples(pcfg, seq_train).shape[0]))
     adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
     obs_dim = int(seq_train.obs.shape[-1])
     roots = [jax.random.key(t.seed) for t, _ in cfgs]
