@@ -499,10 +499,10 @@ class Rollouts:
     def _mesh(self, shards):
         return jax.sharding.Mesh(np.array(self.cpus[:shards]), ("batch",))
 
-    def _sharded(self, fn, shards, in_specs):
+    def _sharded(self, fn, shards, in_specs, donate=()):
         P = jax.sharding.PartitionSpec
         return jax.jit(jax.shard_map(fn, mesh=self._mesh(shards), in_specs=in_specs, out_specs=P("batch"),
-                                     check_vma=False))
+                                     check_vma=False), donate_argnums=donate)
 
     def _init_fn(self, shards):
         if shards not in self._inits:
@@ -591,7 +591,8 @@ class Rollouts:
             return out, rec
 
         P = jax.sharding.PartitionSpec
-        self._steps[shards] = self._sharded(step, shards, (P("batch"), P(), P(), P("batch")))
+        # the carry is donated: what the driver remembers (a stream policy's cache) is then updated in place
+        self._steps[shards] = self._sharded(step, shards, (P("batch"), P(), P(), P("batch")), donate=(0,))
         return self._steps[shards]
 
     def _cache_size(self) -> int:

@@ -326,14 +326,18 @@ def transformer_step(p: dict, x, cache: dict, *, act, dtype=jnp.float32):
     allowed = (time >= 0)[None]                                            # (1, band)
     offset = jnp.clip(t - time, 0, band - 1)[None]
 
-    def block(x, args):
-        bp, kc, vc = args                                                  # kc, vc (band, H, hd)
-        h = layer_norm(bp["ln1"], x)                                       # (1, D)
+    K, V = cache["k"], cache["v"]
+    x = x[None]                                                            # (1, D)
+    # A Python loop over the layers, each writing its new key and value into the whole cache in place: a
+    # scan over the layers would slice the cache into per-layer inputs and stack the outputs back, and
+    # under vmap that moved the batch axis of the whole cache twice a step. Lift's paper-size step at 500
+    # environments on the CPU: 217 ms scanned, 112 ms so (benchmarks/NOTES.md §22).
+    for layer in range(K.shape[0]):
+        bp = jax.tree.map(lambda a: a[layer], p)
+        h = layer_norm(bp["ln1"], x)
         kk, v = _keys_values(bp, h, dtype)
-        kc = jax.lax.dynamic_update_index_in_dim(kc, kk[0].astype(kc.dtype), slot, 0)
-        vc = jax.lax.dynamic_update_index_in_dim(vc, v[0].astype(vc.dtype), slot, 0)
-        x = x + _attention(bp, h, kc, vc, allowed, offset, dtype, lambda a: a)
-        return x + _feed_forward(bp, x, act, dtype), (kc, vc)
-
-    x, (kc, vc) = jax.lax.scan(block, x[None], (p, cache["k"], cache["v"]), unroll=True)
-    return x[0], {"k": kc, "v": vc, "time": time, "t": t + 1}
+        K = K.at[layer, slot].set(kk[0].astype(K.dtype))
+        V = V.at[layer, slot].set(v[0].astype(V.dtype))
+        x = x + _attention(bp, h, K[layer], V[layer], allowed, offset, dtype, lambda a: a)
+        x = x + _feed_forward(bp, x, act, dtype)
+    return x[0], {"k": K, "v": V, "time": time, "t": t + 1}
