@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from wavejax import cli, train
+from wavejax import checkpoint, cli, train
 
 # The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
 # test_train.py's scan test, so the compiled programs are shared through the persistent cache.
@@ -138,16 +138,21 @@ def test_set_xla_flags_warns_when_jax_came_first(monkeypatch):
 @pytest.mark.slow  # a whole tiny quickstart, collection and evaluation in mujoco C: about 1.5 minutes
 def test_the_quickstart_collects_and_evaluates_in_c_on_a_cpu(tmp_path, capsys):
     """The quickstart's ``--backend auto`` is mujoco C on a CPU for both of its physics stages: the dataset's
-    manifest and the evaluation's result say so, and every episode ran to a verdict (no NaN)."""
+    manifest and the evaluation's result say so, and every episode ran to a verdict (no NaN). It trains the
+    stream attention here (the quickstart notebook runs the window's): whole demonstrations, 8 a step by
+    default, in a run folder of its own."""
     if jax.default_backend() != "cpu":
         pytest.skip("auto is MJX on an accelerator")
     out = tmp_path / "qs"
     assert cli.main(["quickstart", "--out", str(out), "--demos", "4", "--demos-batch", "4", "--epochs", "1",
-                     "--batch", "16", "--seeds", "1", "--envs", "2", "--chunk", "2", "--backend", "auto"]) == 0
+                     "--passes", "1", "--seeds", "1", "--envs", "2", "--chunk", "2", "--backend", "auto",
+                     "--attention", "stream"]) == 0
     printed = capsys.readouterr().out
-    assert "physics in mujoco C" in printed, printed
+    assert "physics in mujoco C" in printed and "stream attention" in printed, printed
     manifest = json.loads((out / "data" / "manifest.json").read_text())
     assert manifest["backend"] == "c" and manifest["kept"] == 4 and manifest["nan"] == 0
-    result = json.loads((out / "eval_MA.json").read_text())
+    ckpt = checkpoint.load(out / "MA_stream" / "last.ckpt")
+    assert ckpt["config"]["policy"]["attention"] == "stream" and ckpt["config"]["train"]["batch"] == 8
+    result = json.loads((out / "eval_MA_stream.json").read_text())
     assert result["backend"] == "c" and result["rollouts"] == 2 and result["nan_episodes"] == 0
     assert result["successes"] + result["failures"] == 2

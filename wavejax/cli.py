@@ -232,6 +232,7 @@ def cmd_quickstart(args) -> int:
     backend = evaluate.resolve_backend(args.backend)
     t_start = time.perf_counter()
     rows, datasets, trained = [], {}, {}
+    tag = "" if args.attention == "window" else f"_{args.attention}"  # its own run folders in the same --out
     for arch in args.arch:
         # One dataset per slave controller: the impedance one serves MA, WA and WA_INT; WA_OSC gets its own.
         teleop_arch = architectures.teleop_arch(arch)
@@ -259,17 +260,22 @@ def cmd_quickstart(args) -> int:
                   f"evaluating {twin}'s checkpoint executed as {arch}")
             ckpt = trained[twin]
         else:
-            tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / arch), epochs=args.epochs,
-                               eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
-                               period_epochs=max(args.epochs, 1), batch=args.batch, passes=args.passes, seed=args.seed)
-            pcfg = PolicyConfig(**MODEL_SIZES["cpu"])
-            print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {MODEL_SIZES['cpu']}")
+            stream = args.attention == "stream"
+            tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / f"{arch}{tag}"),
+                               epochs=args.epochs, eval_every=args.epochs, eval_envs=0, lr_max=args.lr,
+                               lr_min=args.lr / 10, period_epochs=max(args.epochs, 1),
+                               batch=(8 if stream else 128) if args.batch is None else args.batch,
+                               passes=(10.0 if stream else 1.0) if args.passes is None else args.passes,
+                               seed=args.seed)
+            pcfg = PolicyConfig(**MODEL_SIZES["cpu"], attention=args.attention)
+            print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {MODEL_SIZES['cpu']}"
+                  + (", stream attention" if stream else ""))
             summary = train.train(tcfg, pcfg, resume=True,
                                   progress=lambda r: _print_row(r) if r["epoch"] % max(1, args.epochs // 10) == 0 else None)
             ckpt = trained[arch] = summary["checkpoint"]
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments, physics in "
               f"{_backend_name(backend)}")
-        result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}.json", arch=arch,
+        result = _evaluate(ckpt, args.seeds, args.envs, args.chunk, root / f"eval_{arch}{tag}.json", arch=arch,
                            physics=physics, backend=backend)
         rows.append(result)
         print(evaluate.format_table([result]))
@@ -638,8 +644,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demos-batch", type=_positive("--demos-batch"), default=64,
                    help="episodes collected per compiled call")
     p.add_argument("--epochs", type=_positive("--epochs"), default=10, help="training epochs")
-    p.add_argument("--batch", type=_positive("--batch"), default=128, help="training windows per step")
-    p.add_argument("--passes", type=float, default=1.0, help="passes over the training windows per epoch")
+    p.add_argument("--attention", default="window", choices=("window", "stream"),
+                   help="the policy's attention: the paper's window, or the cached stream variant (README)")
+    p.add_argument("--batch", type=_positive("--batch"), default=None,
+                   help="training examples per step (default: 128 windows; 8 demonstrations with --attention stream)")
+    p.add_argument("--passes", type=float, default=None,
+                   help="passes over the training examples per epoch (default: 1; 10 with --attention stream, "
+                        "for about as many steps)")
     p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (cosine to a tenth of it)")
     p.add_argument("--seeds", type=_positive("--seeds"), default=10, help="evaluation seeds")
     p.add_argument("--envs", type=_positive("--envs"), default=50, help="fixed environments per seed")

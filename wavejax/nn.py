@@ -217,6 +217,32 @@ def _attention(bp: dict, h_q, kk, v, allowed, offset, dtype, drop):
         return _matmul("htk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
 
 
+def _banded_attention(bp: dict, h, kk, v, mask, band: int, dtype, drop, key):
+    """:func:`_attention` over a whole sequence (T, D) with a band of ``band``, computed block by block.
+
+    The sequence is cut into blocks of ``band`` positions (zero-padded at the end); the queries of block i
+    attend over the keys of blocks i - 1 and i, where everything the band allows them lies. ``drop(att,
+    key)`` applies dropout, each block with its own key from ``key``. Returns (T, D) float32.
+    """
+    T, W = h.shape[0], band
+    nb = -(-T // W)
+
+    def blocks(a):                                                         # (T, ...) -> (nb, W, ...)
+        a = jnp.pad(a, [(0, nb * W - T)] + [(0, 0)] * (a.ndim - 1))
+        return a.reshape((nb, W) + a.shape[1:])
+
+    def with_previous(b):                                                  # (nb, W, ...) -> (nb, 2W, ...)
+        return jnp.concatenate([jnp.concatenate([jnp.zeros_like(b[:1]), b[:-1]]), b], axis=1)
+
+    offset = W + jnp.arange(W)[:, None] - jnp.arange(2 * W)[None, :]       # (W, 2W): how far back
+    key_mask = with_previous(blocks(mask))                                 # (nb, 2W)
+    allowed = ((offset >= 0) & (offset < W))[None] & key_mask[:, None, :] | (offset == 0)[None]
+    offset = jnp.clip(offset, 0, W - 1)
+    o = jax.vmap(lambda hq, kb, vb, al, kd: _attention(bp, hq, kb, vb, al, offset, dtype, lambda a: drop(a, kd)))(
+        blocks(h), with_previous(blocks(kk)), with_previous(blocks(v)), allowed, jax.random.split(key, nb))
+    return o.reshape(nb * W, -1)[:T]
+
+
 def _keys_values(bp: dict, h, dtype):
     """One block's keys and values (T, H, hd) at the normalised inputs ``h`` (T, D), in ``dtype``."""
     with jax.named_scope("attention"):
@@ -264,6 +290,10 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
     offset = jnp.clip(offset, 0, max(band - 1, 0))
     layers = jax.tree.leaves(p)[0].shape[0]
     keys = jax.random.split(key, layers)
+    # A band much narrower than the sequence (a whole demonstration, for training) attends block by block:
+    # each block of ``band`` queries over its own keys and the previous block's, 2 band keys a query
+    # instead of T. The same result as the dense band, to rounding (tested).
+    blocked = band and T > 2 * band
 
     def block(x, args, rows=slice(None)):
         """One block; its output is at positions ``rows`` (every position, or the last one)."""
@@ -271,8 +301,11 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         k1, k2, k3 = jax.random.split(k, 3)
         h = layer_norm(bp["ln1"], x)                                       # (T, D)
         kk, v = _keys_values(bp, h, dtype)
-        o = _attention(bp, h[rows], kk, v, allowed[rows], offset[rows], dtype,
-                       lambda a: dropout(k1, a, rate, train))
+        if blocked and rows == slice(None):
+            o = _banded_attention(bp, h, kk, v, mask, band, dtype, lambda a, kd: dropout(kd, a, rate, train), k1)
+        else:
+            o = _attention(bp, h[rows], kk, v, allowed[rows], offset[rows], dtype,
+                           lambda a: dropout(k1, a, rate, train))
         x = x[rows] + dropout(k2, o, rate, train)
         x = x + dropout(k3, _feed_forward(bp, x, act, dtype), rate, train)
         return x, None
