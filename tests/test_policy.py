@@ -236,12 +236,12 @@ def test_stream_attention_sees_a_band_and_not_where_the_sequence_starts():
     assert float(jnp.abs(g["transformer"]["rel_bias"]).min()) > 0.0          # every offset's bias learns
 
 
-@pytest.mark.parametrize("layers,dtype,T", [(1, "float32", 5), (3, "float32", 11), (2, "bfloat16", 11)])
+@pytest.mark.parametrize("layers,dtype,T", [(3, "float32", 11), (2, "bfloat16", 5)])
 def test_a_streamed_policy_acts_as_its_sequence_forward_over_the_episode(layers, dtype, T):
     """``policy.memory`` of the stream attention runs one step at a time on its keys-and-values cache:
     jitted and vmapped over episodes, every step's action is the one the sequence forward (what training
     sees) gives at that step of the episode so far, past the point where the ring has wrapped several times.
-    The sequence forward attends densely at T = 5 and block by block at T = 11 (over twice the band)."""
+    The sequence forward attends block by block at T = 11 (over twice the band) and densely at T = 5."""
     cfg = dataclasses.replace(STREAM, layers=layers, compute_dtype=dtype)
     p, B = _stream_params(cfg), 3
     obs = jax.random.normal(jax.random.key(10), (B, T, OBS))

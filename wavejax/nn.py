@@ -148,6 +148,8 @@ def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 
     """
     if width % heads:
         raise ValueError(f"embed = {width} must be a multiple of heads = {heads}")
+    if band < 0:
+        raise ValueError(f"transformer_init: band = {band}; allowed 0 (unbanded) or a width >= 1")
     hd = width // heads
 
     def block(k):
@@ -163,8 +165,6 @@ def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 
             "fc2": dense_init(k2, mlp_ratio * width, width, out_scale),
         } | ({"rel_bias": jnp.zeros((heads, band))} if band > 0 else {})
 
-    if band < 0:
-        raise ValueError(f"transformer_init: band = {band}; allowed 0 (unbanded) or a width >= 1")
     return jax.vmap(block)(jax.random.split(key, layers))
 
 
@@ -201,10 +201,6 @@ def _attention(bp: dict, h_q, kk, v, allowed, offset, dtype, drop):
     Returns what joins the residual stream, (Tq, D) float32.
     """
     with jax.named_scope("attention"):
-        # Three projections, not one of the concatenated weights: on an H100 the fused one's split of its
-        # output and, backward, the concatenation of the three gradients moved q/k/v-sized arrays between
-        # layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md §17.1; the saving is not
-        # measured yet). On the CPU the two are alike.
         q = _matmul("td,dhk->thk", h_q, bp["wq"], dtype, dtype)                 # (Tq, H, hd)
         logits = _matmul("thk,shk->hts", q, kk, dtype) / math.sqrt(q.shape[-1])  # (H, Tq, S)
         if "rel_bias" in bp:
@@ -245,6 +241,10 @@ def _banded_attention(bp: dict, h, kk, v, mask, band: int, dtype, drop, key):
 
 def _keys_values(bp: dict, h, dtype):
     """One block's keys and values (T, H, hd) at the normalised inputs ``h`` (T, D), in ``dtype``."""
+    # Three projections (these two and the query in _attention), not one of the concatenated weights: on an
+    # H100 the fused one's split of its output and, backward, the concatenation of the three gradients moved
+    # q/k/v-sized arrays between layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md
+    # §17.1; the saving is not measured yet). On the CPU the two are alike.
     with jax.named_scope("attention"):
         return (_matmul("td,dhk->thk", h, bp["wk"], dtype, dtype),
                 _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype))
