@@ -89,6 +89,11 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
     # The device count is not part of the match: results do not depend on it (test_sharding.py).
     assert train.train(_cfg(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
+    # The paper's window attention is stored as checkpoints from before the stream variant were, without the
+    # field, so those still resume; a stream run is not taken for one.
+    assert "attention" not in checkpoint.load(tmp_path / "run" / "last.ckpt")["config"]["policy"]
+    with pytest.raises(ValueError, match="policy.attention: expected 'stream', checkpoint has '<missing>'"):
+        train.train(_cfg(synthetic, tmp_path, epochs=2), dataclasses.replace(SMALL, attention="stream"))
 
 
 def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(synthetic, tmp_path):

@@ -116,7 +116,10 @@ def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
         del train_cfg["split_seed"]
     if not train_cfg["physics"]:
         del train_cfg["physics"]
-    return {"train": train_cfg, "policy": dataclasses.asdict(pcfg)}
+    policy_cfg = dataclasses.asdict(pcfg)
+    if policy_cfg["attention"] == "window":  # the paper's, and all there was before the stream variant
+        del policy_cfg["attention"]
+    return {"train": train_cfg, "policy": policy_cfg}
 
 
 class Hyper(NamedTuple):
