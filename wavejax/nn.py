@@ -283,17 +283,18 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         raise ValueError("transformer: last_only = True is for inference; it needs train = False")
     T = x.shape[0]
     band = band_width(p)
-    offset = jnp.arange(T)[:, None] - jnp.arange(T)[None, :]                   # (T, T): how far back
-    allowed = (offset >= 0) & mask[None, :] & ((offset < band) if band else True)
-    # A row with nothing to attend to (a padded position) attends to itself, so softmax stays finite.
-    allowed = allowed | (offset == 0)
-    offset = jnp.clip(offset, 0, max(band - 1, 0))
-    layers = jax.tree.leaves(p)[0].shape[0]
-    keys = jax.random.split(key, layers)
     # A band much narrower than the sequence (a whole demonstration, for training) attends block by block:
     # each block of ``band`` queries over its own keys and the previous block's, 2 band keys a query
     # instead of T. The same result as the dense band, to rounding (tested).
     blocked = band and T > 2 * band
+    if not blocked or last_only:  # the dense (T, T) layout, for all rows or for the last block's last one
+        offset = jnp.arange(T)[:, None] - jnp.arange(T)[None, :]               # (T, T): how far back
+        allowed = (offset >= 0) & mask[None, :] & ((offset < band) if band else True)
+        # A row with nothing to attend to (a padded position) attends to itself, so softmax stays finite.
+        allowed = allowed | (offset == 0)
+        offset = jnp.clip(offset, 0, max(band - 1, 0))
+    layers = jax.tree.leaves(p)[0].shape[0]
+    keys = jax.random.split(key, layers)
 
     def block(x, args, rows=slice(None)):
         """One block; its output is at positions ``rows`` (every position, or the last one)."""

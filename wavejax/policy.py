@@ -188,17 +188,25 @@ def apply(config: PolicyConfig, params: dict, obs_TxO, mask_T, key=None, train: 
       last_only: the action at the last position alone, (1, action_dim), computed without the last block's
         work at the other positions (``nn.transformer``); inference only.
     """
-    T = obs_TxO.shape[0]
-    n = params["norm"]
-    x = (obs_TxO - n["obs_mean"]) / n["obs_std"]
     act = nn.activation(config.activation)
-    with jax.named_scope("encoder"):
-        h = nn.mlp(params["encoder"], x, act)
-        if "pos" in params:
-            h = h + params["pos"][:T]
+    h = _encode(params, obs_TxO, act)
+    if "pos" in params:
+        h = h + params["pos"][:obs_TxO.shape[0]]
     key = jax.random.key(0) if key is None else key
     h = nn.transformer(params["transformer"], h, mask_T, act=act, rate=config.dropout if dropout is None else dropout,
                        key=key, train=train, dtype=nn.compute_dtype(config.compute_dtype), last_only=last_only)
+    return _head(params, h, act)
+
+
+def _encode(params: dict, obs, act):
+    """The encoder's embeddings (..., D) of raw observations (..., obs_dim), normalised first."""
+    n = params["norm"]
+    with jax.named_scope("encoder"):
+        return nn.mlp(params["encoder"], (obs - n["obs_mean"]) / n["obs_std"], act)
+
+
+def _head(params: dict, h, act):
+    """The head's normalised actions (..., action_dim) from the transformer's outputs (..., D)."""
     with jax.named_scope("head"):
         return nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act)
 
@@ -267,13 +275,9 @@ def stream_memory(config: PolicyConfig) -> Memory:
         return nn.stream_init(config.layers, config.context, config.heads, config.embed // config.heads, dtype)
 
     def step(params, cache, obs):
-        n = params["norm"]
-        with jax.named_scope("encoder"):
-            h = nn.mlp(params["encoder"], (obs - n["obs_mean"]) / n["obs_std"], act_fn)
-        h, cache = nn.transformer_step(params["transformer"], h, cache, act=act_fn, dtype=dtype)
-        with jax.named_scope("head"):
-            out = nn.mlp(params["head"], nn.layer_norm(params["ln_f"], h), act_fn)
-        return denormalize(params, out, obs), cache
+        h, cache = nn.transformer_step(params["transformer"], _encode(params, obs, act_fn), cache, act=act_fn,
+                                       dtype=dtype)
+        return denormalize(params, _head(params, h, act_fn), obs), cache
 
     return Memory(init, step)
 
