@@ -3,11 +3,12 @@
     python benchmarks/protocol.py [--tasks lift door wipe] [--archs MA WA WA_OSC WA_INT]
                                   [--seeds 10] [--envs 50] [--chunk N] [--size paper|cpu]
                                   [--horizon-scale 1.0] [--physics iterations=4 ...] [--backend mjx|c]
-                                  [--json out.json]
+                                  [--attention window|stream] [--json out.json]
 
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
 initialised policy of the paper's size for that task (SPEC §5; ``--size cpu`` for the small one), at the
-task's own horizon. It is called twice: the first call's time is compile + run, the second is the
+task's own horizon, with the paper's window attention or (``--attention stream``) the cached stream
+variant (``wavejax.policy``), which computes one step a policy step instead of a 60-step window. It is called twice: the first call's time is compile + run, the second is the
 steady-state time, and the jit cache must not grow on the repeat. A random policy rarely succeeds, so its
 episodes run towards the horizon (``mean_steps`` says how far they got): close to the worst case for a
 trained policy, whose episodes stop once every one in the batch is done.
@@ -42,7 +43,8 @@ def device_name() -> str:
 
 
 def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int, chunk: int,
-                    horizon_scale: float, physics: dict | None = None, backend: str = "mjx") -> dict:
+                    horizon_scale: float, physics: dict | None = None, backend: str = "mjx",
+                    attention: str = "window") -> dict:
     import jax
 
     from wavejax import cli, evaluate, policy, tasks
@@ -52,7 +54,7 @@ def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int,
     keys = policy.obs_keys_for(task, arch)
     sizes = cli.MODEL_SIZES[task_name if size == "paper" else "cpu"]
     pcfg = policy.PolicyConfig(arch=arch, obs_keys=keys, dropout=0.0, action_dim=7 if task.has_gripper else 6,
-                               **sizes)
+                               attention=attention, **sizes)
     obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
     pparams = policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
     horizon = max(1, int(round(task.horizon * horizon_scale)))
@@ -63,7 +65,8 @@ def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int,
     again = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
     if fn._cache_size() != 1:
         raise RuntimeError(f"{task_name} {arch}: recompiled on a repeated call (cache size {fn._cache_size()})")
-    return {"task": task_name, "arch": arch, "backend": backend, "size": size, "rollouts": cfg.rollouts, "horizon": horizon,
+    return {"task": task_name, "arch": arch, "backend": backend, "size": size, "attention": attention,
+            "rollouts": cfg.rollouts, "horizon": horizon,
             "chunk": cfg.chunk, "first_s": first["seconds"], "steady_s": again["seconds"],
             "compile_s": round(first["seconds"] - again["seconds"], 2), "mean_steps": again["mean_steps"],
             "nan_episodes": again["nan_episodes"], "successes": again["successes"],
@@ -85,6 +88,8 @@ def main(argv=None) -> int:
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=4 ls_iterations=4")
     ap.add_argument("--backend", default="mjx", help="mjx, or c: the physics in mujoco C (wavejax.native)")
+    ap.add_argument("--attention", default="window", choices=["window", "stream"],
+                    help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -111,7 +116,7 @@ def main(argv=None) -> int:
     for t in args.tasks:
         for a in args.archs:
             r = evaluate_random(t, a, args.size, args.seeds, args.envs, args.chunk, args.horizon_scale, physics,
-                                args.backend)
+                                args.backend, args.attention)
             r["physics"] = physics
             rows.append(r)
             print(f"{t:5} {a:7} {r['rollouts']:>8} {r['horizon']:>7} {r['mean_steps']:>7.0f} {r['compile_s']:>9.1f} "
