@@ -4,6 +4,7 @@
 #   bash experiments/device_bench.sh loop       # benchmarks/run.py: Lift at batch 1k/4k/16k, Door and Wipe at 4k
 #   bash experiments/device_bench.sh train      # benchmarks/bench_train.py, Wipe and Lift sizes, with PyTorch
 #   bash experiments/device_bench.sh protocol   # benchmarks/protocol.py: 12 evaluations x 500 rollouts
+#                                               # (PROTOCOL_ARGS adds its options, e.g. "--attention stream")
 #   bash experiments/device_bench.sh netcost    # benchmarks/run.py at the protocol's batch (500): the loop
 #                                               # without a network (teleop) and with the paper-size policy
 #   bash experiments/device_bench.sh profile    # benchmarks/kernels.py: where the Wipe-size train step
