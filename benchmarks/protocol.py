@@ -8,8 +8,9 @@
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
 initialised policy of the paper's size for that task (SPEC §5; ``--size cpu`` for the small one), at the
 task's own horizon, with the paper's window attention or (``--attention stream``) the cached stream
-variant (``wavejax.policy``), which computes one step a policy step instead of a 60-step window. It is called twice: the first call's time is compile + run, the second is the
-steady-state time, and the jit cache must not grow on the repeat. A random policy rarely succeeds, so its
+variant (``wavejax.policy``), which computes one step a policy step instead of a 60-step window. It is
+called twice: the first call's time is compile + run, the second is the steady-state time, and the jit
+cache must not grow on the repeat. A random policy rarely succeeds, so its
 episodes run towards the horizon (``mean_steps`` says how far they got): close to the worst case for a
 trained policy, whose episodes stop once every one in the batch is done.
 
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
 
     code = code_version()  # once: the JSON is rewritten after every evaluation
     print(f"# device: {device_name()} ({jax.default_backend()}), host {platform.node()}, jax {jax.__version__}, "
-          f"code {code}")
+          f"code {code}, {args.attention} attention")
     print(header, flush=True)
     for t in args.tasks:
         for a in args.archs:
