@@ -75,6 +75,8 @@ def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int,
 
 
 def main(argv=None) -> int:
+    import run as run_bench  # benchmarks/run.py: stdlib only at import
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="+", default=["lift", "door", "wipe"])
     ap.add_argument("--archs", nargs="+", default=["MA", "WA", "WA_OSC", "WA_INT"])
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=4 ls_iterations=4")
     ap.add_argument("--backend", default="mjx", help="mjx, or c: the physics in mujoco C (wavejax.native)")
-    ap.add_argument("--attention", default="window", choices=["window", "stream"],
+    ap.add_argument("--attention", default="window", choices=run_bench.ATTENTIONS,
                     help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)

@@ -51,6 +51,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 TICKS = 25
+#: ``wavejax.policy.ATTENTIONS``, spelled out so that argparse runs before jax is imported (tests/test_policy.py
+#: checks they agree)
+ATTENTIONS = ("window", "stream")
 MODES = ("teleop", "policy", "physics", "c-policy")
 
 
@@ -333,7 +336,7 @@ def main(argv=None):
     ap.add_argument("--arch", default="WA")
     ap.add_argument("--policy-size", default="cpu", choices=["cpu", "paper"],
                     help="policy mode's network: the cpu preset, or the task's paper size (SPEC §5)")
-    ap.add_argument("--attention", default="window", choices=["window", "stream"],
+    ap.add_argument("--attention", default="window", choices=ATTENTIONS,
                     help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=3 ls_iterations=4")

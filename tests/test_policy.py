@@ -107,6 +107,18 @@ def test_config_errors_name_the_field():
         policy.stream_memory(CFG)
 
 
+def test_the_benchmarks_offer_every_attention():
+    """benchmarks/run.py spells the attentions out, for argparse before jax is imported."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "run.py"
+    spec = importlib.util.spec_from_file_location("benchmarks_run", path)
+    run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run)
+    assert run.ATTENTIONS == policy.ATTENTIONS
+
+
 def test_bfloat16_matmuls_track_float32_and_keep_float32_outputs_and_grads(params):
     cfg16 = PolicyConfig(**{**CFG.__dict__, "compute_dtype": "bfloat16"})
     obs = jax.random.normal(jax.random.key(4), (CFG.context, OBS))
