@@ -137,7 +137,7 @@ def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action
     params = policy.init(pcfg, jax.random.key(0), obs_dim)
     opt = optim.init(params)
     params, opt = train.replicate((params, opt), train.data_mesh(tcfg))
-    fn = train.make_epoch_fn(pcfg, tcfg, seq, steps, optim.AdamWConfig())
+    fn = train.make_epoch_fn(pcfg, tcfg, seq, train.epoch_plan(tcfg, pcfg, seq, steps), optim.AdamWConfig())
     t0 = time.perf_counter()
     params, opt, m = jax.block_until_ready(fn(params, opt, jax.random.key(1)))
     first = time.perf_counter() - t0

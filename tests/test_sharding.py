@@ -90,16 +90,16 @@ def training(workdir: Path) -> dict:
                        lr_max=3e-3, lr_min=3e-4, period_epochs=2, eval_envs=0, val_fraction=0.2, seed=0)
     pcfg = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.1)
     _, _, pcfg, seq, _, norm, _ = train.prepare(tcfg, pcfg)
-    steps = train.steps_per_epoch(tcfg, int(seq.index.shape[0]))
     params = policy.init(pcfg, jax.random.key(3), int(seq.obs.shape[-1]), norm)
     params, opt = train.replicate((params, optim.init(params)), train.data_mesh(tcfg))
-    epoch = train.make_epoch_fn(pcfg, tcfg, seq, steps, optim.AdamWConfig(weight_decay=tcfg.weight_decay))
+    plan = train.epoch_plan(tcfg, pcfg, seq)
+    epoch = train.make_epoch_fn(pcfg, tcfg, seq, plan, optim.AdamWConfig(weight_decay=tcfg.weight_decay))
     losses = []
     for e in range(2):
         params, opt, m = epoch(params, opt, jax.random.key(e))
         losses.append(m["loss"])
     out = _flat("train/params", params) | {
-        "train/loss": np.asarray(losses), "train/steps": np.asarray(steps),
+        "train/loss": np.asarray(losses), "train/steps": np.asarray(plan.steps),
         "train/cache_size": np.asarray(epoch._cache_size()),
         "train/shards": np.asarray(len(jax.tree.leaves(params)[0].sharding.device_set))}
 

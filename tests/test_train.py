@@ -4,16 +4,18 @@ smoke run on teleoperated Lift demos through the evaluation protocol."""
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import checkpoint, data, evaluate, train
+from wavejax import checkpoint, data, evaluate, optim, policy, train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
 # The small quickstart notebook's network too, so the notebook, the smoke test and the scan CLI test share
 # their rollout programs.
 SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
+STREAM = dataclasses.replace(SMALL, attention="stream", context=3)
 
 
 def test_windows_pad_before_the_start(synthetic):
@@ -53,7 +55,7 @@ def test_tiny_overfit(synthetic, tmp_path):
 def test_the_stream_attention_trains_on_whole_demonstrations(synthetic, tmp_path):
     """With ``attention = "stream"`` an example is a whole demonstration, padded after its end; the net fits
     the synthetic labels as the window net does, and its checkpoint rebuilds it."""
-    cfg = dataclasses.replace(SMALL, attention="stream", context=3)
+    cfg = STREAM
     arrays, _ = data.load(synthetic)
     seq = data.sequences(arrays, ("ee_pos",), "WA", True)
     L = arrays["length"]
@@ -69,6 +71,82 @@ def test_the_stream_attention_trains_on_whole_demonstrations(synthetic, tmp_path
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
     _, pcfg, params = train.load_policy(tmp_path / "run" / "last.ckpt")
     assert pcfg.attention == "stream" and "pos" not in params
+
+
+def test_length_groups_pad_least():
+    """:func:`train.length_groups` against every assignment of 8 lengths to 3 groups of at least 2."""
+    import itertools
+
+    lengths = np.array([9, 3, 14, 3, 7, 11, 5, 12])
+    groups = train.length_groups(lengths, 3, 2)
+    work = lambda gs: sum(len(g) * lengths[g].max() for g in gs)
+    best = min(work([np.flatnonzero(np.array(a) == g) for g in range(3)])
+               for a in itertools.product(range(3), repeat=8) if min(np.bincount(a, minlength=3)) >= 2)
+    assert work(groups) == best
+    assert sorted(np.concatenate(groups).tolist()) == list(range(8))
+    assert [lengths[g].max() for g in groups] == sorted(lengths[g].max() for g in groups)
+    with pytest.raises(ValueError, match="3 groups of at least 3 need 9 members; there are 8"):
+        train.length_groups(lengths, 3, 3)
+
+
+
+def _branch_counts(jaxpr) -> list[int]:
+    """How many branches each ``cond`` in ``jaxpr`` and the jaxprs nested in it has."""
+    out = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cond":
+            out.append(len(eqn.params["branches"]))
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else [v]:
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    out += _branch_counts(inner)
+    return out
+
+
+def test_length_buckets_cut_the_padding_and_not_the_loss(synthetic, tmp_path):
+    """``length_buckets``: each step draws whole demonstrations from one group of similar length, padded to
+    that group's longest. Cut there, a batch has the loss and gradient it has padded to the longest of all;
+    every group's steps are spread over the epoch; and the net fits as it does with one group."""
+    tcfg = _cfg(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0, batch=2, length_buckets=3)
+    _, _, pcfg, seq, _, norm, _ = train.prepare(tcfg, STREAM)
+    plan = train.epoch_plan(tcfg, pcfg, seq)
+    L = np.asarray(seq.length)
+    assert [len(g) for g in plan.groups] and min(len(g) for g in plan.groups) >= 2
+    assert plan.lengths == tuple(int(L[g].max()) for g in plan.groups) and plan.lengths[-1] == L.max()
+    assert plan.steps_per_group == tuple(int(np.ceil(len(g) / 2)) for g in plan.groups)  # one pass, 2 a step
+    assert plan.count == 2 * L.mean()
+    for g in range(3):  # spread: no group's steps all at one end of the epoch
+        where = np.flatnonzero(plan.step_group == g)
+        assert len(where) == plan.steps_per_group[g] and where[0] < plan.steps / 2 < where[-1] + 1
+    params = policy.init(pcfg, jax.random.key(0), int(seq.obs.shape[-1]), norm)
+    idx = train.examples(pcfg, seq)[plan.groups[0][:2]]
+    for count in (None, plan.count):
+        cut, whole = (jax.value_and_grad(lambda p: train.example_loss(
+            pcfg, p, seq, idx, jax.random.split(jax.random.key(1), 2), False, length=n, count=count))(params)
+            for n in (plan.lengths[0], None))
+        assert plan.lengths[0] < seq.obs.shape[1]
+        np.testing.assert_allclose(cut[0], whole[0], rtol=1e-6)
+        for a, b in zip(jax.tree.leaves(cut[1]), jax.tree.leaves(whole[1])):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-7)
+    # Which group a step draws from is not random, so a vmapped scan keeps one branch a step.
+    epoch = lambda p, o, k: train.epoch_step(pcfg, tcfg, seq, plan, optim.AdamWConfig(), p, o, k,
+                                             train.hyper(tcfg, pcfg))
+    stacked = jax.tree.map(lambda x: jnp.stack([x, x]), (params, optim.init(params)))
+    jaxpr = jax.make_jaxpr(jax.vmap(epoch))(*stacked, jax.random.split(jax.random.key(2), 2)).jaxpr
+    assert _branch_counts(jaxpr).count(3) == 1
+
+    s = train.train(tcfg, STREAM)
+    losses = [r["loss"] for r in s["history"]]
+    assert s["steps_per_epoch"] == plan.steps
+    assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
+    assert checkpoint.load(s["checkpoint"])["config"]["train"]["length_buckets"] == 3
+    with pytest.raises(ValueError, match=r"length_buckets = 3 groups demonstrations by length for the stream"):
+        train.epoch_plan(tcfg, dataclasses.replace(pcfg, attention="window"), seq)
+    with pytest.raises(ValueError, match=r"length_buckets = 7 needs at least length_buckets × batch = 14"):
+        train.epoch_plan(dataclasses.replace(tcfg, length_buckets=7), pcfg, seq)
+    with pytest.raises(ValueError, match=r"TrainConfig.length_buckets = 0; must be >= 1"):
+        dataclasses.replace(tcfg, length_buckets=0)
 
 
 def test_resume_continues_to_the_same_result(synthetic, tmp_path):

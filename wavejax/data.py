@@ -335,14 +335,16 @@ def window(seq: Sequences, demo, end, context: int):
     return obs, act, mask
 
 
-def episode(seq: Sequences, demo):
-    """The whole of ``demo``, padded after its end to the longest demonstration's length T.
+def episode(seq: Sequences, demo, length: int | None = None):
+    """The whole of ``demo``, padded after its end to ``length`` steps (the longest demonstration's, T, if
+    None); a ``length`` shorter than the demonstration cuts it there.
 
-    Returns (obs (T, obs_dim), act (T, action_dim), mask (T,)), as :func:`window` does: what the stream
-    attention trains on (``wavejax.policy``). Jittable and vmappable.
+    Returns (obs (length, obs_dim), act (length, action_dim), mask (length,)), as :func:`window` does: what
+    the stream attention trains on (``wavejax.policy``). Jittable and vmappable; ``length`` is static.
     """
-    mask = jnp.arange(seq.obs.shape[1]) < seq.length[demo]
-    return (jnp.where(mask[:, None], seq.obs[demo], 0.0), jnp.where(mask[:, None], seq.act[demo], 0.0), mask)
+    obs, act = seq.obs[demo, :length], seq.act[demo, :length]
+    mask = jnp.arange(obs.shape[0]) < seq.length[demo]
+    return jnp.where(mask[:, None], obs, 0.0), jnp.where(mask[:, None], act, 0.0), mask
 
 
 def training_subset(src, out, task_name: str, archs) -> dict:

@@ -55,6 +55,9 @@ class TrainConfig:
       max_seconds: wall-clock budget for this call of :func:`train` (0: none). The epoch that runs past it
         is treated as the last one: it evaluates, checkpoints and stops (``stopped_on_time`` in the summary).
         A time-limited run is not reproducible epoch for epoch; resume it to continue.
+      length_buckets: for the stream attention, how many groups of similar length the demonstrations are
+        split into (:func:`epoch_plan`). Each step draws its batch from one group and pads it to that group's
+        longest, rather than every batch to the longest of all; 1: one group (as before this existed).
       physics: constraint-solver overrides of the task's scene for the training rollouts, as
         ``key=value,...`` (:func:`wavejax.tasks.parse_physics`, e.g. ``iterations=4,ls_iterations=4``);
         empty: those the dataset was collected with (its manifest's ``physics``). Training records the
@@ -84,6 +87,7 @@ class TrainConfig:
     split_seed: int | None = None
     devices: int = 0
     physics: str = ""
+    length_buckets: int = 1
 
     def __post_init__(self):
         if self.physics:
@@ -91,7 +95,7 @@ class TrainConfig:
                 tasks.parse_physics(self.physics)
             except ValueError as e:
                 raise ValueError(f"TrainConfig.physics = {self.physics!r}: {e}") from None
-        for name in ("epochs", "batch", "eval_every", "period_epochs"):
+        for name in ("epochs", "batch", "eval_every", "period_epochs", "length_buckets"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} = {getattr(self, name)}; must be >= 1")
         if not self.max_seconds >= 0:
@@ -116,6 +120,8 @@ def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
         del train_cfg["split_seed"]
     if not train_cfg["physics"]:
         del train_cfg["physics"]
+    if train_cfg["length_buckets"] == 1:
+        del train_cfg["length_buckets"]
     policy_cfg = dataclasses.asdict(pcfg)
     if policy_cfg["attention"] == "window":  # the paper's, and all there was before the stream variant
         del policy_cfg["attention"]
@@ -155,33 +161,40 @@ def examples(pcfg: PolicyConfig, seq: data.Sequences) -> jax.Array:
     return seq.index
 
 
-def example(pcfg: PolicyConfig, seq: data.Sequences, i):
-    """(obs, act, mask) of example ``i`` = (demo, end step): ``data.window`` or ``data.episode``."""
+def example(pcfg: PolicyConfig, seq: data.Sequences, i, length: int | None = None):
+    """(obs, act, mask) of example ``i`` = (demo, end step): ``data.window``, or ``data.episode`` padded or
+    cut to ``length`` steps (static; None: the longest demonstration's)."""
     if pcfg.attention == "stream":
-        return data.episode(seq, i[0])
+        return data.episode(seq, i[0], length)
+    if length is not None:
+        raise ValueError(f"example: length = {length} is for the stream attention; a window is context long")
     return data.window(seq, i[0], i[1], pcfg.context)
 
 
 def example_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
-                 axis: str | None = None):
+                 axis: str | None = None, length: int | None = None, count: float | None = None):
     """Loss of examples ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
-    action units (:func:`example`).
+    action units (:func:`example`, which ``length`` is passed to).
 
-    ``axis``: inside ``shard_map`` over examples, the mesh axis they are split over. The result is then
-    this shard's share of the whole batch's loss (its squared errors over the batch's count of masked-in
-    positions), so that the shards' losses, and their gradients, sum to the batch's.
+    ``count``: the number of positions the squared errors are divided by; None: the batch's masked-in
+    positions. ``axis``: inside ``shard_map`` over examples, the mesh axis they are split over. The result
+    is then this shard's share of the whole batch's loss (its squared errors over the batch's count), so
+    that the shards' losses, and their gradients, sum to the batch's.
     """
-    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i))(idx)
+    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i, length))(idx)
     pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
     m = mask.astype(jnp.float32)
-    count = None if axis is None else jax.lax.psum(jnp.sum(m), axis)
+    if count is None and axis is not None:
+        count = jax.lax.psum(jnp.sum(m), axis)
     return masked_mse(pred, policy.normalize_actions(params, act, obs), m, count)
 
 
-def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None):
+def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None,
+               length: int | None = None, count: float | None = None):
     """Loss of a batch of examples ``idx`` (B, 2) = (demo, end step), one dropout key per example drawn
-    from ``key``, in normalised action units."""
-    return example_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout)
+    from ``key``, in normalised action units (``length``, ``count``: :func:`example_loss`)."""
+    return example_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout,
+                        length=length, count=count)
 
 
 #: the mesh axis that each step's examples are split over.
@@ -208,8 +221,10 @@ def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
     return None if n == 1 else jax.sharding.Mesh(np.array(jax.local_devices()[:n]), (DATA_AXIS,))
 
 
-def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None):
-    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``.
+def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None,
+                  length: int | None = None, count: float | None = None):
+    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``
+    (``length``, ``count``: :func:`example_loss`).
 
     With a ``mesh``, the examples and their dropout keys are split over its :data:`DATA_AXIS`
     (``shard_map``, params replicated); each device differentiates its share of the loss and the shares
@@ -218,12 +233,12 @@ def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dro
     depend on the device count.
     """
     if mesh is None:
-        return jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True, dropout))(params)
+        return jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True, dropout, length, count))(params)
     keys = jax.random.split(key, idx.shape[0])
 
     def shard(params, idx, keys):  # idx (B / devices, 2)
         loss, grads = jax.value_and_grad(
-            lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS))(params)
+            lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS, length, count))(params)
         return jax.lax.psum((loss, grads), DATA_AXIS)
 
     P = jax.sharding.PartitionSpec
@@ -235,21 +250,119 @@ def steps_per_epoch(tcfg: TrainConfig, n_examples: int) -> int:
     return max(1, math.ceil(tcfg.passes * n_examples / tcfg.batch))
 
 
-def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
+def length_groups(lengths, groups: int, least: int) -> list[np.ndarray]:
+    """Indices into ``lengths`` (N,) split into ``groups`` groups of consecutive lengths, each of at least
+    ``least`` members, that minimise the padded work ``sum(len(group) * max(lengths[group]))``; shortest
+    group first, each group's indices in ascending order. Exact (dynamic programming over the sorted
+    lengths, O(groups · N²))."""
+    lengths = np.asarray(lengths)
+    n = lengths.shape[0]
+    if groups * least > n:
+        raise ValueError(f"{groups} groups of at least {least} need {groups * least} members; there are {n}")
+    order = np.argsort(lengths, kind="stable")
+    sorted_len = lengths[order]
+    cost = np.full((groups + 1, n + 1), np.inf)
+    cost[0, 0] = 0.0
+    cut = np.zeros((groups + 1, n + 1), np.int64)
+    for g in range(1, groups + 1):
+        for end in range(g * least, n + 1):  # the g-th group is [start, end) of the sorted lengths
+            start = np.arange((g - 1) * least, end - least + 1)
+            c = cost[g - 1, start] + (end - start) * sorted_len[end - 1]
+            best = int(np.argmin(c))
+            cost[g, end], cut[g, end] = c[best], start[best]
+    bounds = [n]
+    for g in range(groups, 0, -1):
+        bounds.append(int(cut[g, bounds[-1]]))
+    bounds = bounds[::-1]
+    return [np.sort(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+class EpochPlan(NamedTuple):
+    """Where each step of an epoch draws its batch from; static, fixed by the config and the dataset.
+
+    Attributes:
+      groups: per group, the indices into :func:`examples` its batches are drawn from.
+      lengths: per group, the steps its examples are padded or cut to (``example``; None: as stored).
+      steps_per_group: how many steps draw from each group.
+      rows: (steps,) the epoch's steps in order, as indices into the groups' batches stacked group by
+        group; each group's steps are spread evenly over the epoch.
+      count: the positions each step's squared errors are divided by (``example_loss``); None: its own.
+    """
+
+    groups: tuple
+    lengths: tuple
+    steps_per_group: tuple
+    rows: np.ndarray
+    count: float | None
+
+    @property
+    def steps(self) -> int:
+        return int(self.rows.shape[0])
+
+    @property
+    def step_group(self) -> np.ndarray:
+        """(steps,) the group each step draws from."""
+        return np.repeat(np.arange(len(self.groups)), self.steps_per_group)[self.rows]
+
+
+def epoch_plan(tcfg: TrainConfig, pcfg: PolicyConfig, seq: data.Sequences, steps: int | None = None) -> EpochPlan:
+    """The :class:`EpochPlan` of training ``seq``: one group of every example for ``length_buckets = 1``,
+    with ``steps`` steps (None: :func:`steps_per_epoch`).
+
+    With ``length_buckets = k > 1`` (the stream attention only), the demonstrations are split into the k
+    groups of similar length that pad least (:func:`length_groups`, each of at least a batch), and group g
+    takes ``ceil(passes · n_g / batch)`` steps. The loss of every step is then divided by the same count,
+    ``batch`` times the mean demonstration length, rather than by its own batch's positions, so that an
+    epoch's mean loss weights every position alike, as one group's does: otherwise a step of short
+    demonstrations would weigh as much as a step of long ones.
+    """
+    n = int(examples(pcfg, seq).shape[0])
+    k = tcfg.length_buckets
+    if k == 1:
+        steps = steps_per_epoch(tcfg, n) if steps is None else steps
+        return EpochPlan((np.arange(n),), (None,), (steps,), np.arange(steps), None)
+    if pcfg.attention != "stream":
+        raise ValueError(f"TrainConfig.length_buckets = {k} groups demonstrations by length for the stream "
+                         f"attention; attention = {pcfg.attention!r} trains on windows of one length: use 1")
+    if steps is not None:
+        raise ValueError(f"epoch_plan: steps = {steps} is for one group; length_buckets = {k} sets its own")
+    lengths = np.asarray(seq.length)
+    if k * tcfg.batch > n:
+        raise ValueError(f"TrainConfig.length_buckets = {k} needs at least length_buckets × batch = "
+                         f"{k * tcfg.batch} training demonstrations (batch = {tcfg.batch}); there are {n}")
+    groups = length_groups(lengths, k, tcfg.batch)
+    per = tuple(max(1, math.ceil(tcfg.passes * len(g) / tcfg.batch)) for g in groups)
+    position = np.concatenate([(np.arange(c) + 0.5) / c for c in per])
+    rows = np.argsort(position, kind="stable")
+    return EpochPlan(tuple(groups), tuple(int(lengths[g].max()) for g in groups), per, rows,
+                     float(tcfg.batch * lengths.mean()))
+
+
+def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan,
                adam: optim.AdamWConfig, params, opt, key, hp: Hyper, mesh=None):
-    """One epoch of AdamW steps over shuffled examples: ``-> (params, opt_state, metrics)``.
+    """One epoch of AdamW steps over shuffled examples, as ``plan`` lays them out:
+    ``-> (params, opt_state, metrics)``.
 
     Pure and written for one model; ``hp`` may be traced, so a scan vmaps this over models. With a
     ``mesh`` (:func:`data_mesh`), each step's examples are split over its devices (:func:`loss_and_grad`).
+    The group a step draws from does not depend on ``key``, so under vmap its ``lax.switch`` stays one
+    branch a step.
     """
     index = examples(pcfg, seq)
-    W = index.shape[0]
-    n_perm = math.ceil(steps * tcfg.batch / W)
+    steps = plan.steps
+
+    def group_grad(g):
+        def grad(params, idx, key):
+            return loss_and_grad(pcfg, seq, params, idx, key, hp.dropout, mesh, plan.lengths[g], plan.count)
+        return grad
 
     def train_step(carry, args):
         params, opt = carry
-        idx, key = args
-        loss, grads = loss_and_grad(pcfg, seq, params, idx, key, hp.dropout, mesh)
+        idx, key, group = args
+        if len(plan.groups) == 1:
+            loss, grads = group_grad(0)(params, idx, key)
+        else:
+            loss, grads = jax.lax.switch(group, [group_grad(g) for g in range(len(plan.groups))], params, idx, key)
         # Normalisation statistics are data, not weights: never updated.
         grads["norm"] = jax.tree.map(jnp.zeros_like, grads["norm"])
         lr = optim.cosine_warm_restarts(opt.step, steps, hp.lr_max, hp.lr_min, tcfg.period_epochs)
@@ -259,10 +372,15 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps
         return (params, opt), {"loss": loss, "lr": lr, "grad_norm": gnorm}
 
     k_perm, k_drop = jax.random.split(key)
-    perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k_perm, n_perm))
-    order = perms.reshape(-1)[: steps * tcfg.batch].reshape(steps, tcfg.batch)
+    group_keys = [k_perm] if len(plan.groups) == 1 else jax.random.split(k_perm, len(plan.groups))
+    batches = []
+    for members, n_steps, k in zip(plan.groups, plan.steps_per_group, group_keys):
+        W = len(members)
+        perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k, math.ceil(n_steps * tcfg.batch / W)))
+        batches.append(jnp.asarray(members)[perms.reshape(-1)[: n_steps * tcfg.batch].reshape(n_steps, tcfg.batch)])
+    order = jnp.concatenate(batches)[plan.rows]
     (params, opt), m = jax.lax.scan(
-        train_step, (params, opt), (index[order], jax.random.split(k_drop, steps)))
+        train_step, (params, opt), (index[order], jax.random.split(k_drop, steps), jnp.asarray(plan.step_group)))
     return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
 
 
@@ -292,13 +410,14 @@ def _jit_on(fn, mesh):
     return jax.jit(fn, in_shardings=replicated, out_shardings=replicated)
 
 
-def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, steps: int,
+def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan,
                   adam: optim.AdamWConfig):
-    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch, data-parallel
-    over :func:`data_devices` devices (params, optimiser state and metrics replicated on them)."""
+    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch laid out by
+    ``plan`` (:func:`epoch_plan`), data-parallel over :func:`data_devices` devices (params, optimiser state
+    and metrics replicated on them)."""
     hp = Hyper(tcfg.lr_max, tcfg.lr_min, adam.weight_decay, pcfg.dropout)
     mesh = data_mesh(tcfg)
-    return _jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, steps, adam, params, opt, key, hp, mesh),
+    return _jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, adam, params, opt, key, hp, mesh),
                    mesh)
 
 
@@ -394,7 +513,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     config = run_config(tcfg, pcfg)
     out = Path(tcfg.out)
     last = out / "last.ckpt"
-    steps = steps_per_epoch(tcfg, int(examples(pcfg, seq_train).shape[0]))
+    plan = epoch_plan(tcfg, pcfg, seq_train)
+    steps = plan.steps
     adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
     root = jax.random.key(tcfg.seed)
     obs_dim = int(seq_train.obs.shape[-1])
@@ -411,7 +531,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
         opt = optim.init(params)
 
-    epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, steps, adam)
+    epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, plan, adam)
     devices, mesh = data_devices(tcfg), data_mesh(tcfg)
     params, opt = replicate((params, opt), mesh)
     val_fn = make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)) if seq_val is not None else None
@@ -527,7 +647,8 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
                                                                        pcfg)
     tcfg = dataclasses.replace(tcfg, physics=resolved.physics)
     cfgs = scan_members(tcfg, pcfg, members)
-    steps = steps_per_epoch(tcfg, int(examples(pcfg, seq_train).shape[0]))
+    plan = epoch_plan(tcfg, pcfg, seq_train)
+    steps = plan.steps
     adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
     obs_dim = int(seq_train.obs.shape[-1])
     roots = [jax.random.key(t.seed) for t, _ in cfgs]
@@ -537,7 +658,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     hp = Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[hyper(t, p) for t, p in cfgs])))
     mesh = data_mesh(tcfg)
     params, opt, hp = replicate((params, opt, hp), mesh)
-    epoch_fn = _jit_on(jax.vmap(lambda p, o, k, h: epoch_step(pcfg, tcfg, seq_train, steps, adam, p, o, k, h, mesh)),
+    epoch_fn = _jit_on(jax.vmap(lambda p, o, k, h: epoch_step(pcfg, tcfg, seq_train, plan, adam, p, o, k, h, mesh)),
                        mesh)
     val_fn = jax.jit(jax.vmap(make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)))) if seq_val is not None else None
     history = []
