@@ -31,7 +31,8 @@ def main(argv=None) -> int:
     p.add_argument("--task", required=True)
     p.add_argument("--arch", default="WA")
     p.add_argument("--size", default="cpu", help="a network size of `wavejax train --size`")
-    p.add_argument("--buckets", type=int, nargs="+", default=[1, 4], help="length_buckets to compare; the first is the baseline")
+    p.add_argument("--buckets", type=int, nargs="+", default=[1, 4],
+                   help="length_buckets to compare; the first is the baseline")
     p.add_argument("--batch", type=int, default=8, help="demonstrations a step")
     p.add_argument("--passes", type=float, default=2.0, help="passes over the demonstrations an epoch (the timed unit)")
     p.add_argument("--rounds", type=int, default=3, help="timed epochs of each count, after its compiling one")
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
         fn = train.make_epoch_fn(pcfg, tcfg, seq, plan, optim.AdamWConfig())
         lengths = [int(seq.obs.shape[1]) if n is None else n for n in plan.lengths]
         positions = sum(s * args.batch * n for s, n in zip(plan.steps_per_group, lengths))
-        runs.append({"buckets": k, "plan": plan, "mesh": mesh, "fn": fn, "state": train.replicate((params, optim.init(params)), mesh),
+        runs.append({"buckets": k, "fn": fn, "state": train.replicate((params, optim.init(params)), mesh),
                      "groups": [len(g) for g in plan.groups], "lengths": lengths, "steps": plan.steps,
                      "positions_per_step": positions / plan.steps, "times": []})
 

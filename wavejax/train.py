@@ -374,10 +374,10 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
     k_perm, k_drop = jax.random.split(key)
     group_keys = [k_perm] if len(plan.groups) == 1 else jax.random.split(k_perm, len(plan.groups))
     batches = []
-    for members, n_steps, k in zip(plan.groups, plan.steps_per_group, group_keys):
-        W = len(members)
-        perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(k, math.ceil(n_steps * tcfg.batch / W)))
-        batches.append(jnp.asarray(members)[perms.reshape(-1)[: n_steps * tcfg.batch].reshape(n_steps, tcfg.batch)])
+    for members, n_steps, group_key in zip(plan.groups, plan.steps_per_group, group_keys):
+        W, drawn = len(members), n_steps * tcfg.batch
+        perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(group_key, math.ceil(drawn / W)))
+        batches.append(jnp.asarray(members)[perms.reshape(-1)[:drawn].reshape(n_steps, tcfg.batch)])
     order = jnp.concatenate(batches)[plan.rows]
     (params, opt), m = jax.lax.scan(
         train_step, (params, opt), (index[order], jax.random.split(k_drop, steps), jnp.asarray(plan.step_group)))
