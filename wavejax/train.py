@@ -16,6 +16,7 @@ split, so a run gives the same result on any device count, up to the order of fl
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from pathlib import Path
@@ -351,18 +352,14 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
     index = examples(pcfg, seq)
     steps = plan.steps
 
-    def group_grad(g):
-        def grad(params, idx, key):
-            return loss_and_grad(pcfg, seq, params, idx, key, hp.dropout, mesh, plan.lengths[g], plan.count)
-        return grad
+    # one branch a group, each cutting its examples to that group's length (a single group is called directly)
+    branches = [functools.partial(loss_and_grad, pcfg, seq, dropout=hp.dropout, mesh=mesh, length=n, count=plan.count)
+                for n in plan.lengths]
 
     def train_step(carry, args):
         params, opt = carry
         idx, key, group = args
-        if len(plan.groups) == 1:
-            loss, grads = group_grad(0)(params, idx, key)
-        else:
-            loss, grads = jax.lax.switch(group, [group_grad(g) for g in range(len(plan.groups))], params, idx, key)
+        loss, grads = jax.lax.switch(group, branches, params, idx, key)
         # Normalisation statistics are data, not weights: never updated.
         grads["norm"] = jax.tree.map(jnp.zeros_like, grads["norm"])
         lr = optim.cosine_warm_restarts(opt.step, steps, hp.lr_max, hp.lr_min, tcfg.period_epochs)
