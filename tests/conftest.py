@@ -20,6 +20,44 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
+    parser.addoption("--compile-log", default=None, metavar="PREFIX",
+                     help="write every trace, lowering and XLA compile of a process (each xdist worker) to "
+                          "PREFIX.<worker>.jsonl, with the test that ran it; benchmarks/compile_report.py tabulates")
+
+
+# --- where the suite compiles (--compile-log) ------------------------------------------------------
+# A jax.monitoring listener registered here, after set_xla_flags: a plugin of its own (-p) would import jax
+# before the XLA flags are set, and MJX would then run about 10x slower on the CPU (benchmarks/NOTES.md §25).
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration", "/jax/compilation_cache/cache_retrieval_time_sec")
+_RUNNING = {"test": "(collection)"}
+
+
+def pytest_configure(config):
+    prefix = config.getoption("--compile-log")
+    if not prefix:
+        return
+    import json
+    import time
+
+    logs = []  # opened at the first event: xdist's controller process runs no test and writes nothing
+
+    def listener(event, seconds, **kwargs):
+        if event in _COMPILE_EVENTS:
+            if not logs:
+                logs.append(open(f"{prefix}.{XDIST_WORKER or 'main'}.jsonl", "a", buffering=1))
+            row = {"time": time.time(), "worker": XDIST_WORKER or "main", "test": _RUNNING["test"],
+                   "event": event.rsplit("/", 1)[-1], "seconds": seconds, "fun": str(kwargs.get("fun_name", ""))}
+            logs[0].write(json.dumps(row) + "\n")
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _RUNNING["test"] = item.nodeid
+    yield
+    _RUNNING["test"] = "(between tests)"
 
 
 #: this process's name as a pytest-xdist worker ("gw0", ...), or None when the session runs in one process
