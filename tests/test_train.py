@@ -246,8 +246,9 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert 0.0 <= s["history"][-1]["rollout_reward"] <= 1.0
     assert s["best_checkpoint"].endswith("best.ckpt")
     _, pcfg, params = train.load_policy(s["checkpoint"])
-    # The protocol on 2 environments over the task's horizon: the program of training's rollouts (here and
-    # in the small quickstart), which the persistent compilation cache hands back.
+    # The protocol on 2 environments over the task's horizon: the program of training's rollouts, which the
+    # persistent compilation cache hands back. (The small quickstart notebook builds the same program, but its
+    # kernel's key differs: JAX numbers private functions by what the process traced before, NOTES §25.3.)
     cfg = evaluate.EvalConfig(seeds=1, envs=2, chunk=2)
     fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)
     a = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
