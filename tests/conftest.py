@@ -21,7 +21,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
     parser.addoption("--compile-log", default=None, metavar="PREFIX",
-                     help="write every trace, lowering and XLA compile of a process (each xdist worker) to "
+                     help="append every trace, lowering and XLA compile of a process (each xdist worker) to "
                           "PREFIX.<worker>.jsonl, with the test that ran it; benchmarks/compile_report.py tabulates")
 
 
