@@ -8,9 +8,8 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 HERE = Path(__file__).parent
 
 SETUP = '''import os
-from wavejax.cli import set_xla_flags
 
-set_xla_flags()  # MJX on CPU needs this XLA flag before jax is imported
+import wavejax  # first: it sets the XLA flags MJX needs on a CPU, which must come before jax is imported
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +24,7 @@ WAVE = [
 The WaveAction policy does not command a motion or a force: it emits a *wave* `u` into a port, and the
 robot sends a wave `v` back. This notebook shows, with wavejax's own functions (`wavejax.wave`), what the
 transform is, why its power identity makes a channel passive, what a reflection looks like, and why the
-robot-side impedance controller uses a companion damping `d = b`, which reflects nothing (SPEC §1–§2).
+robot-side impedance controller uses a companion damping `d = b`, which reflects nothing (docs/spec.md §1–§2).
 
 For a port with velocity `xd`, force `f` and wave impedance `b > 0`:
 
@@ -169,7 +168,8 @@ print("writing to", OUT)'''),
     new_code_cell('''import mujoco
 from wavejax import tasks
 
-task = tasks.make("lift", arch="WA")
+task = wavejax.make_task("lift", arch="WA")  # backend "auto": the physics in mujoco C on a CPU, MJX on a GPU
+print("physics backend:", task.backend)
 params = task.default_params()
 state = jax.jit(task.reset)(params, jax.random.key(0))
 print("observation:", {k: tuple(np.shape(v)) for k, v in state.obs.items()})
@@ -206,14 +206,14 @@ except Exception as e:  # no GL context on this machine
 
 The scripted operator moves a virtual master device; the master sends waves `u` to the robot's wave
 impedance controller, which sends `v` back. Only successful episodes are kept. A batch of episodes is one
-jitted, vmapped program, run in two chunks (on CPU, one per core)."""),
+jitted, vmapped program (on a CPU, split over one device per core)."""),
     new_code_cell('''import time
 from wavejax import data
 
 N_DEMOS = 4 if SMALL else 32
 t0 = time.perf_counter()
 ds = OUT / "data"
-manifest, stats = data.collect_dataset(ds, "lift", N_DEMOS, arch="WA", seed=0, batch=N_DEMOS, chunk=N_DEMOS // 2)
+manifest, stats = wavejax.collect_demos("lift", N_DEMOS, ds, arch="WA", seed=0, batch=N_DEMOS, force=True)
 arrays, _ = data.load(ds)
 print(f"kept {stats.kept} of {stats.attempted} episodes in {time.perf_counter() - t0:.0f} s; mean length "
       f"{arrays['length'].mean():.0f} policy steps")'''),
@@ -240,17 +240,12 @@ plt.suptitle(f"demonstration {i}: reach, grasp, lift", fontsize=10); plt.tight_l
 
 Halfway through training and at its end, the policy is rolled out on fresh environments and a checkpoint
 is written; the sweep below compares the two checkpoints."""),
-    new_code_cell('''from wavejax import train
-from wavejax.policy import PolicyConfig
-from wavejax.train import TrainConfig
-
-EPOCHS = 2 if SMALL else 20
-tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(OUT / "wa"), epochs=EPOCHS,
-                   eval_every=EPOCHS // 2, eval_envs=2 if SMALL else 10, lr_max=1e-3, lr_min=1e-4,
-                   period_epochs=EPOCHS, batch=32 if SMALL else 128, passes=1.0)
-pcfg = (PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6) if SMALL else
-        PolicyConfig(layers=2, heads=4, embed=64, hidden=128, context=10))
-summary = train.train(tcfg, pcfg, resume=False)
+    new_code_cell('''EPOCHS = 2 if SMALL else 20
+small_net = dict(layers=1, heads=2, embed=32, hidden=64, context=6) if SMALL else None  # else the "cpu" size
+summary = wavejax.train_policy("lift", ds, OUT / "wa", arch="WA", size="cpu", policy=small_net, resume=False,
+                               epochs=EPOCHS, eval_every=EPOCHS // 2, eval_envs=2 if SMALL else 10,
+                               lr_max=1e-3, lr_min=1e-4, period_epochs=EPOCHS, batch=32 if SMALL else 128,
+                               passes=1.0)
 h = summary["history"]
 plt.figure(figsize=(5, 3))
 plt.plot([r["epoch"] for r in h], [r["loss"] for r in h], "o-", label="train")
@@ -269,10 +264,9 @@ same from the command line."""),
 from wavejax import sweep
 
 if SMALL:
-    cfg = sweep.SweepConfig(axes=(("gains.b", (50.0, 75.0)),), seeds=2, envs=1, chunk=4, horizon=10)
+    res = wavejax.sweep_checkpoints(checkpoints, axes=(("gains.b", (50.0, 75.0)),), seeds=2, envs=1, horizon=10)
 else:
-    cfg = sweep.SweepConfig(axes=(("gains.b", (25.0, 75.0, 150.0)),), seeds=2, envs=5, chunk=30)
-res = sweep.sweep_checkpoints(checkpoints, cfg)
+    res = wavejax.sweep_checkpoints(checkpoints, axes=(("gains.b", (25.0, 75.0, 150.0)),), seeds=2, envs=5)
 run = res["runs"][0]
 print(f"{run['rollouts']} rollouts: compile {run['compile_seconds']} s, run {run['seconds']} s")
 for r in res["rows"]:

@@ -6,9 +6,7 @@ import threading
 from concurrent.futures import Future
 from pathlib import Path
 
-from wavejax.cli import set_xla_flags
-
-set_xla_flags()
+import wavejax  # noqa: F401  (first: it sets XLA's CPU flags, which must come before jax is imported)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -26,8 +24,8 @@ def pytest_addoption(parser):
 
 
 # --- where the suite compiles (--compile-log) ------------------------------------------------------
-# A jax.monitoring listener registered here, after set_xla_flags: a plugin of its own (-p) would import jax
-# before the XLA flags are set, and MJX would then run about 10x slower on the CPU (benchmarks/NOTES.md §25).
+# A jax.monitoring listener registered here, after wavejax set XLA's flags: a plugin of its own (-p) would
+# import jax before the flags are set, and MJX would then run about 10x slower on the CPU (docs/testing.md).
 _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration", "/jax/compilation_cache/cache_retrieval_time_sec")
 _RUNNING = {"test": "(collection)"}
@@ -65,7 +63,7 @@ XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 #: test modules that share an expensive session fixture, and so run on one xdist worker (``--dist loadgroup``),
 #: which compiles it once: the teleoperated Lift demos (``collected``), and the vmapped Lift step and reset
 XDIST_GROUPS = {"test_teleop": "collected", "test_train": "collected",
-                "test_native": "lift_vstep", "test_tasks": "lift_vstep"}
+                "test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
 #: the groups handed out first, longest first (the rest follow in collection order)
 XDIST_FIRST = ["notebook_quickstart", "collected", "lift_vstep"]
 
@@ -196,6 +194,14 @@ def lift_wa():
 
 
 @pytest.fixture(scope="session")
+def lift_c():
+    """Lift WA with the physics in mujoco C."""
+    from wavejax import tasks
+
+    return tasks.make("lift", arch="WA", backend="c")
+
+
+@pytest.fixture(scope="session")
 def lift_step(lift_wa):
     return jax.jit(lift_wa.step)
 
@@ -242,11 +248,11 @@ BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training te
 def collected(lift_wa):
     """50 seeds of teleoperated Lift through one compiled function (two chunks of 25, one per CPU device):
     (the function, (keys, final states, records))."""
-    from wavejax import data, operators
+    from wavejax import collect, tasks
 
-    fn = data.collect_batch_fn(lift_wa, lift_wa.default_params(), operators.make("lift"), CHUNK)
+    fn = collect.collect_batch_fn(lift_wa, lift_wa.default_params(), tasks.operator("lift"), CHUNK)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
-    ts, recs = fn(keys, data.live_scripts(BATCH, lift_wa.horizon))
+    ts, recs = fn(keys, collect.live_scripts(BATCH, lift_wa.horizon))
     return fn, (keys, ts, recs)
 
 

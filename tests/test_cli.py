@@ -3,12 +3,17 @@ scan`` writes its table, and ``wavejax sweep`` of the members' checkpoints gives
 
 import csv
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import jax
 import numpy as np
 import pytest
 
-from wavejax import checkpoint, cli, train
+from wavejax import checkpoint, cli, config, env, io as wio, physics, scan
 
 # The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
 # test_train.py's scan test, so the compiled programs are shared through the persistent cache.
@@ -35,8 +40,6 @@ ERRORS = [
     (["--set", "epochs=many"], "--set epochs='many': not a valid int"),
     (["--set", "colour=red"], "--set colour: unknown field of TrainConfig"),
     (["--policy", "embed=31"], "embed = 31 must be a multiple of heads = 2"),
-    (["--size", "huge"], "--size = 'huge'; allowed: ['cpu', 'door', 'lift', 'wipe']"),
-    (["--task", "pour"], "--task = 'pour' is unknown; allowed: ['door', 'lift', 'wipe']"),
     (["--axis", "gains.q=1"], "sweep axis 'gains.q' is unknown; allowed:"),
     (["--axis", "checkpoint=0"], "--axis checkpoint: a scan's members are its checkpoint axis"),
     (["--hyper", "seed=0,1", *EVAL[:-4], "--chunk", "3"],
@@ -61,20 +64,106 @@ def test_scan_argparse_errors_and_help(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["scan", "--help"])
     assert e.value.code == 0 and "--hyper FIELD=V1,V2" in capsys.readouterr().out
-    # evaluate's backend is checked before any checkpoint is read, against evaluate's own list
+    for argv, message in ((["scan", "--size", "huge"], "invalid choice: 'huge' (choose from cpu, paper)"),
+                          (["scan", "--task", "pour"], "invalid choice: 'pour'"),
+                          (["evaluate", "no/such.ckpt", "--backend", "gpu"], "invalid choice: 'gpu'")):
+        with pytest.raises(SystemExit) as e:  # checked before any file is read
+            cli.main(argv)
+        assert e.value.code == 2 and message in capsys.readouterr().err, argv
+
+
+def _subparsers():
+    return cli.build_parser()._subparsers._group_actions[0].choices
+
+
+def test_every_verb_takes_the_backend_and_every_option_says_what_it_does_and_its_default():
+    """One --backend on every verb, auto by default (mujoco C on a CPU, MJX on a GPU), and no option without
+    help text; --help shows each default."""
+    for name, sub in _subparsers().items():
+        backend = next(a for a in sub._actions if a.dest == "backend")
+        assert tuple(backend.choices) == physics.CHOICES and backend.default == "auto", name
+        for action in sub._actions:
+            assert action.help, (name, action.dest)
+        text = sub.format_help()
+        assert "(default: auto)" in text and "(default: None) (default" not in text, name
+    assert physics.resolve("auto") == ("c" if jax.default_backend() == "cpu" else "mjx")
+
+
+def test_version_and_a_quiet_import(capsys):
     with pytest.raises(SystemExit) as e:
-        cli.main(["evaluate", "no/such.ckpt", "--backend", "gpu"])
-    assert e.value.code == 2 and "invalid choice: 'gpu'" in capsys.readouterr().err
-    from wavejax import evaluate
-    commands = cli.build_parser()._subparsers._group_actions[0].choices
-    for command in ("evaluate", "quickstart"):
-        backend = next(a for a in commands[command]._actions if a.dest == "backend")
-        assert tuple(backend.choices) == ("auto", *evaluate.BACKENDS), command
-    # "auto" is mujoco C on a CPU, MJX elsewhere; a name outside the list is refused, naming the list
-    assert evaluate.resolve_backend("auto") == ("c" if jax.default_backend() == "cpu" else "mjx")
-    assert [evaluate.resolve_backend(b) for b in evaluate.BACKENDS] == list(evaluate.BACKENDS)
-    with pytest.raises(ValueError, match=r"backend = 'gpu'; allowed: \['auto', 'mjx', 'c'\]"):
-        evaluate.resolve_backend("gpu")
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("wavejax ")
+    run = subprocess.run([sys.executable, "-c", "import wavejax"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and "warp" not in run.stdout + run.stderr, run.stdout + run.stderr
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path, capsys, synthetic):
+    """A bad output path is one line naming it, before anything is collected, trained or evaluated; an
+    existing dataset is not overwritten without --force."""
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    cases = [
+        (["collect", "lift", "--out", str(a_file)], f"out = '{a_file}' is a file; give a folder"),
+        (["collect", "lift", "--out", str(synthetic)], "holds a dataset already; pass force=True (--force)"),
+        (["train", "--dataset", str(synthetic), "--out", str(a_file)], f"--out = '{a_file}' is a file"),
+        (["evaluate", "x.ckpt", "--json", str(tmp_path)], f"--json = '{tmp_path}' is a folder; give a file path"),
+        (["sweep", "x.ckpt", "--out", str(a_file)], f"--out = '{a_file}' is a file"),
+        (["quickstart", "--out", str(a_file)], f"--out = '{a_file}' is a file"),
+    ]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    for argv, message in cases:
+        t0 = time.perf_counter()
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("wavejax: error: ") and message in err and err.count("\n") == 1, err
+        assert time.perf_counter() - t0 < 5.0, argv   # refused before any compiling
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_the_quickstart_reuses_only_what_matches_and_offers_fresh(tmp_path, capsys):
+    out = tmp_path / "qs"
+    out.mkdir()
+    (out / "quickstart.json").write_text(json.dumps({"config": {**cli._quickstart_config(
+        cli.build_parser().parse_args(["quickstart"])), "demos": 200}}))
+    assert cli.main(["quickstart", "--out", str(out), "--demos", "20"]) == 2
+    err = capsys.readouterr().err
+    assert "demos: 200 there, 20 now" in err and "--fresh" in err, err
+
+
+def test_files_are_written_whole_and_readable_by_others(tmp_path):
+    wio.write_json(tmp_path / "a.json", {"x": 1})
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644 & ~_umask()
+    assert [p.name for p in tmp_path.iterdir()] == ["a.json"]  # no temporary file left
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_ctrl_c_exits_within_two_seconds_with_one_line(tmp_path):
+    """Interrupted while XLA compiles (a long call into C++, during which Python runs no handler), the
+    command still ends at once: one line, exit code 130, no temporary files left."""
+    proc = subprocess.Popen([sys.executable, "-m", "wavejax", "collect", "lift", "--out", str(tmp_path / "ds"),
+                             "--demos", "2", "--batch", "2", "--no-cache", "--backend", "mjx"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        for line in proc.stdout:       # the collection has started: it compiles now
+            if line.startswith("collecting"):
+                break
+        time.sleep(3.0)
+        assert proc.poll() is None
+        t0 = time.perf_counter()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=10)
+        seconds = time.perf_counter() - t0
+    finally:
+        proc.kill()
+    err = proc.stderr.read()
+    assert proc.returncode == 130 and seconds < 2.0, (proc.returncode, seconds, err)
+    assert err.strip().splitlines()[-1] == "wavejax: interrupted" and "Traceback" not in err, err
+    assert not list(tmp_path.rglob("*.tmp"))
 
 
 @pytest.mark.slow  # a scan's training and rollouts, then a sweep: about 1.5 minutes
@@ -96,13 +185,13 @@ def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_pa
         assert np.isfinite(r["loss"]) and np.isfinite(r["val_loss"]) and r["rollout_nan"] == 0
         assert list(r["rollout_success_by_point"]) == points
         assert r["rollout_success"] == pytest.approx(np.mean(list(r["rollout_success_by_point"].values())))
-        tc, pc, _ = train.load_policy(r["checkpoint"])  # each member's checkpoint rebuilds it alone
+        tc, pc, _ = config.load_policy(r["checkpoint"])  # each member's checkpoint rebuilds it alone
         assert tc.seed == r["seed"] and pc.embed == 32
     assert rows[0]["val_loss"] != rows[1]["val_loss"]
 
     with open(out / "scan.csv") as f:
         table = list(csv.DictReader(f))
-    assert list(table[0]) == list(cli.SCAN_COLUMNS) + [f"rollout_success[{p}]" for p in points] + ["checkpoint"]
+    assert list(table[0]) == list(scan.SCAN_COLUMNS) + [f"rollout_success[{p}]" for p in points] + ["checkpoint"]
     assert [int(t["seed"]) for t in table] == [0, 1]
     assert [float(t["val_loss"]) for t in table] == [r["val_loss"] for r in rows]
 
@@ -125,13 +214,13 @@ def test_set_xla_flags_warns_when_jax_came_first(monkeypatch):
         pytest.skip("with a CUDA plugin the CPU flags are not set at all")
     monkeypatch.setenv("XLA_FLAGS", "")
     with pytest.warns(RuntimeWarning, match="imported before"):
-        cli.set_xla_flags()
-    monkeypatch.setenv("XLA_FLAGS", cli.CPU_XLA_FLAGS)
+        env.set_xla_flags()
+    monkeypatch.setenv("XLA_FLAGS", env.CPU_XLA_FLAGS)
     import warnings
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        cli.set_xla_flags()  # the flag is there (as the test session set it): nothing to say
+        env.set_xla_flags()  # the flag is there (as the test session set it): nothing to say
     assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
 
 

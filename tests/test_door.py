@@ -132,11 +132,11 @@ def test_reset_randomises_placement_and_observes_the_door(door_task):
 
 def _operator_success(task, seeds, chunk):
     """Teleoperated Door episodes (scripted operator, wave channel) for ``seeds``: success (N,), nan (N,)."""
-    from wavejax import data, operators
+    from wavejax import collect
 
-    fn = data.collect_batch_fn(task, task.default_params(), operators.make("door"), chunk)
+    fn = collect.collect_batch_fn(task, task.default_params(), tasks.operator("door"), chunk)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.asarray(seeds))
-    ts, _ = fn(keys, data.live_scripts(len(seeds), task.horizon))
+    ts, _ = fn(keys, collect.live_scripts(len(seeds), task.horizon))
     return np.asarray(ts.success), np.asarray(ts.nan)
 
 

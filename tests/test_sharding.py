@@ -35,14 +35,14 @@ def rollouts() -> dict:
     import jax
     import jax.numpy as jnp
 
-    from wavejax import data, operators, policy, sweep, tasks
+    from wavejax import collect, policy, sweep, tasks
     from wavejax.policy import PolicyConfig
 
     task = tasks.make("lift", arch="WA", horizon=HORIZON)
     p = task.default_params()
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(7), i))(jnp.arange(BATCH))
-    collect = data.collect_batch_fn(task, p, operators.make("lift"), CHUNK)
-    scripts = data.live_scripts(BATCH, HORIZON)
+    collect = collect.collect_batch_fn(task, p, tasks.operator("lift"), CHUNK)
+    scripts = collect.live_scripts(BATCH, HORIZON)
     collect(keys, scripts)
     ts, recs = collect(keys, scripts)
 
@@ -69,7 +69,7 @@ def training(workdir: Path) -> dict:
     local device (``TrainConfig.devices = 0``), and one epoch of a 2-member scan."""
     import jax
 
-    from wavejax import data, optim, policy, train
+    from wavejax import data, optim, parallel, policy, scan, train
     from wavejax.policy import PolicyConfig
     from wavejax.train import TrainConfig
 
@@ -91,7 +91,7 @@ def training(workdir: Path) -> dict:
     pcfg = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.1)
     _, _, pcfg, seq, _, norm, _ = train.prepare(tcfg, pcfg)
     params = policy.init(pcfg, jax.random.key(3), int(seq.obs.shape[-1]), norm)
-    params, opt = train.replicate((params, optim.init(params)), train.data_mesh(tcfg))
+    params, opt = parallel.replicate((params, optim.init(params)), train.data_mesh(tcfg))
     plan = train.epoch_plan(tcfg, pcfg, seq)
     epoch = train.make_epoch_fn(pcfg, tcfg, seq, plan, optim.AdamWConfig(weight_decay=tcfg.weight_decay))
     losses = []
@@ -103,7 +103,7 @@ def training(workdir: Path) -> dict:
         "train/cache_size": np.asarray(epoch._cache_size()),
         "train/shards": np.asarray(len(jax.tree.leaves(params)[0].sharding.device_set))}
 
-    s = train.scan(tcfg, pcfg, [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "dropout": 0.2}])
+    s = scan.scan(tcfg, pcfg, [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "dropout": 0.2}])
     out["scan/loss"] = np.asarray([m["loss"] for m in s["members"]])
     out["scan/val_loss"] = np.asarray([m["val_loss"] for m in s["members"]])
     return out | _flat("scan/params", s["params"])
@@ -175,9 +175,7 @@ def test_rollouts_on_one_and_two_devices_agree_and_do_not_recompile(tmp_path):
 
 if __name__ == "__main__":
     sys.path.insert(0, ROOT)
-    from wavejax.cli import set_xla_flags
-
-    set_xla_flags()
+    import wavejax  # noqa: F401  (sets XLA's CPU flags before jax is imported)
     import jax
 
     jax.config.update("jax_compilation_cache_dir", os.path.join(ROOT, ".jax_cache"))

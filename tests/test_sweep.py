@@ -143,13 +143,11 @@ def test_sweep_equals_rollouts_with_explicit_params(lift_wa, two_policies, swept
 
 
 def test_cli_axis_parsing():
-    from wavejax.cli import _parse_axis
-
-    assert _parse_axis("gains.b=25,75") == ("gains.b", (25.0, 75.0))
-    assert _parse_axis("latency=0,5") == ("latency", (0, 5))
-    assert _parse_axis("interpolate=false,true") == ("interpolate", (False, True))
-    assert _parse_axis("ranges.cube_half=0.02:0.021,0.022") == ("ranges.cube_half", ((0.02, 0.021), 0.022))
+    assert sweep.parse_axis("gains.b=25,75") == ("gains.b", (25.0, 75.0))
+    assert sweep.parse_axis("latency=0,5") == ("latency", (0, 5))
+    assert sweep.parse_axis("interpolate=false,true") == ("interpolate", (False, True))
+    assert sweep.parse_axis("ranges.cube_half=0.02:0.021,0.022") == ("ranges.cube_half", ((0.02, 0.021), 0.022))
     with pytest.raises(ValueError, match="expected NAME=V1,V2"):
-        _parse_axis("gains.b")
+        sweep.parse_axis("gains.b")
     with pytest.raises(ValueError, match="not a number"):
-        _parse_axis("gains.b=x")
+        sweep.parse_axis("gains.b=x")

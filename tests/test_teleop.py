@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import data, operators, tasks, teleop
+from wavejax import collect, data, tasks, teleop
+from wavejax.tasks import operators
 
 # The small quickstart notebook's collection (4 episodes in two chunks of 2): the replay test uses this layout,
 # so it loads the notebook's compiled program from the persistent compilation cache.
@@ -15,7 +16,7 @@ SMALL_BATCH, SMALL_CHUNK = 4, 2
 
 
 def _keys(start, n):
-    """Collection keys of episodes start .. start + n - 1, as ``data.collect(..., seed=0)`` and `collected`."""
+    """Collection keys of episodes start .. start + n - 1, as ``collect.collect(..., seed=0)`` and `collected`."""
     return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + n))
 
 
@@ -26,7 +27,7 @@ def test_operator_succeeds_on_95_percent_of_50_seeds(collected):
     assert success.mean() >= 0.95, success.mean()
 
 
-def test_c_collection_teleoperates_mjxs_episodes(lift_wa, collected):
+def test_c_collection_teleoperates_mjxs_episodes(lift_c, collected):
     """Collecting with the physics in mujoco C gives each episode the reset and operator keys MJX's
     collection gives it, so the demonstrations are MJX's to within the two engines' difference: here the
     same lengths and gripper commands, the hand and cube within 3 mm over the whole demo (1-1.5 mm
@@ -35,10 +36,8 @@ def test_c_collection_teleoperates_mjxs_episodes(lift_wa, collected):
     _, (_, ts, recs) = collected
     n = 4
     assert np.asarray(ts.success)[:n].all()
-    mjx = data.demo_arrays(jax.tree.map(np.asarray, recs), np.arange(n))
-    with pytest.raises(ValueError, match=r"backend = 'gpu'; allowed: \['mjx', 'c'\]"):
-        data.collect(lift_wa, operators.make("lift"), n, backend="gpu")
-    c, stats = data.collect(lift_wa, operators.make("lift"), n, batch=n, backend="c")
+    mjx = collect.demo_arrays(jax.tree.map(np.asarray, recs), np.arange(n))
+    c, stats = collect.collect(lift_c, tasks.operator("lift"), n, batch=n)
     assert (stats.kept, stats.attempted, stats.nan) == (n, n, 0) and list(c["episode"]) == list(range(n))
     np.testing.assert_array_equal(c["key"], np.asarray(jax.random.key_data(_keys(0, n))))
     np.testing.assert_array_equal(c["length"], mjx["length"])
@@ -53,7 +52,7 @@ def test_c_collection_teleoperates_mjxs_episodes(lift_wa, collected):
 @pytest.mark.slow
 def test_operator_succeeds_on_95_percent_of_100_seeds(lift_wa, collected):
     fn, (_, ts, _) = collected
-    more, _ = fn(_keys(50, 50), data.live_scripts(50, lift_wa.horizon))
+    more, _ = fn(_keys(50, 50), collect.live_scripts(50, lift_wa.horizon))
     success = np.concatenate([np.asarray(ts.success), np.asarray(more.success)])
     nan = np.concatenate([np.asarray(ts.nan), np.asarray(more.nan)])
     assert success.shape == (100,) and not nan.any()
@@ -63,10 +62,10 @@ def test_operator_succeeds_on_95_percent_of_100_seeds(lift_wa, collected):
 @pytest.mark.after_notebooks  # the quickstart's collection program
 def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collected):
     p = lift_wa.default_params()
-    fn = data.collect_batch_fn(lift_wa, p, operators.make("lift"), SMALL_CHUNK)
+    fn = collect.collect_batch_fn(lift_wa, p, tasks.operator("lift"), SMALL_CHUNK)
     keys = _keys(0, SMALL_BATCH)
-    ts, recs = fn(keys, data.live_scripts(SMALL_BATCH, lift_wa.horizon))
-    ts_r, recs_r = fn(keys, data.replay_scripts(recs["u_ticks"], recs["gripper"], lift_wa.horizon))
+    ts, recs = fn(keys, collect.live_scripts(SMALL_BATCH, lift_wa.horizon))
+    ts_r, recs_r = fn(keys, collect.replay_scripts(recs["u_ticks"], recs["gripper"], lift_wa.horizon))
     assert np.asarray(ts.success).any()
     np.testing.assert_array_equal(ts_r.success, ts.success)
     for k in recs["obs"]:
@@ -77,7 +76,7 @@ def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collecte
     # here: not necessarily bitwise, but they still succeed.
     _, (keys50, ts50, recs50) = collected
     i = np.flatnonzero(np.asarray(ts50.success))[:SMALL_BATCH]
-    scripts = data.replay_scripts(np.asarray(recs50["u_ticks"])[i], np.asarray(recs50["gripper"])[i],
+    scripts = collect.replay_scripts(np.asarray(recs50["u_ticks"])[i], np.asarray(recs50["gripper"])[i],
                                   lift_wa.horizon)
     ts_o, _ = fn(keys50[i], scripts)
     assert np.asarray(ts_o.success).all()
@@ -131,7 +130,7 @@ def test_master_tracks_operator_velocity_in_free_space(lift_wa, lift_reset):
 def test_dataset_round_trip_and_bad_input(tmp_path, collected):
     keys, ts, recs = collected[1]
     keep = np.flatnonzero(np.asarray(ts.success))[:5]
-    arrays = data.demo_arrays(recs, keep)
+    arrays = collect.demo_arrays(recs, keep)
     arrays["key"] = np.asarray(jax.random.key_data(keys))[keep]
     assert (arrays["length"] >= 1).all() and arrays["u_ticks"].shape[2:] == (25, 6)
     out = data.save(tmp_path / "ds", arrays, {"task": "lift"})
@@ -172,7 +171,7 @@ def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vst
 
     _, (keys, ts, recs) = collected
     keep = np.flatnonzero(np.asarray(ts.success))[:8]  # 8: the width of the session's vmapped WA step
-    arrays = data.demo_arrays(recs, keep)
+    arrays = collect.demo_arrays(recs, keep)
     if arch == "WA":
         reset, step, p = lift_vreset, lift_vstep, lift_wa.default_params()
     else:

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import checkpoint, data, evaluate, optim, policy, train
+from wavejax import checkpoint, collect, config, data, evaluate, optim, policy, scan, train
 from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
 
@@ -69,7 +69,7 @@ def test_the_stream_attention_trains_on_whole_demonstrations(synthetic, tmp_path
     losses = [r["loss"] for r in s["history"]]
     assert s["steps_per_epoch"] == 6                                   # 12 demonstrations, 2 a step
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
-    _, pcfg, params = train.load_policy(tmp_path / "run" / "last.ckpt")
+    _, pcfg, params = config.load_policy(tmp_path / "run" / "last.ckpt")
     assert pcfg.attention == "stream" and "pos" not in params
 
 
@@ -180,16 +180,16 @@ def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(syn
     arrays, manifest = data.load(synthetic)
     fast = data.save(tmp_path / "fast", arrays, {"task": "lift", "physics": {"iterations": 4, "ls_iterations": 4}})
     s = train.train(_cfg(synthetic, tmp_path / "a", dataset=str(fast), epochs=1, eval_every=1), SMALL)
-    tcfg, _, _ = train.load_policy(s["checkpoint"])
+    tcfg, _, _ = config.load_policy(s["checkpoint"])
     assert tcfg.physics == "iterations=4,ls_iterations=4"
     m = train.task_for(tcfg).mj_model
     assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
     s = train.train(_cfg(synthetic, tmp_path / "b", dataset=str(fast), epochs=1, eval_every=1,
                          physics="iterations=5"), SMALL)
-    assert train.load_policy(s["checkpoint"])[0].physics == "iterations=5"
+    assert config.load_policy(s["checkpoint"])[0].physics == "iterations=5"
     # a dataset without the field (all before it existed) keeps the scene's, and the config records none
     s = train.train(_cfg(synthetic, tmp_path / "c", epochs=1, eval_every=1), SMALL)
-    assert train.load_policy(s["checkpoint"])[0].physics == ""
+    assert config.load_policy(s["checkpoint"])[0].physics == ""
     assert "physics" not in checkpoint.load(s["checkpoint"])["config"]["train"]
     with pytest.raises(ValueError, match=r"TrainConfig.physics = 'iterations=0'"):
         TrainConfig(physics="iterations=0")
@@ -237,7 +237,7 @@ def test_policy_observes_its_own_previous_action():
 @pytest.mark.after_notebooks  # the small quickstart trains with the same rollouts
 def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     _, (keys, ts, recs) = collected
-    arrays = data.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
+    arrays = collect.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
     ds = data.save(tmp_path / "ds", arrays, {"task": "lift"})
     tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(tmp_path / "run"), epochs=2, batch=16,
                        passes=0.2, eval_every=2, eval_envs=2, seed=0)
@@ -245,7 +245,7 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
     assert 0.0 <= s["history"][-1]["rollout_reward"] <= 1.0
     assert s["best_checkpoint"].endswith("best.ckpt")
-    _, pcfg, params = train.load_policy(s["checkpoint"])
+    _, pcfg, params = config.load_policy(s["checkpoint"])
     # The protocol on 2 environments over the task's horizon: the program of training's rollouts, which the
     # persistent compilation cache hands back. (The small quickstart notebook builds the same program, but its
     # kernel's key differs: JAX numbers private functions by what the process traced before, NOTES §25.3.)
@@ -266,19 +266,19 @@ def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
     base = _cfg(synthetic, tmp_path, epochs=2, eval_every=2, out=str(tmp_path / "scan"), devices=1)
     pcfg = dataclasses.replace(SMALL, dropout=0.1)
     members = [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "lr_min": 1e-4, "weight_decay": 0.05, "dropout": 0.2}]
-    s = train.scan(base, pcfg, members)
+    s = scan.scan(base, pcfg, members)
     assert len(s["members"]) == 2 and len(s["history"]) == 2
-    for i, (t, p) in enumerate(train.scan_members(base, pcfg, members)):
+    for i, (t, p) in enumerate(scan.scan_members(base, pcfg, members)):
         alone = train.train(dataclasses.replace(t, out=str(tmp_path / f"alone{i}")), p, resume=False)
         for a, b in zip(jax.tree.leaves(alone["params"]), jax.tree.leaves(s["params"])):
             np.testing.assert_allclose(b[i], a, rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(s["members"][i]["val_loss"], alone["history"][-1]["val_loss"], rtol=1e-4)
         # The member's own checkpoint rebuilds it alone.
-        tc, pc, params = train.load_policy(s["members"][i]["checkpoint"])
+        tc, pc, params = config.load_policy(s["members"][i]["checkpoint"])
         assert (tc.seed, tc.lr_max, tc.weight_decay, pc.dropout) == (t.seed, t.lr_max, t.weight_decay, p.dropout)
     assert not np.allclose(s["members"][0]["val_loss"], s["members"][1]["val_loss"])
     with pytest.raises(ValueError, match="cannot be scanned"):
-        train.scan_members(base, pcfg, [{"embed": 64}])
+        scan.scan_members(base, pcfg, [{"embed": 64}])
 
 
 def test_a_dataset_without_an_observation_the_policy_needs_is_refused_by_name(synthetic, tmp_path):
@@ -306,7 +306,7 @@ def test_a_training_subset_gives_the_same_sequences_and_names_its_source(synthet
 
     full, manifest = data.load(synthetic)
     sub_dir = tmp_path / "sub"
-    m = data.training_subset(synthetic, sub_dir, "lift", ["MA", "WA"])
+    m = collect.training_subset(synthetic, sub_dir, "lift", ["MA", "WA"])
     sub, _ = data.load(sub_dir)
     assert "u_ticks" not in sub and "xd_e" not in sub and "obs/force" not in sub
     assert m["subset_of_sha256"] == manifest["sha256"] and m["subset_for"] == ["MA", "WA"]
@@ -319,5 +319,5 @@ def test_a_training_subset_gives_the_same_sequences_and_names_its_source(synthet
     del full["obs/prev_u"]
     lacking = data.save(tmp_path / "lacking", full, {"task": "lift"})
     with pytest.raises(data.DatasetError, match=r"needs \['obs/prev_u'\], which it lacks"):
-        data.training_subset(lacking, tmp_path / "x", "lift", ["WA"])
-    data.training_subset(lacking, tmp_path / "ma", "lift", ["MA"])  # MA does not read it
+        collect.training_subset(lacking, tmp_path / "x", "lift", ["WA"])
+    collect.training_subset(lacking, tmp_path / "ma", "lift", ["MA"])  # MA does not read it

@@ -6,7 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from wavejax import data, native, operators, policy, robot, rollout, spatial, tasks
+from wavejax import collect, policy, robot, rollout, spatial, tasks
+from wavejax.physics import mjx as mjx_physics, mujoco_c
+from wavejax.tasks import operators
 from wavejax.tasks import wipe
 
 
@@ -72,7 +74,7 @@ def test_friction_differs_per_environment_and_reaches_the_contact(wipe_wa, reset
     sampled = np.stack([np.asarray(ts.episode.friction) for ts in states])
     assert len(np.unique(sampled[:, 0])) > 2 and len(np.unique(sampled[:, 2])) > 2
     # What the collision stage handed to the constraint solver: the pair's sampled friction, per env.
-    used = np.stack([np.asarray(ts.data._impl.contact.friction) for ts in states])  # (8, ncon, 5)
+    used = np.stack([np.asarray(mjx_physics.contact_friction(ts.data)) for ts in states])  # (8, ncon, 5)
     assert used.shape[1] >= 1
     np.testing.assert_allclose(used, np.broadcast_to(sampled[:, None, :], used.shape), rtol=1e-6)
 
@@ -163,13 +165,33 @@ def _seeker(task):
     return keys, latest, seek
 
 
-def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_wa):
+@pytest.fixture(scope="module")
+def wipe_c():
+    return tasks.make("wipe", arch="WA", backend="c")
+
+
+def scripted(task, act, keys_obs):
+    """Jitted ``(env keys, horizon) -> final states`` of a scripted actor ``act(_, window, mask)`` on the
+    task's backend, as evaluation runs a policy (``horizon`` traced: one program for every one)."""
+    p = task.default_params()
+    actor = rollout.memory_actor(task, p, policy.window_memory(2, act), keys_obs)
+
+    def run(keys, horizon):
+        chunk = rollout.default_chunk(task.backend, keys.shape[0])
+        return rollout.batched(lambda k, sims: rollout.run_until_done_batch(
+            task, lambda _: (p, actor, None), k, horizon=horizon, sims=sims), keys, chunk, per_chunk=True,
+            backend=task.backend)
+
+    return jax.jit(run)
+
+
+def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_c):
     """In mujoco C, episodes that end early keep the task state and the arm of the step that ended them,
     while the others step on. The environments whose dirt lies to the tool's +y end with a NaN action
     once the tool presses on the table, with the low-passed tool force still rising, which a further
     update would move. A run of 120 steps and one that stops when the last of them ended agree on them
     exactly."""
-    task, p = wipe_wa, wipe_wa.default_params()
+    task = wipe_c
     keys, latest, seek = _seeker(task)
 
     def act(_, window, mask):
@@ -177,83 +199,92 @@ def test_c_backend_keeps_the_task_state_of_an_episode_that_ended(wipe_wa):
         stop = (obs["force"][2] > 3.0) & (obs["tool_to_centroid"][1] > 0)
         return jnp.where(stop, jnp.nan, seek(obs))
 
-    runner = native.Rollouts(task, p, native.policy_driver(task, policy.window_memory(2, act), keys))
+    run = scripted(task, act, keys)
     env_keys = jax.random.split(jax.random.key(5), 4)
-    long = runner.run(env_keys, None, horizon=120)
-    ended = long["nan"]
+    long = run(env_keys, 120)
+    ended = np.asarray(long.nan)
+    steps = np.asarray(long.t)
     assert ended.any() and not ended.all(), ended  # the keys split the batch
-    last = int(long["steps"][ended].max())
-    assert last < 110 and (long["steps"][~ended] == 120).all(), long["steps"]
-    short = runner.run(env_keys, None, horizon=last)
-    assert (long["task"].force[ended] > 0).all() and np.isfinite(long["qpos"][ended]).all()
-    for name, a, b in zip(wipe.WipeState._fields, short["task"], long["task"]):
-        np.testing.assert_array_equal(a[ended], b[ended], err_msg=name)
-    np.testing.assert_array_equal(short["qpos"][ended], long["qpos"][ended])
-    assert (np.abs(long["qpos"][~ended] - short["qpos"][~ended]).max(-1) > 1e-3).all()  # the others moved on
-    assert runner._cache_size() == 1
+    last = int(steps[ended].max())
+    assert last < 110 and (steps[~ended] == 120).all(), steps
+    short = run(env_keys, last)
+    assert (np.asarray(long.task.force)[ended] > 0).all() and np.isfinite(np.asarray(long.data.qpos)[ended]).all()
+    for name, a, b in zip(wipe.WipeState._fields, short.task, long.task):
+        np.testing.assert_array_equal(np.asarray(a)[ended], np.asarray(b)[ended], err_msg=name)
+    qs, ql = np.asarray(short.data.qpos), np.asarray(long.data.qpos)
+    np.testing.assert_array_equal(qs[ended], ql[ended])
+    assert (np.abs(ql[~ended] - qs[~ended]).max(-1) > 1e-3).all()  # the others moved on
+    assert run._cache_size() == 1
 
 
-def test_c_backend_wipes_what_mjx_wipes(wipe_wa, reset, step):
+def test_c_backend_wipes_what_mjx_wipes(wipe_wa, wipe_c, reset, step):
     """A closed-loop actor that reads the task observation and the contact wrench ("force"): it levels the
     tool, heads for the remaining dirt and presses, lighter once it feels the table. Run for 5 s with the
     physics in mujoco C (the task state updated every tick, the wrench from the hand's contact sensor) and
     in MJX, from the same resets: the same blobs get wiped, the peak tool force agrees to 1%, and the arm
     ends within 5 mrad."""
-    task, p, horizon = wipe_wa, wipe_wa.default_params(), 100
-    keys, latest, seek = _seeker(task)
+    p, horizon = wipe_wa.default_params(), 100
+    keys, latest, seek = _seeker(wipe_c)
 
     def act(_, window, mask):
         return seek(latest(window))
 
     # two episodes in which this actor wipes within the 5 s (35 and 22 blobs in MJX; many do not yet)
     env_keys = jnp.stack([jax.random.split(jax.random.key(4), 2)[1], jax.random.split(jax.random.key(8), 2)[0]])
-    c = native.Rollouts(task, p, native.policy_driver(task, policy.window_memory(2, act), keys)).run(env_keys, None, horizon=horizon)
-    assert not c["nan"].any() and not c["warnings"].any() and (c["steps"] == horizon).all()
+    c = scripted(wipe_c, act, keys)(env_keys, horizon)
+    assert not np.asarray(c.nan).any() and (np.asarray(c.t) == horizon).all()
+    assert not wipe_c.physics.sims.warnings(np.arange(2)).any()
     seek = jax.jit(seek)
     for i, key in enumerate(env_keys):
-        s = reset(p, rollout.episode_keys(key)[0])  # as the C rollouts reset
+        s = reset(p, rollout.episode_keys(key)[0])  # as the rollouts reset
         for _ in range(horizon):
             s = step(p, s, jnp.concatenate([seek(s.obs), jnp.zeros(1)]))
         assert not bool(s.nan) and float(s.task.max_force) > 10.0  # it pressed
-        wiped, c_wiped = np.asarray(s.task.wiped), c["task"].wiped[i]
+        wiped, c_wiped = np.asarray(s.task.wiped), np.asarray(c.task.wiped)[i]
         assert wiped.any() and (wiped != c_wiped).sum() <= 1, (wiped.sum(), c_wiped.sum())
-        np.testing.assert_allclose(c["task"].max_force[i], s.task.max_force, rtol=0.01)
-        np.testing.assert_allclose(c["qpos"][i], s.data.qpos, atol=5e-3)
+        np.testing.assert_allclose(np.asarray(c.task.max_force)[i], s.task.max_force, rtol=0.01)
+        np.testing.assert_allclose(np.asarray(c.data.qpos)[i], s.data.qpos, atol=5e-3)
 
 
 @pytest.mark.slow  # about 30 s; test_c_backend_wipes_what_mjx_wipes checks the peak tool force to 1% by default
-def test_c_contact_wrench_is_mjxs_on_the_table(wipe_wa):
+def test_c_contact_wrench_is_mjxs_on_the_table(wipe_wa, wipe_c):
     """The tool pressing on the table (the arm let fall under gravity in mujoco C): one tick from the same
     state in C and in MJX gives the same 6-D wrench on the hand, taken as update_task sees it (about the
     TCP at the tick's start), to 1% of the force."""
-    from wavejax.tasks.base import physics_tick
-
-    task = wipe_wa
     keys = jax.random.split(jax.random.key(0), 2)
-    ts = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(task.default_params(), keys)
-    sim = native.Physics(task, np.asarray(ts.data.qpos), np.asarray(ts.data.ctrl),
-                         native.episode_fields_fn(task)(ts.episode))
-    tau, fingers, falling = np.zeros((2, 7)), np.zeros(2), np.ones(2, bool)
+    ts = jax.jit(jax.vmap(wipe_c.reset, in_axes=(None, 0, 0)))(wipe_c.default_params(), keys, jnp.arange(2))
+    sims = wipe_c.physics.sims
+    group = sims.groups[0]
+    lay = sims.layout
+    contact = slice(lay.offsets[lay.names.index(mujoco_c.CONTACT)], lay.offsets[lay.names.index(mujoco_c.CONTACT) + 1])
+    tcp = lay.names.index("site_xpos")
+    falling = np.ones(2, bool)
+    rows = lambda active: np.concatenate([np.stack([np.arange(2), np.full(2, group.gen), active], 1),  # noqa: E731
+                                          np.zeros((2, wipe_c.mj_model.nu))], 1)
     for _ in range(2000):  # each arm stops where its tool presses on the table with over 20 N
-        f, _ = sim.tick(tau, fingers, falling)
-        falling &= np.linalg.norm(f[native.CONTACT][:, :3], axis=-1) < 20.0
+        out = sims.tick(rows(falling.astype(float)))
+        falling &= np.linalg.norm(out[:, contact][:, :3], axis=-1) < 20.0
         if not falling.any():
             break
-    start, active = sim.fields(), np.ones(2, bool)
-    qpos, qvel = sim.batch.qpos.copy(), sim.batch.qvel.copy()
-    after, bad = sim.tick(tau, fingers, active)
-    c = np.asarray(robot.wrench_from_sensor(after[native.CONTACT], start["site_xpos"][:, task.robot.tcp_site]))
+    start = group.rows()
+    qpos, qvel = group.batch.qpos.copy(), group.batch.qvel.copy()
+    after = sims.tick(rows(np.ones(2)))
+    site = start[:, lay.offsets[tcp]:lay.offsets[tcp + 1]].reshape(2, -1, 3)[:, wipe_c.robot.tcp_site]
+    c = np.asarray(robot.wrench_from_sensor(after[:, contact], site))
+    phys = wipe_wa.physics
 
     def mjx_tick(d, episode, q, v):
-        m = task.spec.episode_model(task.model, episode)
-        ctrl = d.ctrl.at[task.robot.arm_ctrl].set(0.0)
-        d, _ = physics_tick(m, d.replace(qpos=q, qvel=v), lambda d: (ctrl, ()))
-        return robot.contact_wrench(m, task.robot, d)
+        m = wipe_wa.spec.episode_model(wipe_wa.model, episode)
+        d = phys.sense(m, d.replace(qpos=q, qvel=v))
+        d = phys.advance(m, d, jnp.zeros(wipe_wa.mj_model.nu))
+        return robot.contact_wrench(m, wipe_wa.robot, d)
 
-    w = np.asarray(jax.jit(jax.vmap(mjx_tick))(ts.data, ts.episode, jnp.asarray(qpos, jnp.float32),
+    ts_m = jax.jit(jax.vmap(wipe_wa.reset, in_axes=(None, 0)))(wipe_wa.default_params(), keys)
+    w = np.asarray(jax.jit(jax.vmap(mjx_tick))(ts_m.data, ts_m.episode, jnp.asarray(qpos, jnp.float32),
                                                jnp.asarray(qvel, jnp.float32)))
-    assert not bad.any() and (np.abs(w[:, 2]) > 20.0).all(), w  # pressing on the table
+    assert not (after[:, -2] > 0.5).any() and (np.abs(w[:, 2]) > 20.0).all(), w  # pressing on the table
     np.testing.assert_allclose(c, w, atol=0.01 * np.abs(w[:, :3]).max())
+    del ts
 
 
 def test_render_helper_paints_the_mask(wipe_wa, reset):
@@ -273,9 +304,9 @@ def test_operator_starts_wiping():
     # Two tables (sliding friction 0.03 and 0.59) for 10 s; the operator reaches the table and
     # wipes without touching it with the arm, pressing too hard or blowing up.
     task = tasks.make("wipe", arch="WA", horizon=200)
-    fn = data.collect_batch_fn(task, task.default_params(), operators.make("wipe"), 2)
+    fn = collect.collect_batch_fn(task, task.default_params(), tasks.operator("wipe"), 2)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.array([0, 6]))
-    ts, recs = fn(keys, data.live_scripts(2, task.horizon))
+    ts, recs = fn(keys, collect.live_scripts(2, task.horizon))
     assert not np.asarray(ts.nan).any() and not np.asarray(ts.task.arm_touch | ts.task.overforce).any()
     assert (np.asarray(ts.task.wiped).mean(1) > 0.1).all(), np.asarray(ts.task.wiped).mean(1)
     assert np.asarray(recs["obs"]["contact"]).any(axis=(1, 2)).all()
@@ -287,15 +318,15 @@ def test_operator_wipes_the_table():
     # 30 s horizon to keep CI short (the operator needs about 19 s on average).
     task = tasks.make("wipe", arch="WA", horizon=600)
     p = task.default_params()
-    fn = data.collect_batch_fn(task, p, operators.make("wipe"), 4)
+    fn = collect.collect_batch_fn(task, p, tasks.operator("wipe"), 4)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.array([0, 1, 2, 6]))
-    ts, recs = fn(keys, data.live_scripts(4, task.horizon))
+    ts, recs = fn(keys, collect.live_scripts(4, task.horizon))
     assert float(ts.episode.friction[3, 0]) > 0.5
     assert not np.asarray(ts.nan).any() and not np.asarray(ts.task.arm_touch).any()
     assert np.asarray(ts.success).sum() >= 3, np.asarray(ts.task.wiped).mean(1)
     # A demo is a dataset like Lift's, without a gripper channel.
     keep = np.flatnonzero(np.asarray(ts.success))
-    arrays = data.demo_arrays(recs, keep)
+    arrays = collect.demo_arrays(recs, keep)
     np.testing.assert_array_equal(np.asarray(ts.obs["proportion_wiped"])[keep, 0], 1.0)
     seen = arrays["obs/proportion_wiped"][0, : arrays["length"][0], 0]   # what the operator saw, step by step
     assert (np.diff(seen) >= 0).all() and 0.0 == seen[0] < seen[-1] < 1.0

@@ -2,11 +2,12 @@
 
 A checkpoint is one msgpack map::
 
-    {"format": "wavejax-checkpoint", "schema_version": 2, "config": {...}, "params": tree,
+    {"format": "wavejax-checkpoint", "schema_version": 3, "config": {...}, "params": tree,
      "opt_state": tree, "dataset": fingerprint, "metadata": {...}}
 
 Arrays are stored as {"__nd__": true, "dtype", "shape", "data": bytes}. Written to a temporary file and
-renamed, so a crash leaves the previous checkpoint intact.
+renamed, so a crash leaves the previous checkpoint intact. A checkpoint of an older schema is upgraded as
+it is read (:func:`migrate`).
 """
 
 from __future__ import annotations
@@ -16,8 +17,31 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+from wavejax import io as wio
+
 FORMAT = "wavejax-checkpoint"
-SCHEMA_VERSION = 2  # 2: the policy's norm holds act_base (policy.action_base)
+#: 2: the policy's norm holds act_base (policy.action_base); 3: the config holds every field
+SCHEMA_VERSION = 3
+
+
+def _v2_to_v3(ckpt: dict) -> dict:
+    """Schema 2 left out config fields at the values they had before they existed: put them back."""
+    config = {"train": dict(ckpt["config"]["train"]), "policy": dict(ckpt["config"]["policy"])}
+    for part, field, value in (("train", "split_seed", None), ("train", "physics", ""),
+                               ("train", "length_buckets", 1), ("policy", "attention", "window")):
+        config[part].setdefault(field, value)
+    return dict(ckpt, config=config, schema_version=3)
+
+
+#: schema version -> the upgrade of a checkpoint of that version to the next
+MIGRATIONS = {2: _v2_to_v3}
+
+
+def migrate(ckpt: dict) -> dict:
+    """A checkpoint read at any schema that :data:`MIGRATIONS` chains up to :data:`SCHEMA_VERSION`."""
+    while ckpt["schema_version"] != SCHEMA_VERSION:
+        ckpt = MIGRATIONS[ckpt["schema_version"]](ckpt)
+    return ckpt
 
 
 class CheckpointError(ValueError):
@@ -50,13 +74,12 @@ def _unpack(x):
 def save(path, *, config: dict, params, opt_state: dict | None = None, dataset: str = "",
          metadata: dict | None = None) -> Path:
     """Write a checkpoint atomically. ``params`` and ``opt_state`` are nested dicts of arrays."""
-    from wavejax.data import _atomic_write
 
     path = Path(path)
     blob = msgpack.packb(_pack({"format": FORMAT, "schema_version": SCHEMA_VERSION, "config": config,
                                 "params": params, "opt_state": opt_state or {}, "dataset": dataset,
                                 "metadata": metadata or {}}), use_bin_type=True)
-    _atomic_write(path, lambda f: f.write(blob))
+    wio.atomic_write(path, lambda f: f.write(blob))
     return path
 
 
@@ -77,13 +100,14 @@ def load(path, expect_config: dict | None = None, ignore: tuple = ()) -> dict:
         raise CheckpointError(f"checkpoint {path}: truncated or corrupted ({type(e).__name__}: {e})") from None
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {path}: not a wavejax checkpoint")
-    if raw.get("schema_version") != SCHEMA_VERSION:
-        raise CheckpointError(f"checkpoint {path}: schema_version = {raw.get('schema_version')!r}; this "
-                              f"wavejax reads version {SCHEMA_VERSION}")
+    version = raw.get("schema_version")
+    if version != SCHEMA_VERSION and version not in MIGRATIONS:
+        raise CheckpointError(f"checkpoint {path}: schema_version = {version!r}; this wavejax reads versions "
+                              f"{sorted(MIGRATIONS) + [SCHEMA_VERSION]}")
     try:
-        ckpt = _unpack(raw)
-    except (KeyError, ValueError, TypeError) as e:
-        raise CheckpointError(f"checkpoint {path}: corrupted array ({e})") from None
+        ckpt = migrate(_unpack(raw))
+    except (KeyError, ValueError, TypeError, AttributeError) as e:
+        raise CheckpointError(f"checkpoint {path}: corrupted ({type(e).__name__}: {e})") from None
     if expect_config is not None:
         diff = [d for d in config_diff(expect_config, ckpt["config"]) if d.split(":")[0] not in ignore]
         if diff:

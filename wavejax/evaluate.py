@@ -7,45 +7,32 @@ failures: a NaN episode is neither a success nor a failure, it is reported.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import rollout
+from wavejax import io as wio, rollout
 
 EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> environment
-#: where the physics runs: MJX (jitted with everything else; any device), or mujoco C (``wavejax.native``:
-#: the controller and policy in JAX, each tick's physics in a ``mujoco.batch.Batch``; on a CPU faster at
-#: hundreds of rollouts, 1.7x for Wipe to 5x for Lift; every task and observation)
-BACKENDS = ("mjx", "c")
-
-
-def resolve_backend(backend: str) -> str:
-    """``backend``, with "auto" resolved: "c" where JAX's default device is a CPU, "mjx" elsewhere."""
-    if backend == "auto":
-        return "c" if jax.default_backend() == "cpu" else "mjx"
-    if backend not in BACKENDS:
-        raise ValueError(f"backend = {backend!r}; allowed: {['auto', *BACKENDS]}")
-    return backend
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
+    """The protocol: ``seeds`` x ``envs`` rollouts, run ``chunk`` at a time (the backend's default if None:
+    ``rollout.default_chunk``), each episode up to ``horizon`` policy steps (the task's if None)."""
+
     seeds: int = 10
     envs: int = 50
-    chunk: int = 50
+    chunk: int | None = None
     horizon: int | None = None
-    backend: str = "mjx"   # "mjx", or "c": the physics in mujoco C (wavejax.native; CPU)
 
     def __post_init__(self):
-        for name in ("seeds", "envs", "chunk"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"EvalConfig.{name} = {getattr(self, name)}; must be >= 1")
-        if self.backend not in BACKENDS:
-            raise ValueError(f"EvalConfig.backend = {self.backend!r}; allowed: {list(BACKENDS)}")
+        for name in ("seeds", "envs", "chunk", "horizon"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, (int, np.integer)) or value < 1):
+                raise ValueError(f"EvalConfig.{name} = {value!r}; must be an integer >= 1")
 
     @property
     def rollouts(self) -> int:
@@ -59,25 +46,20 @@ def env_keys(seeds: int, envs: int):
     return jax.vmap(per_seed)(jnp.arange(seeds)).reshape(-1)
 
 
-def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None, backend: str = "mjx"):
-    """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments.
+def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None):
+    """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments, on the
+    task's physics backend.
 
     ``reward`` is the task's final reward: its progress (Wipe: the proportion of blobs wiped), which says
-    more than success where success is all or nothing. ``backend`` (:data:`BACKENDS`) "c" steps the physics
-    in mujoco C (``wavejax.native.make_eval_fn``), the whole batch at once: ``chunk`` is unused."""
-    if backend == "c":
-        from wavejax import native
-
-        return native.make_eval_fn(task, params, policy_config, horizon)
-    if backend != "mjx":
-        raise ValueError(f"backend = {backend!r}; allowed: {list(BACKENDS)}")
+    more than success where success is all or nothing."""
     actor = rollout.policy_actor(task, params, policy_config)
 
-    def run(keys, pparams):
-        ts = rollout.run_until_done_batch(task, lambda _: (params, actor, pparams), keys, horizon=horizon)
+    def run(keys, sims, pparams):
+        ts = rollout.run_until_done_batch(task, lambda _: (params, actor, pparams), keys, horizon=horizon, sims=sims)
         return ts.success, ts.nan, ts.t, ts.reward
 
-    return jax.jit(lambda keys, pparams: rollout.batched(lambda k: run(k, pparams), keys, chunk, per_chunk=True))
+    return jax.jit(lambda keys, pparams: rollout.batched(lambda k, sims: run(k, sims, pparams), keys, chunk,
+                                                         per_chunk=True, backend=task.backend))
 
 
 def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, reward: np.ndarray | None = None) -> dict:
@@ -98,17 +80,17 @@ def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, rewar
 def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None) -> dict:
     """Run the protocol; returns the summary with timing (compile time reported apart)."""
     params = params or task.default_params()
-    chunk = min(cfg.chunk, cfg.rollouts)
-    if cfg.backend == "mjx" and cfg.rollouts % chunk:
+    chunk = rollout.default_chunk(task.backend, cfg.rollouts, cfg.chunk)
+    if cfg.rollouts % chunk:
         raise ValueError(f"seeds x envs = {cfg.rollouts} is not a multiple of chunk = {chunk}")
-    fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon, cfg.backend)
+    fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon)
     keys = jax.device_put(env_keys(cfg.seeds, cfg.envs))
     t0 = time.perf_counter()
     success, nan, steps, reward = jax.block_until_ready(fn(keys, pparams))
     seconds = time.perf_counter() - t0
     out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs, np.asarray(reward))
     out.update(seconds=round(seconds, 2), mean_steps=float(np.asarray(steps).mean()), rollouts=cfg.rollouts,
-               task=task.name, arch=task.arch.name, backend=cfg.backend)
+               task=task.name, arch=task.arch.name, backend=task.backend)
     return out
 
 
@@ -122,6 +104,4 @@ def format_table(rows: list[dict]) -> str:
 
 
 def save_json(path, result: dict) -> None:
-    from wavejax.data import _atomic_write
-
-    _atomic_write(path, lambda f: f.write(json.dumps(result, indent=2).encode()))
+    wio.write_json(path, result)

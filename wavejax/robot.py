@@ -16,6 +16,7 @@ import numpy as np
 from mujoco import mjx
 
 from wavejax import spatial
+from wavejax.physics import mjx as mjx_physics
 
 #: robosuite's initial arm configuration [rad]; each episode adds N(0, 0.02) per joint.
 Q_INIT = np.array([0.0, np.pi / 16, 0.0, -np.pi / 2 - np.pi / 3, 0.0, np.pi - 0.2, np.pi / 4])
@@ -35,7 +36,7 @@ GRIPPER_ACTUATORS = ("finger1", "finger2")
 
 #: the contact sensor :func:`load_model` adds with ``hand_wrench=True``
 HAND_WRENCH_SENSOR = "hand_wrench"
-#: the data field that carries that sensor's 9 values, where data comes from mujoco C (``wavejax.native``)
+#: the data field that carries that sensor's 9 values, where data comes from mujoco C (``physics.mujoco_c``)
 HAND_CONTACT = "hand_contact"
 # its mjtConDataField bits (force, torque, pos), mjtConReduce netforce (3), one result
 _HAND_WRENCH_INTPRM = [sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{k}"))
@@ -174,9 +175,9 @@ def tcp_jacobian(robot: Robot, d: mjx.Data) -> jax.Array:
 def kinematics(m: mjx.Model, robot: Robot, d: mjx.Data, mass: jax.Array | None = None) -> Kinematics:
     """End-effector state of ``d``; needs ``d`` after ``fwd_position`` and ``fwd_velocity``.
 
-    ``mass`` is the arm's (7, 7) joint-space inertia, taken from ``mjx.full_m(m, d)`` if None; data from
-    elsewhere (mujoco C's, in ``wavejax.native``) passes its own, and then ``d`` need only have the fields
-    read here and by :func:`tcp_jacobian`.
+    ``mass`` is the arm's (7, 7) joint-space inertia, taken from ``mjx.full_m(m, d)`` if None; a backend
+    passes its own (``physics.mujoco_c``'s comes from C), and then ``d`` need only have the fields read
+    here and by :func:`tcp_jacobian`.
     """
     jac = tcp_jacobian(robot, d)
     qd = d.qvel[robot.arm_dof]
@@ -199,27 +200,10 @@ def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
 
     This is the interaction force ``f_e`` of the paper's ablation. Reads the constraint forces of the last
     solve in ``d``: MJX's contacts, or, in data from mujoco C that carries :data:`HAND_CONTACT` (the
-    :data:`HAND_WRENCH_SENSOR`'s values; ``wavejax.native``), those. Either way the moment is about the TCP
+    :data:`HAND_WRENCH_SENSOR`'s values; ``physics.mujoco_c``), those. Either way the moment is about the TCP
     of ``d``'s own kinematics.
     """
     net = getattr(d, HAND_CONTACT, None)
     if net is not None:
         return wrench_from_sensor(net, d.site_xpos[robot.tcp_site])
-    contact = d._impl.contact
-    if contact.geom.shape[0] == 0:
-        return jnp.zeros(6)
-    # One group per contact dimension in the model (static): condim 3 pairs (Lift) and 4 (Wipe's tool).
-    groups = [mjx._src.support.contact_force_dim(m, d, int(dim)) for dim in np.unique(contact.dim)]
-    forces = jnp.concatenate([f for f, _ in groups])     # contact frame, (n, 6)
-    ids = np.concatenate([i for _, i in groups])
-    geom = contact.geom[ids]
-    frame = contact.frame[ids].reshape(-1, 3, 3)
-    # The contact force acts on geom[1] along +normal; the hand gets +f if it is geom[1], -f if geom[0].
-    on_hand = (jnp.asarray(robot.robot_geoms)[geom[:, 1]].astype(forces.dtype)
-               - jnp.asarray(robot.robot_geoms)[geom[:, 0]].astype(forces.dtype))
-    f_world = jnp.einsum("ni,nij->nj", forces[:, :3], frame) * on_hand[:, None]
-    arm = contact.pos[ids] - d.site_xpos[robot.tcp_site]
-    # condim 4 adds a torsional moment about the normal (zero for condim 3)
-    torque = jnp.cross(arm, f_world) + jnp.einsum("ni,nij->nj", forces[:, 3:], frame) * on_hand[:, None]
-    valid = (contact.dist[ids] <= 0)[:, None]
-    return jnp.concatenate([jnp.sum(f_world * valid, 0), jnp.sum(torque * valid, 0)])
+    return mjx_physics.contact_wrench(m, robot, d)

@@ -7,10 +7,13 @@ An *actor* decides each policy step and runs it through ``Task.advance`` (or ``T
 * a learned policy (see ``wavejax.policy``) through the same interface.
 
 :func:`run_episode` (a fixed horizon, with records) and :func:`run_until_done` (until the episode ends)
-are the loops that collection, replay, training-time rollouts, evaluation and sweeps share. They are written
-for one environment; :func:`run_episodes` and :func:`run_until_done_batch` compute the same over a batch
-(and trace several times faster than ``vmap`` of them), and :func:`batched` runs a batch in chunks over the
-local devices.
+are the loops that collection, replay, training-time rollouts, evaluation and sweeps share, on either
+physics backend (the task is bound to one). They are written for one environment; :func:`run_episodes`
+and :func:`run_until_done_batch` compute the same over a batch (and trace several times faster than
+``vmap`` of them), and :func:`batched` runs a batch in chunks over the local devices.
+
+Every environment of a batch carries a simulation id (``sims``), unique over the batch: mujoco C's
+backend keeps each environment's float64 state in the process under that id (MJX ignores it).
 """
 
 from __future__ import annotations
@@ -19,9 +22,8 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from wavejax import teleop
+from wavejax import parallel, policy, teleop
 from wavejax.tasks.base import Task, TaskParams, TaskState, hold_or_ramp
 
 
@@ -86,10 +88,10 @@ def episode_keys(key: jax.Array):
     return tuple(jax.random.split(key, 3))
 
 
-def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input):
+def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input, sim=0):
     """An episode's reset task state, actor state, and the key its steps' keys come from."""
     k_reset, k_actor, k_steps = episode_keys(key)
-    return task.reset(params, k_reset), actor.init(k_actor, actor_input), k_steps
+    return task.reset(params, k_reset, sim), actor.init(k_actor, actor_input), k_steps
 
 
 def _step(actor: Actor, ts: TaskState, astate, key: jax.Array):
@@ -144,19 +146,21 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
 Setup = Callable[[object], tuple]
 
 
-def _batch_start(task: Task, setup: Setup, keys, xs):
-    def one(key, x):
+def _batch_start(task: Task, setup: Setup, keys, xs, sims):
+    def one(key, x, sim):
         params, actor, actor_input = setup(x)
-        return _start(task, params, actor, key, actor_input)
+        return _start(task, params, actor, key, actor_input, sim)
 
-    return jax.vmap(one)(keys, xs)
+    sims = jnp.arange(keys.shape[0], dtype=jnp.int32) if sims is None else sims
+    return jax.vmap(one)(keys, xs, sims)
 
 
-def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None):
+def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None, sims=None):
     """:func:`run_episode` over a batch: environment ``i`` runs from ``keys[i]`` with ``setup(xs[i])``'s
-    params, actor and actor input. Returns (final task states (B, ...), records (B, T, ...))."""
+    params, actor and actor input, in simulation ``sims[i]`` (``0, 1, ...`` if None; see the module
+    docstring). Returns (final task states (B, ...), records (B, T, ...))."""
     horizon = horizon or task.horizon
-    ts, astate, k_steps = _batch_start(task, setup, keys, xs)
+    ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
     def one(x, ts, astate, k):
         return _step(setup(x)[1], ts, astate, k)
@@ -175,11 +179,13 @@ def freeze(live, new, old):
     return jax.tree.map(lambda n, o: jnp.where(live.reshape(live.shape + (1,) * (n.ndim - 1)), n, o), new, old)
 
 
-def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None):
+def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None,
+                         sims=None):
     """:func:`run_until_done` over a batch (environments as in :func:`run_episodes`): one ``while_loop``
-    that steps every environment until all are done (or ``horizon``), a finished one's state kept."""
-    horizon = horizon or task.horizon
-    ts, astate, k_steps = _batch_start(task, setup, keys, xs)
+    that steps every environment until all are done (or ``horizon``, which may be traced: one program for
+    every horizon up to the task's), a finished one's state kept."""
+    horizon = task.horizon if horizon is None else horizon
+    ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
     def one(x, ts, astate, k_steps, i):
         ts, astate, _, _ = setup(x)[1].step(astate, ts, jax.random.fold_in(k_steps, i))
@@ -196,80 +202,93 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
     return ts
 
 
-#: widest chunk spread over several CPU devices: at chunk 250 a 2-device Lift rollout hung in XLA's CPU
-#: runtime (all threads waiting; chunk 100 ran), see benchmarks/NOTES.md. Wider chunks run on one device.
+#: widest MJX chunk spread over several CPU devices: at chunk 250 a 2-device MJX Lift rollout hung in XLA's
+#: CPU runtime (all threads waiting; chunk 100 ran; docs/performance.md#cpu-devices). Wider chunks run on one
+#: device. mujoco C's loop has no such limit.
 MAX_SHARDED_CPU_CHUNK = 100
+#: MJX's default chunk: rollouts vmapped at once (wider costs compile time and memory, gains little on a CPU)
+MJX_CHUNK = 50
 
 
-def shard_count(chunks: int, chunk: int = 1, devices: int | None = None) -> int:
+def shard_count(chunks: int, chunk: int = 1, devices: int | None = None, backend: str = "mjx") -> int:
     """How many devices a batch of ``chunks`` chunks of width ``chunk`` is spread over: the most (up to
     all local devices) that divides ``chunks``, so every device runs the same number of whole chunks;
-    one on CPU for chunks wider than :data:`MAX_SHARDED_CPU_CHUNK`."""
-    devices = devices or jax.local_device_count()
-    if chunk > MAX_SHARDED_CPU_CHUNK and jax.default_backend() == "cpu":
+    one on CPU for MJX chunks wider than :data:`MAX_SHARDED_CPU_CHUNK`."""
+    if backend == "mjx" and chunk > MAX_SHARDED_CPU_CHUNK and jax.default_backend() == "cpu":
         return 1
-    return max(k for k in range(1, min(devices, chunks) + 1) if chunks % k == 0)
+    return parallel.most_dividing(chunks, devices)
 
 
-def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False):
+def default_chunk(backend: str, n: int, chunk: int | None = None) -> int:
+    """The chunk a batch of ``n`` rollouts runs in: ``chunk`` if given; else for MJX the widest divisor of
+    ``n`` up to :data:`MJX_CHUNK`, and for mujoco C one chunk per device (its ticks are one C call per
+    chunk, so the widest chunk pays the fewest calls)."""
+    if chunk is not None:
+        return min(chunk, n)
+    if backend == "c":
+        return n // shard_count(n, 1, backend="c")
+    return max(c for c in range(1, min(MJX_CHUNK, n) + 1) if n % c == 0)
+
+
+def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False, backend: str = "mjx"):
     """``vmap(fn)`` over the leading axis of ``xs``, run as ``lax.map`` over chunks of ``chunk``, with the
-    chunks spread over the local devices. With ``per_chunk``, ``fn`` is already batched: it maps a chunk
-    (``chunk``, ...) of ``xs`` to its results (as :func:`run_episodes` does), and is not vmapped.
+    chunks spread over the local devices. With ``per_chunk``, ``fn(xs_chunk, sims_chunk)`` is already
+    batched: it maps a chunk (``chunk``, ...) of ``xs`` to its results (as :func:`run_episodes` does), and
+    is given the chunk's simulation ids (their places in the whole batch, see the module docstring).
 
     Each device runs whole chunks of exactly ``chunk`` environments, so an environment is computed with
     the same vmap width (and the same program) whatever the device count: the results do not depend on
     how many devices there are. On CPU, ``--xla_force_host_platform_device_count`` (see
-    ``wavejax.cli.set_xla_flags``) makes one device per core. With ``n // chunk`` chunks, the device count
-    used is the largest one up to ``jax.local_device_count()`` that divides it, and one for CPU chunks
-    wider than :data:`MAX_SHARDED_CPU_CHUNK` (see :func:`shard_count`).
-    Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped scans. The leading size
-    must be a multiple of ``chunk``.
+    ``wavejax.env``) makes one device per core. With ``n // chunk`` chunks, the device count used is the
+    largest one up to ``jax.local_device_count()`` that divides it (see :func:`shard_count`).
+    Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped MJX scans. The leading
+    size must be a multiple of ``chunk``.
 
     ``fn`` may close over arrays (even tracers of an enclosing ``jit``); they are replicated on every device.
     """
     n = jax.tree.leaves(xs)[0].shape[0]
     if n % chunk:
         raise ValueError(f"batch = {n} is not a multiple of chunk = {chunk}")
+    sims = jnp.arange(n, dtype=jnp.int32)
 
-    def run(xs):
-        m = jax.tree.leaves(xs)[0].shape[0]
-        xs = jax.tree.map(lambda x: x.reshape((m // chunk, chunk) + x.shape[1:]), xs)
-        out = jax.lax.map(fn if per_chunk else jax.vmap(fn), xs)
+    def run(xs, sims):
+        m = sims.shape[0]
+        split = lambda x: x.reshape((m // chunk, chunk) + x.shape[1:])  # noqa: E731
+        one = (lambda a: fn(*a)) if per_chunk else (lambda a: jax.vmap(fn)(a[0]))
+        out = jax.lax.map(one, (jax.tree.map(split, xs), split(sims)))
         return jax.tree.map(lambda x: x.reshape((m,) + x.shape[2:]), out)
 
-    shards = shard_count(n // chunk, chunk)
+    shards = shard_count(n // chunk, chunk, backend=backend)
     if shards == 1:
-        return run(xs)
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:shards]), ("batch",))
+        return run(xs, sims)
     spec = jax.sharding.PartitionSpec("batch")
-    return jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(xs)
+    return jax.shard_map(run, mesh=parallel.mesh(shards, "batch"), in_specs=spec, out_specs=spec,
+                         check_vma=False)(xs, sims)
 
 
-def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
-    """A learned policy (``wavejax.policy``) acting at 20 Hz, held or ramped as its architecture says.
+def memory_actor(task: Task, params: TaskParams, memory: policy.Memory, obs_keys: tuple, interpolate=None,
+                 latency=0) -> Actor:
+    """An actor that acts at 20 Hz on what it remembers (a ``policy.Memory``: a learned policy's, or a
+    scripted actor's ``policy.window_memory``) of the ``obs_keys`` entries of its observations, its
+    action (7,) (6-D command, gripper) or (6,) held or ramped as the architecture says.
 
     ``interpolate`` (hold or ramp; the architecture's if None) and ``latency`` [control ticks] may be
-    traced, so a sweep can vmap them (see :func:`wavejax.tasks.base.hold_or_ramp`).
-
-    The actor input is the policy's params (so checkpoints can be batched). The actor state is what the
-    policy remembers (``policy.memory``): for the paper's window attention, a rolling window of the last
-    ``config.context`` observations, oldest first, with a mask for steps before the episode's start (the
-    layout of the training windows); for the stream attention, its keys and values.
+    traced, so a sweep can vmap them (see :func:`wavejax.tasks.base.hold_or_ramp`). The actor input is
+    handed to ``memory.step`` (a policy's params, so checkpoints can be batched).
     """
-    from wavejax import policy
-
     prev_key = task.arch.action_obs[0]  # the previous action: prev_xd_r (MA) or prev_u (wave archs)
-    memory = policy.memory(config)
+    obs_keys = tuple(obs_keys)
+    obs_dim = sum(task.obs_spec()[k].shape[-1] for k in obs_keys)
 
-    def init(key, pparams):
+    def init(key, act_input):
         del key
-        return memory.init(pparams["norm"]["obs_mean"].shape[0]), pparams
+        return memory.init(obs_dim), act_input
 
     def step(astate, ts: TaskState, key):
         del key
-        mstate, pparams = astate
+        mstate, act_input = astate
         with jax.named_scope("policy"):
-            action, mstate = memory.step(pparams, mstate, policy.flatten_obs(ts.obs, config.obs_keys))
+            action, mstate = memory.step(act_input, mstate, policy.flatten_obs(ts.obs, obs_keys))
         if action.shape[0] == 6:
             action = jnp.concatenate([action, jnp.zeros(1)])
         source = hold_or_ramp(task.arch.interpolate if interpolate is None else interpolate, latency)
@@ -279,9 +298,20 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
         # rollout the tick-mean would be the midpoint of the old and new commands: half a step stale.
         prev = jnp.where(new.done & ts.done, new.obs[prev_key], action[:6])
         new = new._replace(obs={**new.obs, prev_key: prev})
-        return new, (mstate, pparams), action[6], ticks
+        return new, (mstate, act_input), action[6], ticks
 
     return Actor(init, step)
+
+
+def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
+    """A learned policy (``wavejax.policy``) acting at 20 Hz (:func:`memory_actor` over ``policy.memory``).
+
+    The actor input is the policy's params. The actor state is what the policy remembers: for the paper's
+    window attention, a rolling window of the last ``config.context`` observations, oldest first, with a
+    mask for steps before the episode's start (the layout of the training windows); for the stream
+    attention, its keys and values.
+    """
+    return memory_actor(task, params, policy.memory(config), config.obs_keys, interpolate, latency)
 
 
 def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,

@@ -28,7 +28,6 @@ import csv
 import dataclasses
 import io
 import itertools
-import json
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -37,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import controllers, evaluate, rollout, tasks as tasks_lib
+from wavejax import config as config_lib, controllers, evaluate, io as wio, rollout, tasks as tasks_lib
 from wavejax.tasks.base import TICKS, TaskParams
 
 GAIN_ALIASES = {"b": ("b_v", "b_w"), "k": ("k_v", "k_w")}
@@ -49,14 +48,15 @@ class SweepConfig:
     """Attributes:
       axes: ``((name, (value, ...)), ...)``; the grid is their product, the first axis slowest.
       seeds, envs: the protocol (``evaluate.EvalConfig``); every grid point runs seeds x envs rollouts.
-      chunk: rollouts vmapped at once (``rollout.batched``); must divide points x seeds x envs.
+      chunk: rollouts vmapped at once (``rollout.batched``); must divide points x seeds x envs; the
+        backend's default if None (``rollout.default_chunk``).
       horizon: policy steps per episode; the task's if None.
     """
 
     axes: tuple = ()
     seeds: int = 10
     envs: int = 50
-    chunk: int = 50
+    chunk: int | None = None
     horizon: int | None = None
 
     def __post_init__(self):
@@ -100,6 +100,26 @@ def _check_axis(name: str, ranges_fields: tuple) -> None:
     raise ValueError(
         f"sweep axis {name!r} is unknown; allowed: {list(SPECIAL_AXES)}, "
         f"gains.<{'|'.join(sorted(GAIN_ALIASES) + gain_fields)}>, ranges.<{'|'.join(ranges_fields)}>")
+
+
+def parse_axis(text: str):
+    """``NAME=V1,V2,...`` -> (name, values); a vector value is ``a:b``, a flag ``true``/``false``."""
+    if "=" not in text:
+        raise ValueError(f"--axis {text!r}: expected NAME=V1,V2,...")
+    name, values = text.split("=", 1)
+
+    def one(v):
+        if v.lower() in ("true", "false"):
+            return v.lower() == "true"
+        try:
+            parts = [float(x) for x in v.split(":")]
+        except ValueError:
+            raise ValueError(f"--axis {name}: value {v!r} is not a number, a:b vector or true/false") from None
+        if len(parts) > 1:
+            return tuple(parts)
+        return int(parts[0]) if name in ("latency", "checkpoint") and parts[0].is_integer() else parts[0]
+
+    return name, tuple(one(v) for v in values.split(",") if v)
 
 
 def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerConfig | None = None,
@@ -185,12 +205,13 @@ def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, s
                                      latency=grid.latency[g])
         return params, actor, pp
 
-    def run(idx, keys, grid, pparams):
-        ts = rollout.run_until_done_batch(task, lambda g: setup(g, grid, pparams), keys, idx, horizon)
+    def run(idx, keys, sims, grid, pparams):
+        ts = rollout.run_until_done_batch(task, lambda g: setup(g, grid, pparams), keys, idx, horizon, sims)
         return jax.vmap(measure)(ts)
 
     def fn(grid, idx, keys, pparams):
-        return rollout.batched(lambda x: run(x[0], x[1], grid, pparams), (idx, keys), chunk, per_chunk=True)
+        return rollout.batched(lambda x, sims: run(x[0], x[1], sims, grid, pparams), (idx, keys), chunk,
+                               per_chunk=True, backend=task.backend)
 
     return jax.jit(fn)
 
@@ -233,7 +254,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
         cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(n_ckpt))),) + tuple(cfg.axes))
     grid = make_grid(task, cfg, controller_config, checkpoints=n_ckpt)
     G, N = len(cfg.points), cfg.seeds * cfg.envs
-    chunk = min(cfg.chunk, G * N)
+    chunk = rollout.default_chunk(task.backend, G * N, cfg.chunk)
     if (G * N) % chunk:
         raise ValueError(f"points x seeds x envs = {G} x {cfg.seeds} x {cfg.envs} is not a multiple of "
                          f"chunk = {chunk}")
@@ -253,7 +274,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     for g, point in enumerate(cfg.points):
         row = {"task": task.name, "arch": task.arch.name}
         for name, value in point.items():
-            row[name] = labels[value] if name == "checkpoint" else _plain(value)
+            row[name] = labels[value] if name == "checkpoint" else plain(value)
         s = evaluate.summarize(success[g], nan[g], cfg.seeds, cfg.envs)
         s.pop("per_env_success")
         row.update(s, rollouts=N, mean_steps=float(steps[g].mean()))
@@ -267,7 +288,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     return out
 
 
-def _plain(value):
+def plain(value):
     """A JSON/CSV-friendly version of an axis value."""
     if isinstance(value, (list, tuple, np.ndarray)):
         return [float(v) for v in np.ravel(value)]
@@ -278,20 +299,19 @@ def _plain(value):
     return float(value)
 
 
-def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None) -> dict:
+def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str = "auto") -> dict:
     """Sweep checkpoint files: those of one task, architecture and network shape are stacked on the
-    ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache)."""
-    from wavejax import train
-
+    ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache). The
+    physics runs on ``backend`` (``wavejax.physics``)."""
     groups: dict = {}
     for path in paths:
-        tcfg, pcfg, params = train.load_policy(path)
+        tcfg, pcfg, params = config_lib.load_policy(path)
         # Dropout does not act in rollouts: members of a scan with different rates stack together.
         groups.setdefault((tcfg.task, tcfg.arch, tcfg.physics, dataclasses.replace(pcfg, dropout=0.0)),
                           []).append((str(path), params))
     rows, runs = [], []
     for (task_name, arch, physics, pcfg), members in groups.items():
-        task = tasks_lib.make(task_name, arch=arch, physics=tasks_lib.parse_physics(physics))
+        task = tasks_lib.make(task_name, arch=arch, physics=tasks_lib.parse_physics(physics), backend=backend)
         res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members])
         for r in res["rows"]:
             r.setdefault("checkpoint", members[0][0])
@@ -307,7 +327,7 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None) -> dict:
 
 def config_dict(cfg: SweepConfig) -> dict:
     d = dataclasses.asdict(cfg)
-    d["axes"] = [[name, [_plain(v) for v in values]] for name, values in cfg.axes]
+    d["axes"] = [[name, [plain(v) for v in values]] for name, values in cfg.axes]
     return d
 
 
@@ -334,15 +354,12 @@ def to_csv(rows: list[dict]) -> str:
 
 def save(out_dir, result: dict, meta: dict | None = None) -> dict:
     """Write ``sweep.csv`` and ``sweep.json`` (result plus ``meta``) into ``out_dir``; returns the paths."""
-    from wavejax.data import _atomic_write
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": out / "sweep.csv", "json": out / "sweep.json"}
     kept = {k: v for k, v in result.items() if k != "recorded"}
-    _atomic_write(paths["csv"], lambda f: f.write(to_csv(result["rows"]).encode()))
-    _atomic_write(paths["json"], 
-                  lambda f: f.write(json.dumps(kept | {"meta": meta or {}}, indent=2).encode()))
+    wio.write_text(paths["csv"], to_csv(result["rows"]))
+    wio.write_json(paths["json"], kept | {"meta": meta or {}})
     return paths
 
 

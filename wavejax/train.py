@@ -26,107 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import architectures, checkpoint, data, evaluate, optim, policy, tasks
+from wavejax import architectures, checkpoint, data, evaluate, optim, parallel, policy, rollout, tasks
+from wavejax.config import TrainConfig, run_config
 from wavejax.policy import PolicyConfig
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Attributes:
-      task, arch: what to learn.
-      dataset: folder written by ``wavejax collect``.
-      out: run folder for checkpoints.
-      epochs: the most epochs to run; batch: examples per step (:func:`examples`: windows, or whole
-        demonstrations for the stream attention); passes: passes over the training examples per epoch
-        (SPEC: about 3).
-      lr_max, lr_min, period_epochs: cosine annealing with warm restarts.
-      weight_decay, clip_norm: AdamW.
-      eval_every: epochs between checkpoints and rollouts; eval_envs: fresh environments per rollout
-        evaluation (0: checkpoint only); success_threshold: stop once rollouts reach it.
-      val_fraction: demonstrations held out; seed: everything random derives from it.
-      split_seed: seeds the train/validation split instead of ``seed`` (a hyperparameter scan shares
-        one split between members of different seeds); None: ``seed``.
-      observe_force: the ablation that adds the interaction force to the observation.
-      observe_gripper: the ablation that adds the finger positions (off, as in the paper: see
-        :func:`wavejax.policy.obs_keys_for`).
-      devices: local devices each step's batch is split over (data parallelism; see :func:`data_devices`).
-        0: as many as possible: the most local devices, up to all, that divide ``batch``; 1: one device,
-        no sharding. Results do not depend on it beyond float reduction order, so a run may resume on
-        another count.
-      max_seconds: wall-clock budget for this call of :func:`train` (0: none). The epoch that runs past it
-        is treated as the last one: it evaluates, checkpoints and stops (``stopped_on_time`` in the summary).
-        A time-limited run is not reproducible epoch for epoch; resume it to continue.
-      length_buckets: for the stream attention, how many groups of similar length the demonstrations are
-        split into (:func:`epoch_plan`). Each step draws its batch from one group and pads it to that group's
-        longest, rather than every batch to the longest of all; 1: one group (as before this existed).
-      physics: constraint-solver overrides of the task's scene for the training rollouts, as
-        ``key=value,...`` (:func:`wavejax.tasks.parse_physics`, e.g. ``iterations=4,ls_iterations=4``);
-        empty: those the dataset was collected with (its manifest's ``physics``). Training records the
-        resolved value, and evaluating the checkpoint uses it unless told otherwise.
-    """
-
-    task: str = "lift"
-    arch: str = "WA"
-    dataset: str = "data/lift"
-    out: str = "runs/lift"
-    epochs: int = 1000
-    batch: int = 300
-    passes: float = 3.0
-    lr_max: float = 1e-4
-    lr_min: float = 1e-5
-    period_epochs: int = 100
-    weight_decay: float = 0.01
-    clip_norm: float = 1.0
-    eval_every: int = 50
-    eval_envs: int = 10
-    success_threshold: float = 0.9
-    val_fraction: float = 0.1
-    seed: int = 0
-    observe_force: bool = False
-    observe_gripper: bool = False
-    max_seconds: float = 0.0
-    split_seed: int | None = None
-    devices: int = 0
-    physics: str = ""
-    length_buckets: int = 1
-
-    def __post_init__(self):
-        if self.physics:
-            try:
-                tasks.parse_physics(self.physics)
-            except ValueError as e:
-                raise ValueError(f"TrainConfig.physics = {self.physics!r}: {e}") from None
-        for name in ("epochs", "batch", "eval_every", "period_epochs", "length_buckets"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} = {getattr(self, name)}; must be >= 1")
-        if not self.max_seconds >= 0:
-            raise ValueError(f"TrainConfig.max_seconds = {self.max_seconds}; must be >= 0 (0: no limit)")
-        if not self.passes > 0:
-            raise ValueError(f"TrainConfig.passes = {self.passes}; must be > 0")
-        if not 0 < self.lr_min <= self.lr_max:
-            raise ValueError(f"TrainConfig.lr_min = {self.lr_min}, lr_max = {self.lr_max}; need 0 < min <= max")
-        if self.eval_envs < 0:
-            raise ValueError(f"TrainConfig.eval_envs = {self.eval_envs}; must be >= 0")
-        if self.devices < 0:
-            raise ValueError(f"TrainConfig.devices = {self.devices}; must be >= 0 (0: all that divide batch)")
-        if self.devices and self.batch % self.devices:
-            raise ValueError(f"TrainConfig.batch = {self.batch} is not divisible by TrainConfig.devices = "
-                             f"{self.devices}: every device takes an equal share of the batch")
-
-
-def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
-    train_cfg = dataclasses.asdict(tcfg)
-    # Unset fields that came later are left out, as before they existed, so older checkpoints still resume.
-    if train_cfg["split_seed"] is None:
-        del train_cfg["split_seed"]
-    if not train_cfg["physics"]:
-        del train_cfg["physics"]
-    if train_cfg["length_buckets"] == 1:
-        del train_cfg["length_buckets"]
-    policy_cfg = dataclasses.asdict(pcfg)
-    if policy_cfg["attention"] == "window":  # the paper's, and all there was before the stream variant
-        del policy_cfg["attention"]
-    return {"train": train_cfg, "policy": policy_cfg}
 
 
 class Hyper(NamedTuple):
@@ -209,17 +111,14 @@ def data_devices(tcfg: TrainConfig) -> int:
     local = jax.local_device_count()
     if tcfg.devices > local:
         raise ValueError(f"TrainConfig.devices = {tcfg.devices}, but there are {local} local devices "
-                         "(on CPU, WAVEJAX_CPU_DEVICES sets how many; see cli.set_xla_flags)")
-    if tcfg.devices:
-        return tcfg.devices
-    return max(k for k in range(1, min(local, tcfg.batch) + 1) if tcfg.batch % k == 0)
+                         "(on a CPU, WAVEJAX_CPU_DEVICES sets how many; see wavejax.env)")
+    return tcfg.devices or parallel.most_dividing(tcfg.batch)
 
 
 def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
     """The 1-D mesh (axis :data:`DATA_AXIS`) of the first :func:`data_devices` local devices; None for
     one device, which runs unsharded."""
-    n = data_devices(tcfg)
-    return None if n == 1 else jax.sharding.Mesh(np.array(jax.local_devices()[:n]), (DATA_AXIS,))
+    return parallel.mesh(data_devices(tcfg), DATA_AXIS)
 
 
 def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None,
@@ -381,32 +280,6 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
     return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
 
 
-def replicate(tree, mesh):
-    """``tree`` placed on every device of ``mesh`` (unchanged for None). Params and optimiser state go
-    through this before the first epoch: a jitted epoch given uncommitted arrays compiles again for its
-    own replicated outputs."""
-    if mesh is None:
-        return tree
-    return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
-
-
-def unreplicate(tree, mesh):
-    """A host copy of ``tree`` as uncommitted arrays (unchanged for None), for rollouts and callers: a
-    jitted rollout spread over another set of devices (``rollout.batched``) rejects arrays committed to
-    the training mesh, and one given replicated arrays would run on every device of it."""
-    if mesh is None:
-        return tree
-    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), tree)
-
-
-def _jit_on(fn, mesh):
-    """``jax.jit(fn)``; with a mesh, every input and output replicated on it."""
-    if mesh is None:
-        return jax.jit(fn)
-    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    return jax.jit(fn, in_shardings=replicated, out_shardings=replicated)
-
-
 def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan,
                   adam: optim.AdamWConfig):
     """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch laid out by
@@ -414,7 +287,7 @@ def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, pl
     and metrics replicated on them)."""
     hp = Hyper(tcfg.lr_max, tcfg.lr_min, adam.weight_decay, pcfg.dropout)
     mesh = data_mesh(tcfg)
-    return _jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, adam, params, opt, key, hp, mesh),
+    return parallel.jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, adam, params, opt, key, hp, mesh),
                    mesh)
 
 
@@ -442,12 +315,13 @@ def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
     return val
 
 
-def task_for(tcfg: TrainConfig):
-    """The task ``tcfg`` trains and evaluates on: its task and architecture, with its solver overrides."""
-    return tasks.make(tcfg.task, arch=tcfg.arch, physics=tasks.parse_physics(tcfg.physics))
+def task_for(tcfg: TrainConfig, backend: str = "auto"):
+    """The task ``tcfg`` trains and evaluates on: its task and architecture, with its solver overrides, its
+    physics on ``backend`` (``wavejax.physics``)."""
+    return tasks.make(tcfg.task, arch=tcfg.arch, physics=tasks.parse_physics(tcfg.physics), backend=backend)
 
 
-def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
+def prepare(tcfg: TrainConfig, pcfg: PolicyConfig, backend: str = "auto"):
     """Load the dataset, split it by demonstration, and complete the configs: the policy's for the task,
     and ``tcfg.physics`` from the dataset's manifest where it is empty.
 
@@ -463,7 +337,7 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
         raise ValueError(f"dataset {tcfg.dataset} was collected with the slave controller {have!r}; arch = "
                          f"{tcfg.arch!r} acts through {need!r}, so its waves would not mean the same. Collect "
                          f"with `wavejax collect {tcfg.task} --arch {tcfg.arch}`")
-    task = task_for(tcfg)
+    task = task_for(tcfg, backend)
     pcfg = dataclasses.replace(pcfg, arch=tcfg.arch,
                                obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force,
                                                             tcfg.observe_gripper),
@@ -479,11 +353,11 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig):
     return tcfg, task, pcfg, seq_train, seq_val, norm, manifest
 
 
-def _opt_to_dict(opt: optim.AdamState) -> dict:
+def opt_to_dict(opt: optim.AdamState) -> dict:
     return {"step": opt.step, "mu": opt.mu, "nu": opt.nu}
 
 
-def _opt_from_dict(d: dict) -> optim.AdamState:
+def opt_from_dict(d: dict) -> optim.AdamState:
     return optim.AdamState(step=jnp.asarray(d["step"], jnp.int32), mu=jax.tree.map(jnp.asarray, d["mu"]),
                            nu=jax.tree.map(jnp.asarray, d["nu"]))
 
@@ -496,7 +370,7 @@ def _rollout_score(row: dict) -> tuple:
 
 
 def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
-          progress: Callable[[dict], None] | None = None) -> dict:
+          progress: Callable[[dict], None] | None = None, backend: str = "auto") -> dict:
     """Train, checkpointing every ``eval_every`` epochs into ``tcfg.out``; returns a summary.
 
     ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts did best: succeeded
@@ -504,9 +378,10 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     ``eval_envs`` > 0. ``epoch_<epoch, 5 digits>.ckpt`` keeps each of them.
 
     With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it
-    (``epochs``, ``max_seconds`` and ``devices`` may differ).
+    (``epochs``, ``max_seconds`` and ``devices`` may differ). The in-training rollouts run on ``backend``
+    (``wavejax.physics``), which each checkpoint's metadata records.
     """
-    tcfg, task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg)
+    tcfg, task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg, backend)
     config = run_config(tcfg, pcfg)
     out = Path(tcfg.out)
     last = out / "last.ckpt"
@@ -522,7 +397,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         ckpt = checkpoint.load(last, expect_config=config,
                                ignore=("train.epochs", "train.max_seconds", "train.devices"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
-        opt = _opt_from_dict(ckpt["opt_state"])
+        opt = opt_from_dict(ckpt["opt_state"])
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
     else:
         params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
@@ -530,9 +405,10 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
 
     epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, plan, adam)
     devices, mesh = data_devices(tcfg), data_mesh(tcfg)
-    params, opt = replicate((params, opt), mesh)
+    params, opt = parallel.replicate((params, opt), mesh)
     val_fn = make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)) if seq_val is not None else None
-    eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg, tcfg.eval_envs)
+    eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg,
+                                     rollout.default_chunk(task.backend, tcfg.eval_envs))
                if tcfg.eval_envs else None)
     fingerprint = manifest["sha256"]
     stopped = out_of_time = False
@@ -553,7 +429,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs or out_of_time:
             if eval_fn is not None:
                 keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
-                success, nan, _, reward = eval_fn(keys, unreplicate(params, mesh))
+                success, nan, _, reward = eval_fn(keys, parallel.unreplicate(params, mesh))
                 row["rollout_success"] = float(np.mean(np.asarray(success)))
                 row["rollout_nan"] = int(np.sum(np.asarray(nan)))
                 row["rollout_reward"] = evaluate.summarize(np.asarray(success), np.asarray(nan), 1,
@@ -562,13 +438,13 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             history.append(row)
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),
-                    "data_devices": devices}
+                    "data_devices": devices, "backend": task.backend}
             paths = [last, out / f"epoch_{epoch + 1:05d}.ckpt"]
             if "rollout_success" in row and _rollout_score(row) > best:
                 best = _rollout_score(row)
                 paths.append(out / "best.ckpt")
             for path in paths:
-                checkpoint.save(path, config=config, params=params, opt_state=_opt_to_dict(opt),
+                checkpoint.save(path, config=config, params=params, opt_state=opt_to_dict(opt),
                                 dataset=fingerprint, metadata=meta)
         else:
             history.append(row)
@@ -578,124 +454,6 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             break
     return {"epochs": history[-1]["epoch"] if history else start, "history": history,
             "checkpoint": str(last), "best_checkpoint": str(out / "best.ckpt" if (out / "best.ckpt").is_file() else last),
-            "policy_config": pcfg, "params": unreplicate(params, mesh), "task": task,
+            "policy_config": pcfg, "params": parallel.unreplicate(params, mesh), "task": task,
             "steps_per_epoch": steps, "data_devices": devices, "stopped_early": stopped,
             "stopped_on_time": out_of_time}
-
-
-def load_policy(path):
-    """(TrainConfig, PolicyConfig, params) of a checkpoint; rebuilds the model from the checkpoint alone."""
-    ckpt = checkpoint.load(path)
-    cfg = ckpt["config"]
-    tcfg = TrainConfig(**cfg["train"])
-    p = dict(cfg["policy"])
-    p["obs_keys"] = tuple(p["obs_keys"])
-    pcfg = PolicyConfig(**p)
-    return tcfg, pcfg, jax.tree.map(jnp.asarray, ckpt["params"])
-
-
-# --- hyperparameter scans: several models trained at once ------------------------------------------
-
-SCAN_FIELDS = ("seed", "lr_max", "lr_min", "weight_decay", "dropout")
-
-
-def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> list[tuple]:
-    """Each member's own (TrainConfig, PolicyConfig): the base configs with its overrides.
-
-    A member is a dict over ``SCAN_FIELDS``; all share the base's train/validation split, recorded as
-    ``split_seed`` so that a member trained alone (``train``) sees the same split.
-    """
-    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
-    out = []
-    for i, m in enumerate(members):
-        bad = sorted(set(m) - set(SCAN_FIELDS))
-        if bad:
-            raise ValueError(f"scan member {i}: fields {bad} cannot be scanned; allowed: {list(SCAN_FIELDS)} "
-                             "(sizes change shapes: loop over PolicyConfigs instead)")
-        t = dataclasses.replace(tcfg, split_seed=split, **{k: v for k, v in m.items() if k != "dropout"})
-        p = dataclasses.replace(pcfg, dropout=m.get("dropout", pcfg.dropout))
-        out.append((t, p))
-    return out
-
-
-def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg=None,
-         progress: Callable[[dict], None] | None = None) -> dict:
-    """Train every member at once: one jitted epoch vmapped over the members' params, optimiser states,
-    keys and :class:`Hyper` (learning rates, weight decay, dropout as traced values).
-
-    Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
-    floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
-    Each step's examples are split over :func:`data_devices` devices, as in ``train``.
-    Runs ``tcfg.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
-    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``tcfg.eval_envs`` fresh
-    environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
-    checkpoint to ``out/member_<i>/last.ckpt``.
-
-    Returns:
-      ``{"members": [{"hyper", "val_loss", "loss", "rollout_success", "checkpoint", ...}], "history",
-      "seconds"}``; ``history`` has per-epoch ``loss`` and ``val_loss`` lists over members.
-    """
-    from wavejax import sweep
-
-    if not members:
-        raise ValueError("scan: no members")
-    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
-    resolved, task, pcfg, seq_train, seq_val, norm, manifest = prepare(dataclasses.replace(tcfg, split_seed=split),
-                                                                       pcfg)
-    tcfg = dataclasses.replace(tcfg, physics=resolved.physics)
-    cfgs = scan_members(tcfg, pcfg, members)
-    plan = epoch_plan(tcfg, pcfg, seq_train)
-    steps = plan.steps
-    adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
-    obs_dim = int(seq_train.obs.shape[-1])
-    roots = [jax.random.key(t.seed) for t, _ in cfgs]
-    stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-    params = stack([policy.init(pcfg, jax.random.fold_in(r, 1 << 30), obs_dim, norm) for r in roots])
-    opt = jax.vmap(optim.init)(params)
-    hp = Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[hyper(t, p) for t, p in cfgs])))
-    mesh = data_mesh(tcfg)
-    params, opt, hp = replicate((params, opt, hp), mesh)
-    epoch_fn = _jit_on(jax.vmap(lambda p, o, k, h: epoch_step(pcfg, tcfg, seq_train, plan, adam, p, o, k, h, mesh)),
-                       mesh)
-    val_fn = jax.jit(jax.vmap(make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)))) if seq_val is not None else None
-    history = []
-    t0 = time.perf_counter()
-    for epoch in range(tcfg.epochs):
-        keys = jnp.stack([jax.random.fold_in(r, epoch) for r in roots])
-        params, opt, m = epoch_fn(params, opt, keys, hp)
-        row = {"epoch": epoch + 1, "loss": np.asarray(m["loss"]).tolist()}
-        if val_fn is not None:
-            row["val_loss"] = np.asarray(val_fn(params)).tolist()
-        history.append(row)
-        if progress:
-            progress(row)
-    seconds = time.perf_counter() - t0
-    params, opt = unreplicate((params, opt), mesh)
-    unstack = lambda i: jax.tree.map(lambda x: x[i], params)
-    out = []
-    for i, (t, p) in enumerate(cfgs):
-        out.append({"hyper": {k: getattr(p if k == "dropout" else t, k) for k in SCAN_FIELDS},
-                    "loss": history[-1]["loss"][i], "val_loss": history[-1]["val_loss"][i] if val_fn else None})
-    if eval_cfg is None and tcfg.eval_envs:
-        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.eval_envs, chunk=tcfg.eval_envs)
-    if eval_cfg is not None:
-        res = sweep.run(task, pcfg, [unstack(i) for i in range(len(cfgs))], eval_cfg)
-        for i, o in enumerate(out):
-            rows = [r for r in res["rows"] if r.get("checkpoint", 0) == i]
-            o["rollout_success"] = rows[0]["mean"] if len(rows) == 1 else [r["mean"] for r in rows]
-            o["rollout_nan"] = sum(r["nan_episodes"] for r in rows)
-    if tcfg.out:
-        for i, (t, p) in enumerate(cfgs):
-            path = Path(tcfg.out) / f"member_{i}" / "last.ckpt"
-            opt_i = jax.tree.map(lambda x: x[i], opt)
-            meta = {"epoch": tcfg.epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
-                                                      ({"val_loss": h["val_loss"][i]} if val_fn else {})
-                                                      for h in history],
-                    "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                    "device": str(jax.devices()[0])}
-            checkpoint.save(path, config=run_config(t, p), params=unstack(i), opt_state=_opt_to_dict(opt_i),
-                            dataset=manifest["sha256"], metadata=meta)
-            out[i]["checkpoint"] = str(path)
-    return {"members": out, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
-            "data_devices": data_devices(tcfg),
-            "params": params, "policy_config": pcfg, "task": task}

@@ -1,27 +1,82 @@
-"""The task registry: one name -> one task module. ``make("lift", arch="WA")`` builds a Task."""
+"""The task registry: one name -> one :class:`Entry` (the task's module, its scripted operator, its model
+size in the paper, the paper's demonstration counts and results). ``make("lift", arch="WA")`` builds a
+Task."""
 
 from __future__ import annotations
 
 import dataclasses
+from types import ModuleType
+from typing import Callable, NamedTuple
 
 import mujoco
 
-from wavejax import controllers
+from wavejax import controllers, physics as physics_lib
 from wavejax.robot import load_model
-from wavejax.tasks import door, lift, wipe
+from wavejax.tasks import door, lift, operators, wipe
 from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 
-#: name -> module with SCENE, make_spec and optionally TOOL (a tool file that replaces the gripper)
-REGISTRY = {"lift": lift, "door": door, "wipe": wipe}
+NAN = float("nan")
 
 
-def get(name: str, field: str = "task"):
-    """The registered task module ``name``; an unknown one is a ValueError naming ``field``, the value and
-    the allowed names."""
+class Entry(NamedTuple):
+    """Everything a task's name stands for."""
+
+    module: ModuleType       # SCENE, make_spec and optionally TOOL (a tool file that replaces the gripper)
+    operator: Callable[[], operators.Operator]   # its scripted teleoperator
+    paper_size: dict         # the policy's size in the paper (PolicyConfig fields)
+    paper: dict              # demonstrations -> {architecture: (mean, sd)}: the paper's results (docs/spec.md §7)
+    success_threshold: float  # training stops once in-training rollouts succeed this often (docs/spec.md §6)
+
+    @property
+    def paper_demos(self) -> tuple:
+        """The demonstration counts the paper reports, ascending."""
+        return tuple(sorted(self.paper))
+
+
+REGISTRY = {
+    "lift": Entry(lift, operators.lift_operator, dict(layers=4, heads=8, embed=256, hidden=256, context=60),
+                  {200: {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)}},
+                  0.9),
+    "door": Entry(door, operators.door_operator, dict(layers=6, heads=8, embed=512, hidden=512, context=60),
+                  {300: {"MA": (0.836, 0.045), "WA": (0.694, 0.057), "WA_OSC": (0.786, 0.063), "WA_INT": (0.728, 0.074)},
+                   500: {"MA": (0.994, NAN), "WA": (0.946, NAN), "WA_OSC": (0.978, NAN), "WA_INT": (0.774, NAN)}},
+                  0.9),
+    "wipe": Entry(wipe, operators.wipe_operator, dict(layers=8, heads=12, embed=768, hidden=768, context=60),
+                  {500: {"MA": (0.346, 0.052), "WA": (0.546, 0.057), "WA_OSC": (0.702, 0.069), "WA_INT": (0.724, 0.046)}},
+                  0.5),
+}
+#: the policy size that trains on a laptop CPU in minutes, for every task
+CPU_SIZE = dict(layers=2, heads=4, embed=64, hidden=128, context=10)
+#: ``--size`` names: ``cpu``, ``paper`` (the task's own in the paper)
+SIZES = ("cpu", "paper")
+
+
+def entry(name: str, field: str = "task") -> Entry:
+    """The registry's entry ``name``; an unknown one is a ValueError naming ``field``, the value and the
+    allowed names."""
     try:
         return REGISTRY[name]
     except KeyError:
         raise ValueError(f"{field} = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
+
+
+def get(name: str, field: str = "task"):
+    """The registered task module ``name`` (see :func:`entry`)."""
+    return entry(name, field).module
+
+
+def operator(name: str) -> operators.Operator:
+    """The scripted teleoperator of task ``name``."""
+    return entry(name).operator()
+
+
+def model_size(name: str, size: str) -> dict:
+    """The PolicyConfig fields of ``size`` (:data:`SIZES`) for task ``name``."""
+    if size == "cpu":
+        return dict(CPU_SIZE)
+    if size == "paper":
+        return dict(entry(name).paper_size)
+    raise ValueError(f"size = {size!r} is unknown; allowed: {list(SIZES)}")
 
 
 #: what ``make(physics=...)`` may override, with the values MJX accepts: the constraint solver's options
@@ -101,7 +156,8 @@ def mj_model(name: str, physics: dict | None = None, hand_wrench: bool = False):
 
 
 def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | None = None,
-         controller_config: controllers.ControllerConfig | None = None, physics: dict | None = None) -> Task:
+         controller_config: controllers.ControllerConfig | None = None, physics: dict | None = None,
+         backend: str = "mjx") -> Task:
     """Build a registered task bound to an architecture.
 
     Args:
@@ -112,7 +168,10 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
       controller_config: gains; the published ones if None.
       physics: constraint-solver options to override, e.g. ``{"iterations": 3, "ls_iterations": 4}``
         (:data:`PHYSICS_OPTIONS`); the scene file's if None.
+      backend: where the physics runs (``wavejax.physics``): ``"mjx"``, ``"c"`` (mujoco C), or ``"auto"``
+        (mujoco C on a CPU, MJX elsewhere).
     """
+    backend = physics_lib.resolve(backend)
     module = get(name)
     model = mj_model(name, physics)
     kwargs = {} if horizon is None else {"horizon": int(horizon)}
@@ -122,8 +181,10 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
     config = controller_config or controllers.ControllerConfig()
     if loop is not None:
         config = dataclasses.replace(config, loop=loop)
-    return build(spec, model, arch=arch, controller_config=config)
+    sensored = mj_model(name, physics, hand_wrench=True) if backend == "c" else None
+    return build(spec, model, arch=arch, controller_config=config, backend=backend, sensored=sensored)
 
 
-__all__ = ["PHYSICS_OPTIONS", "REGISTRY", "SOLVERS", "TICKS", "Task", "TaskParams", "TaskState", "get", "make",
-           "mj_model", "parse_physics", "physics_text", "set_physics"]
+__all__ = ["CPU_SIZE", "Entry", "PHYSICS_OPTIONS", "REGISTRY", "SIZES", "SOLVERS", "TICKS", "Task", "TaskParams",
+           "TaskState", "entry", "get", "make", "mj_model", "model_size", "operator", "parse_physics", "physics_text",
+           "set_physics"]

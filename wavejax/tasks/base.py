@@ -7,11 +7,14 @@ architecture into a :class:`Task` of jittable functions written for one environm
 One physics tick follows MuJoCo's ``mj_step1`` / control / ``mj_step2`` split (what ``mjcb_control`` sees):
 position and velocity stages, then the controller reads fresh kinematics and writes torques, then
 actuation, constraint solve and the Euler update. One forward pass per tick, and the controller is never a
-tick stale.
+tick stale. The tick is written once over a physics backend (``wavejax.physics``: MJX or mujoco C), which
+supplies those stages; everything else (the controller, the task's hooks, the episode's bookkeeping) is
+the same JAX code on both.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -21,6 +24,7 @@ from mujoco import mjx
 
 from wavejax import architectures, controllers, robot as robot_lib, spatial
 from wavejax.controllers import ControllerState, Gains
+from wavejax.physics import mjx as mjx_physics, mujoco_c
 
 TICKS = 25                 # physics ticks per policy step (500 Hz / 20 Hz)
 POLICY_DT = TICKS * controllers.DT
@@ -35,7 +39,7 @@ class TaskParams(NamedTuple):
 
 
 class TaskState(NamedTuple):
-    data: mjx.Data
+    data: Any              # the backend's data: an mjx.Data, or mujoco C's physics.mujoco_c.CData
     ctrl: ControllerState
     episode: Any           # the task's sampled episode constants (a NamedTuple of arrays)
     task: Any              # the task's own state, updated every tick (e.g. Wipe's wiped blobs); () if none
@@ -94,6 +98,8 @@ class Task(NamedTuple):
     mj_model: mujoco.MjModel
     model: mjx.Model
     robot: robot_lib.Robot
+    backend: str           # "mjx" or "c" (wavejax.physics)
+    physics: Any           # the backend bound to this scene (physics.mjx.Backend or physics.mujoco_c.Backend)
     spec: TaskSpec
     default_params: Callable[[], TaskParams]
     reset: Callable[[TaskParams, jax.Array], TaskState]
@@ -102,31 +108,7 @@ class Task(NamedTuple):
     observe: Callable[..., dict]
     move_gripper: Callable[[jax.Array, jax.Array], jax.Array]
     finger_target: Callable[[jax.Array], jax.Array]
-
-
-def physics_tick(m: mjx.Model, d: mjx.Data, control: Callable[[mjx.Data], tuple]):
-    """One 2 ms step with a control callback between the velocity and actuation stages.
-
-    Args:
-      m: the episode's model.
-      d: data at the start of the tick.
-      control: ``control(d) -> (ctrl, aux)``, given ``d`` after ``fwd_position`` and ``fwd_velocity``.
-
-    Returns:
-      (data after the Euler update, aux).
-    """
-    d = mjx.fwd_position(m, d)
-    d = mjx.fwd_velocity(m, d)
-    ctrl, aux = control(d)
-    d = d.replace(ctrl=ctrl)
-    d = mjx.fwd_actuation(m, d)
-    d = mjx.fwd_acceleration(m, d)
-    if d._impl.efc_J.size == 0:
-        d = d.replace(qacc=d.qacc_smooth)
-    else:
-        with jax.named_scope("solve"):
-            d = mjx.solve(m, d)
-    return mjx.euler(m, d), aux
+    obs_spec: Callable[[], dict]   # () -> {key: jax.ShapeDtypeStruct} of one environment's observation
 
 
 def hold_or_ramp(interpolate, latency=0):
@@ -163,21 +145,31 @@ def hold_or_ramp(interpolate, latency=0):
 
 
 def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
-          controller_config: controllers.ControllerConfig | None = None) -> Task:
-    """Bind a task spec to an architecture and return its jittable functions.
+          controller_config: controllers.ControllerConfig | None = None, backend: str = "mjx",
+          sensored: mujoco.MjModel | None = None) -> Task:
+    """Bind a task spec to an architecture and a physics backend and return its jittable functions.
 
-    ``controller_config`` supplies the default gains and the (static) wave loop; the published gains and
-    the closed-form loop if None.
+    Args:
+      spec: the task's hooks.
+      mj_model: the task's compiled scene.
+      arch: the architecture's name (``wavejax.architectures``).
+      controller_config: the default gains and the (static) wave loop; the published gains and the
+        closed-form loop if None.
+      backend: ``"mjx"`` or ``"c"`` (``wavejax.physics``; ``tasks.make`` resolves ``"auto"``).
+      sensored: for ``"c"``, the scene compiled with the hand's contact sensor
+        (``robot.load_model(..., hand_wrench=True)``).
     """
     arch_ = architectures.get(arch)
     controller_config = controller_config or controllers.ControllerConfig()
     loop = controller_config.loop
     rb = robot_lib.make_robot(mj_model)
-    m = mjx.put_model(mj_model, impl="jax")
-    d_template = mjx.make_data(m)
     controller = controllers.CONTROLLERS[arch_.controller]
     tau_limit = jnp.asarray(rb.tau_limit, jnp.float32)
     qpos0 = jnp.asarray(mj_model.qpos0, jnp.float32)
+    if mj_model.nu != len(rb.arm_ctrl) + len(rb.finger_ctrl):
+        raise ValueError(f"{spec.name}: the scene has {mj_model.nu} actuators; a task's are the arm's 7 motors and "
+                         "the finger servos alone")
+    ctrl0 = jnp.zeros(mj_model.nu, jnp.float32)
 
     def default_params() -> TaskParams:
         return TaskParams(gains=controller_config.gains(), ranges=spec.default_ranges())
@@ -192,12 +184,18 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
             return gripper
         return jnp.clip(gripper + GRIPPER_RATE * jnp.sign(gripper_cmd), -1.0, 1.0)
 
-    def observe(m_ep, d, episode, task, ctrl_mean, with_force=True):
+    def controls(tau, gripper):
+        """The actuator controls (nu,): the arm's torques, then the finger servos' target."""
+        ctrl = ctrl0.at[rb.arm_ctrl].set(tau)
+        if spec.has_gripper:
+            ctrl = ctrl.at[rb.finger_ctrl].set(finger_target(gripper))
+        return ctrl
+
+    def observe(m_ep, d, episode, task, ctrl_mean):
         """The observation of one environment: the robot's, then the task's (``spec.observe``).
 
-        ``ctrl_mean`` holds the step's tick-mean waves ``u``, ``v`` and ``xd_r``. ``with_force`` adds the
-        contact wrench ``"force"`` (``robot.contact_wrench``); a caller whose policy does not observe it
-        may pass False (the mujoco C backend does, and then need not return the wrench from C).
+        ``ctrl_mean`` holds the step's tick-mean waves ``u``, ``v`` and ``xd_r``; ``"force"`` is the contact
+        wrench on the hand (``robot.contact_wrench``).
         """
         obs = {
             "ee_pos": d.site_xpos[rb.tcp_site],
@@ -205,29 +203,48 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
             "prev_u": ctrl_mean["u"],
             "prev_v": ctrl_mean["v"],
             "prev_xd_r": ctrl_mean["xd_r"],
+            "force": robot_lib.contact_wrench(m_ep, rb, d),
         }
-        if with_force:
-            obs["force"] = robot_lib.contact_wrench(m_ep, rb, d)
         if spec.has_gripper:
             obs["gripper_qpos"] = d.qpos[rb.finger_qpos]
         obs.update(spec.observe(m_ep, d, episode, task))
         return obs
 
-    def reset(params: TaskParams, key: jax.Array) -> TaskState:
+    def probe(m_ep, d, episode):
+        """Everything one policy step reads of the data (mujoco C's backend finds its fields by tracing it)."""
+        robot_lib.kinematics(m_ep, rb, d, jnp.zeros((len(rb.arm_dof),) * 2, jnp.float32))
+        state = spec.update_task(m_ep, d, episode, spec.init_task(m_ep, d, episode))
+        zero = jnp.zeros(6, jnp.float32)
+        observe(m_ep, d, episode, state, {"u": zero, "v": zero, "xd_r": zero})
+        spec.evaluate(m_ep, d, episode, state)
+        return ()
+
+    if backend == "mjx":
+        phys = mjx_physics.make(mj_model)
+    elif backend == "c":
+        if sensored is None:
+            raise ValueError("backend = 'c' needs the scene compiled with the hand's contact sensor (sensored)")
+        episode_example = jax.eval_shape(spec.sample_episode, spec.default_ranges(), jax.random.key(0))
+        phys = mujoco_c.make(mj_model, sensored, rb, probe, spec.episode_model, episode_example)
+    else:
+        raise ValueError(f"backend = {backend!r} is unknown; allowed: ['mjx', 'c']")
+    m = phys.model
+
+    def reset(params: TaskParams, key: jax.Array, sim=0) -> TaskState:
+        """A new episode from ``key``; ``sim`` is the id of the simulation that holds it (mujoco C's backend:
+        unique within a batch; ``rollout`` numbers them)."""
         k_ep, k_q = jax.random.split(key)
         episode = spec.sample_episode(params.ranges, k_ep)
         m_ep = spec.episode_model(m, episode)
         q_arm = jnp.asarray(robot_lib.Q_INIT, jnp.float32) + params.ranges.joint_noise * jax.random.normal(k_q, (7,))
         qpos = spec.initial_qpos(qpos0, episode, q_arm)
         gripper = jnp.float32(-1.0)
-        ctrl = d_template.ctrl
+        ctrl = ctrl0
         if spec.has_gripper:
             qpos = qpos.at[rb.finger_qpos].set(finger_target(gripper))
             ctrl = ctrl.at[rb.finger_ctrl].set(finger_target(gripper))
-        d = d_template.replace(qpos=qpos, ctrl=ctrl)
-        d = mjx.fwd_position(m_ep, d)
-        d = mjx.fwd_velocity(m_ep, d)
-        cs = controllers.init_state(robot_lib.kinematics(m_ep, rb, d))
+        d = phys.start(m_ep, qpos, ctrl, sim)
+        cs = controllers.init_state(robot_lib.kinematics(m_ep, rb, d, phys.arm_mass(m_ep, rb, d)))
         task = spec.init_task(m_ep, d, episode)
         zero = jnp.zeros(6, jnp.float32)
         obs = observe(m_ep, d, episode, task, {"u": zero, "v": zero, "xd_r": zero})
@@ -242,34 +259,28 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         ``source(source_state, controller_state, k) -> (command (6,), source_state)`` is called at tick
         ``k`` with the controller state before that tick (so a teleoperation master sees the last reflected
         wave). Returns (new task state, final source state, per-tick records (25, ...)).
-        A finished episode (``state.done``) is frozen: it comes back unchanged.
+        A finished episode (``state.done``) is frozen: it comes back unchanged (and mujoco C does not step it).
         """
         m_ep = spec.episode_model(m, state.episode)
         gripper = move_gripper(state.gripper, gripper_cmd)
-        target = finger_target(gripper)
+        active = ~state.done
 
         def tick(carry, k):
             d, cs, ss, task = carry
             command, ss = source(ss, cs, k)
-
-            @jax.named_scope("controller")
-            def control(d):
-                kin = robot_lib.kinematics(m_ep, rb, d)
-                tau, cs_new = controller(params.gains, cs, command, kin, tau_limit=tau_limit, loop=loop)
-                ctrl = d.ctrl.at[rb.arm_ctrl].set(tau)
-                if spec.has_gripper:
-                    ctrl = ctrl.at[rb.finger_ctrl].set(target)
-                return ctrl, (cs_new, kin.twist)
-
-            d, (cs, xd_e) = physics_tick(m_ep, d, control)
+            d = phys.sense(m_ep, d)
+            with jax.named_scope("controller"):
+                kin = robot_lib.kinematics(m_ep, rb, d, phys.arm_mass(m_ep, rb, d))
+                tau, cs = controller(params.gains, cs, command, kin, tau_limit=tau_limit, loop=loop)
+            d = phys.advance(m_ep, d, controls(tau, gripper), active)
             with jax.named_scope("task_update"):
                 task = spec.update_task(m_ep, d, state.episode, task)
-            return (d, cs, ss, task), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r, "xd_e": xd_e}
+            return (d, cs, ss, task), {"command": command, "u": cs.u, "v": cs.v, "xd_r": cs.xd_r, "xd_e": kin.twist}
 
         (d, cs, source_state, task), ticks = jax.lax.scan(
             tick, (state.data, state.ctrl, source_state, state.task), jnp.arange(TICKS, dtype=jnp.float32))
-        d = mjx.kinematics(m_ep, d)  # observe the pose after the last update
-        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        d = phys.settle(m_ep, d)  # observe the pose after the last update
+        finite = phys.finite(d)
         mean = {k: jnp.mean(ticks[k], axis=0) for k in ("u", "v", "xd_r")}
         obs = observe(m_ep, d, state.episode, task, mean)
         success, reward, failed = spec.evaluate(m_ep, d, state.episode, task)
@@ -292,7 +303,12 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         new, _, _ = advance(params, state, action[6], source, (state.command, action[:6]))
         return new
 
+    @functools.cache
+    def obs_spec() -> dict:
+        """The observation of one environment, as shape structs (traced once, nothing run)."""
+        return jax.eval_shape(reset, default_params(), jax.random.key(0)).obs
+
     return Task(name=spec.name, arch=arch_, loop=loop, horizon=spec.horizon, has_gripper=spec.has_gripper,
-                mj_model=mj_model, model=m, robot=rb, spec=spec, default_params=default_params,
-                reset=reset, step=step, advance=advance, observe=observe, move_gripper=move_gripper,
-                finger_target=finger_target)
+                mj_model=mj_model, model=m, robot=rb, backend=backend, physics=phys, spec=spec,
+                default_params=default_params, reset=reset, step=step, advance=advance, observe=observe,
+                move_gripper=move_gripper, finger_target=finger_target, obs_spec=obs_spec)

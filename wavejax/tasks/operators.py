@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from wavejax import spatial
-from wavejax.tasks import door as door_task
+from wavejax.tasks import door as door_task, wipe as wipe_task
 from wavejax.tasks.base import POLICY_DT
 from wavejax.tasks.lift import Q_DOWN, TABLE_TOP, grasp_yaw_error
 
@@ -197,9 +197,7 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
 
     Written against the Wipe task's observation; gains in the units of :func:`lift_operator`'s.
     """
-    from wavejax.tasks import wipe
-
-    top = wipe.TABLE_TOP
+    top = wipe_task.TABLE_TOP
     half_w, half_l = 0.025 - stamp_margin, 0.06 - stamp_margin   # the face's half-sizes [m]
 
     def init(key) -> WipeOperatorState:
@@ -440,15 +438,3 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
         return vel, grip, new
 
     return Operator(init=init, step=step)
-
-
-#: task name -> operator factory
-OPERATORS: dict[str, Callable[[], Operator]] = {"lift": lift_operator, "door": door_operator,
-                                                 "wipe": wipe_operator}
-
-
-def make(task_name: str) -> Operator:
-    try:
-        return OPERATORS[task_name]()
-    except KeyError:
-        raise ValueError(f"no scripted operator for task = {task_name!r}; available: {sorted(OPERATORS)}") from None

@@ -1,0 +1,231 @@
+"""Hyperparameter scans: several models of one shape trained at once, as one vmapped program, then
+evaluated with one sweep over the stacked members and tabulated.
+
+A member is a dict over :data:`SCAN_FIELDS` (seed, learning rates, weight decay, dropout: traced values);
+what changes shapes (sizes, context) is one scan per config. :func:`grid_members` makes the product of
+``--hyper`` axes; :func:`scan` trains and evaluates; :func:`rows`, :func:`to_csv` and :func:`format_table`
+report.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import itertools
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wavejax import checkpoint, optim, parallel, policy, sweep, train
+from wavejax.config import TrainConfig, run_config
+from wavejax.policy import PolicyConfig
+
+SCAN_FIELDS = ("seed", "lr_max", "lr_min", "weight_decay", "dropout")
+
+
+def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> list[tuple]:
+    """Each member's own (TrainConfig, PolicyConfig): the base configs with its overrides.
+
+    A member is a dict over ``SCAN_FIELDS``; all share the base's train/validation split, recorded as
+    ``split_seed`` so that a member trained alone (``train``) sees the same split.
+    """
+    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
+    out = []
+    for i, m in enumerate(members):
+        bad = sorted(set(m) - set(SCAN_FIELDS))
+        if bad:
+            raise ValueError(f"scan member {i}: fields {bad} cannot be scanned; allowed: {list(SCAN_FIELDS)} "
+                             "(sizes change shapes: loop over PolicyConfigs instead)")
+        t = dataclasses.replace(tcfg, split_seed=split, **{k: v for k, v in m.items() if k != "dropout"})
+        p = dataclasses.replace(pcfg, dropout=m.get("dropout", pcfg.dropout))
+        out.append((t, p))
+    return out
+
+
+def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg=None,
+         progress: Callable[[dict], None] | None = None, backend: str = "auto") -> dict:
+    """Train every member at once: one jitted epoch vmapped over the members' params, optimiser states,
+    keys and :class:`wavejax.train.Hyper` (learning rates, weight decay, dropout as traced values).
+
+    Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
+    floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
+    Each step's examples are split over :func:`data_devices` devices, as in ``train``.
+    Runs ``tcfg.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
+    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``tcfg.eval_envs`` fresh
+    environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
+    checkpoint to ``out/member_<i>/last.ckpt``. The rollouts run on ``backend`` (``wavejax.physics``).
+
+    Returns:
+      ``{"members": [{"hyper", "val_loss", "loss", "rollout_success", "checkpoint", ...}], "history",
+      "seconds"}``; ``history`` has per-epoch ``loss`` and ``val_loss`` lists over members.
+    """
+    if not members:
+        raise ValueError("scan: no members")
+    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
+    resolved, task, pcfg, seq_train, seq_val, norm, manifest = train.prepare(
+        dataclasses.replace(tcfg, split_seed=split), pcfg, backend)
+    tcfg = dataclasses.replace(tcfg, physics=resolved.physics)
+    cfgs = scan_members(tcfg, pcfg, members)
+    plan = train.epoch_plan(tcfg, pcfg, seq_train)
+    steps = plan.steps
+    adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
+    obs_dim = int(seq_train.obs.shape[-1])
+    roots = [jax.random.key(t.seed) for t, _ in cfgs]
+    stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+    params = stack([policy.init(pcfg, jax.random.fold_in(r, 1 << 30), obs_dim, norm) for r in roots])
+    opt = jax.vmap(optim.init)(params)
+    hp = train.Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[train.hyper(t, p) for t, p in cfgs])))
+    mesh = train.data_mesh(tcfg)
+    params, opt, hp = parallel.replicate((params, opt, hp), mesh)
+    epoch_fn = parallel.jit_on(jax.vmap(lambda p, o, k, h: train.epoch_step(pcfg, tcfg, seq_train, plan, adam, p, o, k, h, mesh)),
+                       mesh)
+    val_fn = jax.jit(jax.vmap(train.make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)))) if seq_val is not None else None
+    history = []
+    t0 = time.perf_counter()
+    for epoch in range(tcfg.epochs):
+        keys = jnp.stack([jax.random.fold_in(r, epoch) for r in roots])
+        params, opt, m = epoch_fn(params, opt, keys, hp)
+        row = {"epoch": epoch + 1, "loss": np.asarray(m["loss"]).tolist()}
+        if val_fn is not None:
+            row["val_loss"] = np.asarray(val_fn(params)).tolist()
+        history.append(row)
+        if progress:
+            progress(row)
+    seconds = time.perf_counter() - t0
+    params, opt = parallel.unreplicate((params, opt), mesh)
+    unstack = lambda i: jax.tree.map(lambda x: x[i], params)
+    out = []
+    for i, (t, p) in enumerate(cfgs):
+        out.append({"hyper": {k: getattr(p if k == "dropout" else t, k) for k in SCAN_FIELDS},
+                    "loss": history[-1]["loss"][i], "val_loss": history[-1]["val_loss"][i] if val_fn else None})
+    if eval_cfg is None and tcfg.eval_envs:
+        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.eval_envs)
+    if eval_cfg is not None:
+        res = sweep.run(task, pcfg, [unstack(i) for i in range(len(cfgs))], eval_cfg)
+        for i, o in enumerate(out):
+            rows = [r for r in res["rows"] if r.get("checkpoint", 0) == i]
+            o["rollout_success"] = rows[0]["mean"] if len(rows) == 1 else [r["mean"] for r in rows]
+            o["rollout_nan"] = sum(r["nan_episodes"] for r in rows)
+    if tcfg.out:
+        for i, (t, p) in enumerate(cfgs):
+            path = Path(tcfg.out) / f"member_{i}" / "last.ckpt"
+            opt_i = jax.tree.map(lambda x: x[i], opt)
+            meta = {"epoch": tcfg.epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
+                                                      ({"val_loss": h["val_loss"][i]} if val_fn else {})
+                                                      for h in history],
+                    "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                    "device": str(jax.devices()[0])}
+            checkpoint.save(path, config=run_config(t, p), params=unstack(i), opt_state=train.opt_to_dict(opt_i),
+                            dataset=manifest["sha256"], metadata=meta)
+            out[i]["checkpoint"] = str(path)
+    return {"members": out, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
+            "data_devices": train.data_devices(tcfg),
+            "params": params, "policy_config": pcfg, "task": task}
+
+
+def parse_hyper(text: str):
+    """``FIELD=V1,V2,...`` of a scanned hyperparameter (:data:`SCAN_FIELDS`) -> (field, values)."""
+    if "=" not in text:
+        raise ValueError(f"--hyper {text!r}: expected FIELD=V1,V2,...")
+    name, values = text.split("=", 1)
+    if name not in SCAN_FIELDS:
+        raise ValueError(f"--hyper {name}: cannot be scanned; allowed: {list(SCAN_FIELDS)} (sizes change "
+                         "shapes: run one scan per --size or --policy)")
+    kind = int if name == "seed" else float
+    out = []
+    for v in (v for v in values.split(",") if v):
+        try:
+            out.append(kind(v))
+        except ValueError:
+            raise ValueError(f"--hyper {name}={v!r}: not a valid {kind.__name__}") from None
+    if not out:
+        raise ValueError(f"--hyper {name}: no values")
+    return name, tuple(out)
+
+
+def grid_members(tcfg, hypers: list, lr_min_ratio: float | None = None) -> list[dict]:
+    """The members of a scan: the product of the ``--hyper`` axes (the first slowest), as dicts for
+    ``scan``; one member, the base config, if there are none.
+
+    With ``lr_min_ratio`` each member's ``lr_min`` is that fraction of its ``lr_max`` (the base's if
+    ``lr_max`` is not scanned).
+    """
+    names = [n for n, _ in hypers]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--hyper fields {names} repeat a field")
+    if lr_min_ratio is not None:
+        if "lr_min" in names:
+            raise ValueError("--lr-min-ratio and --hyper lr_min both set lr_min; give one of them")
+        if not 0 < lr_min_ratio <= 1:
+            raise ValueError(f"--lr-min-ratio = {lr_min_ratio}; allowed (0, 1]")
+    members = [dict(zip(names, combo)) for combo in itertools.product(*(v for _, v in hypers))]
+    if lr_min_ratio is not None:
+        for m in members:
+            m["lr_min"] = lr_min_ratio * m.get("lr_max", tcfg.lr_max)
+    return members
+
+
+SCAN_COLUMNS = ("member", "seed", "lr_max", "lr_min", "weight_decay", "dropout", "loss", "val_loss",
+                "rollout_success", "rollout_nan")
+
+
+def point_label(point: dict) -> str:
+    """A grid point as a column name: ``gains.b=50,latency=3``."""
+    def text(value):
+        value = sweep.plain(value)
+        if isinstance(value, list):
+            return ":".join(f"{x:g}" for x in value)
+        return f"{value:g}" if isinstance(value, float) else str(value)
+
+    return ",".join(f"{name}={text(value)}" for name, value in point.items())
+
+
+def rows(result: dict, eval_cfg=None) -> list[dict]:
+    """One row per member of ``scan``'s result: its hyperparameters, final training and validation
+    loss, rollout success (the mean over the evaluation grid and seeds x environments; per grid point too
+    when the evaluation has axes), NaN episodes and checkpoint."""
+    rows = []
+    for i, m in enumerate(result["members"]):
+        row = {"member": i, **m["hyper"], "loss": m["loss"], "val_loss": m["val_loss"]}
+        if "rollout_success" in m:
+            success = m["rollout_success"]
+            by_point = success if isinstance(success, list) else [success]
+            row["rollout_success"] = float(np.mean(by_point))
+            row["rollout_nan"] = m["rollout_nan"]
+            if eval_cfg is not None and eval_cfg.axes:
+                row["rollout_success_by_point"] = {point_label(q): v for q, v in zip(eval_cfg.points, by_point)}
+        else:
+            row["rollout_success"] = row["rollout_nan"] = None
+        row["checkpoint"] = m.get("checkpoint")
+        rows.append(row)
+    return rows
+
+
+def to_csv(rows: list[dict]) -> str:
+    """The scan table as CSV: ``SCAN_COLUMNS``, a ``rollout_success[<point>]`` column per evaluation grid
+    point if there are several, then ``checkpoint``."""
+    points = list(rows[0].get("rollout_success_by_point", {})) if rows else []
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(SCAN_COLUMNS) + [f"rollout_success[{p}]" for p in points] + ["checkpoint"])
+    for r in rows:
+        cells = [r[c] for c in SCAN_COLUMNS] + [r["rollout_success_by_point"][p] for p in points]
+        w.writerow(["" if c is None else c for c in cells + [r["checkpoint"]]])
+    return buf.getvalue()
+
+
+def format_table(rows: list[dict]) -> str:
+    cell = lambda v, fmt: format("" if v is None else v, fmt)
+    lines = [f"{'member':>6} {'seed':>5} {'lr_max':>8} {'lr_min':>8} {'wd':>7} {'dropout':>7} {'loss':>9} "
+             f"{'val loss':>9} {'success':>9} {'NaN':>4}"]
+    for r in rows:
+        lines.append(f"{r['member']:>6} {r['seed']:>5} {r['lr_max']:>8.1e} {r['lr_min']:>8.1e} "
+                     f"{r['weight_decay']:>7.4f} {r['dropout']:>7.2f} {r['loss']:>9.4f} "
+                     f"{cell(r['val_loss'], '>9.4f')} {cell(r['rollout_success'], '>9.3f')} "
+                     f"{cell(r['rollout_nan'], '>4')}")
+    return "\n".join(lines)
