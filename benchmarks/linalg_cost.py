@@ -5,7 +5,8 @@
 
 Times the Cholesky factor of a batch of SPD 7 x 7 matrices and the two triangular solves of
 ``controllers.task_inertia`` (``L b = J^T`` and ``L^T x = b`` for a 6 x 7 ``J``), vmapped and jitted, both ways
-in one process, and prints the largest difference between them and each rep's times (benchmarks/NOTES.md §11.3).
+in one process, and prints the largest difference between them and each rep's times
+(docs/performance.md#task-space-inertia).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@
                                   [--attention window|stream] [--json out.json]
 
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
-initialised policy of the paper's size for that task (SPEC §5; ``--size cpu`` for the small one), at the
+initialised policy of the paper's size for that task (``--size cpu`` for the small one), at the
 task's own horizon, with the paper's window attention or (``--attention stream``) the cached stream
 variant (``wavejax.policy``), which computes one step a policy step instead of a 60-step window. It is
 called twice: the first call's time is compile + run, the second is the steady-state time, and the jit
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk", type=int, default=None,
                     help="vmap width (the batch runs in chunks of this; default 500 on an accelerator, and on CPU "
                     "evaluate's default 50: a 500-wide rollout on the CPU stopped using it and hung, "
-                    "benchmarks/NOTES.md section 3)")
+                    "docs/performance.md#cpu-devices-and-chunks)")
     ap.add_argument("--size", default="paper", choices=["paper", "cpu"])
     ap.add_argument("--horizon-scale", type=float, default=1.0, help="fraction of each task's horizon")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",

@@ -5,7 +5,7 @@
 
 A speed probe only: each variant changes the Panda (SPEC's robot has joint limits and ``frictionloss``
 0.1), so none is offered as a setting, and none is checked for accuracy. It says how much of the CPU loop
-target (benchmarks/NOTES.md §10) is in reach by cutting the robot's own rows:
+target (docs/performance.md#constraint-rows) is in reach by cutting the robot's own rows:
 
 * ``no arm limits``: the seven arm joints unlimited (7 of the 9 limit rows);
 * ``no arm frictionloss``: the seven rows of the arm's dry joint friction;

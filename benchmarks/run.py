@@ -15,7 +15,7 @@ controller (``benchmarks/robosuite_baseline.py``), and the table gains a column 
 * ``teleop``: the collection loop, a scripted operator moving the wave master, physics and the
   controller fused in every 2 ms tick (``rollout.teleop_actor``); tasks with no operator are skipped;
 * ``policy``: the evaluation loop, a randomly initialised policy (``--policy-size``: the ``cpu`` size, or
-  ``paper``, the task's size in SPEC §5) (``rollout.policy_actor``) deciding every 20 Hz step, then the
+  ``paper``, the paper's size for the task) (``rollout.policy_actor``) deciding every 20 Hz step, then the
   same 25 fused ticks. Next to ``teleop`` (no network) it shows what the policy costs;
 * ``physics``: MJX alone, ``mjx.step`` 25 times a step, from the task's own reset states (the episodes
   the other modes start) with the arm's motors holding the reset pose's gravity torques and the fingers
@@ -26,7 +26,7 @@ controller (``benchmarks/robosuite_baseline.py``), and the table gains a column 
   (``wavejax.native.Rollouts``, the ``--backend c`` of evaluation): the controller and policy in JAX, each
   tick's physics in a ``mujoco.batch.Batch``, the whole batch at once over the XLA devices (no chunks).
   Its timed call includes the reset and building the batches, as an evaluation call does. A task it cannot
-  run is skipped, with the reason on stderr (all three run since session 14).
+  run is skipped, with the reason on stderr (all three tasks run).
 
 ``teleop`` and ``policy`` run ``rollout.run_episodes`` for ``--steps`` policy steps, and all three modes go
 through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
@@ -335,7 +335,7 @@ def main(argv=None):
     ap.add_argument("--chunk", type=int, default=50, help="vmap width inside rollout.batched")
     ap.add_argument("--arch", default="WA")
     ap.add_argument("--policy-size", default="cpu", choices=["cpu", "paper"],
-                    help="policy mode's network: the cpu preset, or the task's paper size (SPEC §5)")
+                    help="policy mode's network: the cpu preset, or the paper's size for the task")
     ap.add_argument("--attention", default="window", choices=ATTENTIONS,
                     help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",

@@ -6,8 +6,8 @@ Both go through ``rollout.batched`` with the same chunks, and the script reports
 are bitwise equal and, where not, by how much they differ (the two are compiled apart, so float rounding
 may differ, and a closed loop grows it). Under vmap a ``while_loop`` or ``scan`` finds which parts of its
 carry are batched by batching its whole body (here 25 MJX ticks with the solver's loops) until that stops
-changing, then once more; batch-first, the body is batched once, while it is traced (benchmarks/NOTES.md
-§15).
+changing, then once more; batch-first, the body is batched once, while it is traced
+(docs/performance.md#tracing).
 
     python benchmarks/trace_cost.py --task lift --horizon 40 --batch 4 --chunk 2 --json out.json
 """

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# GPU benchmarks through the device tool (results to $OUT). Stages, run as separate calls:
+# GPU benchmarks through the device tool (results to $OUT; by default results/benchmarks/gpu_<stage>/raw/, the
+# raw output from which that folder's result.json is written). Stages, run as separate calls:
 #
 #   bash experiments/device_bench.sh loop       # benchmarks/run.py: Lift at batch 1k/4k/16k, Door and Wipe at 4k
 #   bash experiments/device_bench.sh train      # benchmarks/bench_train.py, Wipe and Lift sizes, with PyTorch
@@ -26,12 +27,12 @@
 #                                               # and with cuBLAS for every GEMM
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). Every stage writes its JSON as it goes. The device tool
-# brings back a limited number of files per call (session 17 lost a stage's to it), so with PACK=1 the
+# brings back a limited number of files per call (a stage's were once lost to it), so with PACK=1 the
 # stage's folder is packed into $OUT.tgz when the script exits, even on failure: run it as
 #   OUT=$OUT/<name> PACK=1 bash experiments/device_bench.sh <stage>
 set -uo pipefail
 SITE=${SITE:-/tmp/site}
-OUT=${OUT:-runs/device}
+OUT=${OUT:-results/benchmarks/gpu_${1:-stage}/raw}
 mkdir -p "$OUT"
 if [ -n "${PACK:-}" ]; then
   trap 'tar czf "$OUT.tgz" -C "$(dirname "$OUT")" "$(basename "$OUT")" && rm -rf "$OUT"' EXIT

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# One row of the paper's tables (SPEC §5-§7) at the paper's model size, on one GPU machine reached through
-# the device tool. Results, logs and the combined table go to $OUT.
+# One row of the paper's tables (its Tables I-III) at the paper's model size, on one GPU machine reached through
+# the device tool. Results, logs and the combined table go to $OUT (by default results/paper/<task>_<demos>/device/,
+# the raw output from which that row's result.json is written).
 #
 #   TASK=lift DATA=runs/lift200 OSC_DATA=runs/lift200_osc bash experiments/device_table.sh
 #   TASK=door DEMOS=500 bash experiments/device_table.sh     # collects both datasets here first
@@ -10,7 +11,7 @@
 #      EPOCHS (300), BUDGET (training seconds per architecture), EVAL_EVERY (3), SIZE (the task's),
 #      TRAIN_SET (more TrainConfig overrides, "FIELD=VALUE ..."), MEM_FRACTION (0.2: of the card's memory, per
 #      process), COLLECT_BATCH (512; episodes per collection call: a 512-wide Door collection did not finish
-#      one batch in 585 s on an H100, results/door.md), OUT, SITE.
+#      one batch in 585 s on an H100), OUT, SITE.
 #
 # The mujoco wheels come in .whl/ (README, "GPU"). One process per trained architecture, sharing the card,
 # so that their XLA compilations use the host's cores at the same time; WA_INT's process waits for WA's
@@ -26,14 +27,15 @@ EPOCHS=${EPOCHS:-300}
 BUDGET=${BUDGET:-200}
 EVAL_EVERY=${EVAL_EVERY:-3}
 COLLECT_BATCH=${COLLECT_BATCH:-512}
-OUT=${OUT:-runs/device}
 WORK=/tmp/table_$TASK
-mkdir -p "$OUT" "$WORK"
+mkdir -p "$WORK"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" .whl/*.whl
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" || true
 # The paper's count for the task, from table.py (last line: mujoco-mjx prints notices on stdout).
 DEMOS=${DEMOS:-$(cd experiments && python3 -c "from table import DEFAULT_DEMOS; print(DEFAULT_DEMOS['$TASK'])" | tail -n 1)}
+OUT=${OUT:-results/paper/${TASK}_$DEMOS/device}
+mkdir -p "$OUT"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" || true
 demos="--demos $DEMOS"
 LOGS=$WORK/logs; mkdir -p "$LOGS"
 pack() { tar czf "$OUT/.bundle.tgz" -C "$WORK" --exclude='*.ckpt' --exclude='demos.npz' . 2>/dev/null \

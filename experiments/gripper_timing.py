@@ -6,7 +6,7 @@ Teacher-forced: every window (or, for the stream attention, the whole episode) c
 demonstration itself, so this reads what the network learned, not what it does in closed loop. For each validation demo it prints the step(s) where the label's close
 command switches sign and where the prediction's does, and the motion channel's mean relative error.
 A prediction that switches exactly one step after every label is reading the fingers, not the scene
-(results/quickstart_cpu.md).
+(the reason the policy does not observe the finger positions by default).
 """
 
 import sys

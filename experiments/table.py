@@ -1,4 +1,4 @@
-"""Reproduce a row of the paper's tables (SPEC §7): collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
+"""Reproduce a row of the paper's Tables I-III: collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
 
     python experiments/table.py --task lift --out runs/table_lift [--demos 200] [--size lift] [--epochs 500]
         [--archs MA WA WA_OSC WA_INT] [--dataset DIR] [--osc-dataset DIR] [--max-train-seconds S]
@@ -9,7 +9,7 @@ Architectures may run in separate processes (one ``--archs`` each, sharing one `
 machine lets their compilations use the host's cores in parallel; ``--combine`` then joins their results.
 
 Writes ``<out>/results.json`` and ``<out>/results.md`` (the table beside the paper's row, with the command,
-configs, device and date). The defaults are the paper's sizes (SPEC §5-§7); on a CPU use ``--size cpu``,
+configs, device and date). The defaults are the paper's sizes and protocol; on a CPU use ``--size cpu``,
 fewer demos and epochs, and a smaller protocol (``--seeds``, ``--envs``). The evaluated checkpoint is the one
 whose in-training rollouts succeeded most often (``best``; ``--set eval_every=N`` sets how often they run).
 """
@@ -36,7 +36,7 @@ from wavejax.policy import PolicyConfig  # noqa: E402
 from wavejax.train import TrainConfig  # noqa: E402
 
 NAN = float("nan")
-#: SPEC §7: the paper's mean and sd per (task, demonstrations) and architecture.
+#: The paper's Tables I-III: its mean and sd per (task, demonstrations) and architecture.
 PAPER = {
     ("lift", 200): {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)},
     ("door", 300): {"MA": (0.836, 0.045), "WA": (0.694, 0.057), "WA_OSC": (0.786, 0.063), "WA_INT": (0.728, 0.074)},
@@ -44,7 +44,7 @@ PAPER = {
     ("wipe", 500): {"MA": (0.346, 0.052), "WA": (0.546, 0.057), "WA_OSC": (0.702, 0.069), "WA_INT": (0.724, 0.046)},
 }
 DEFAULT_DEMOS = {"lift": 200, "door": 500, "wipe": 500}
-#: SPEC §6: training stops once the in-training rollouts succeed this often.
+#: The paper's training stops once the in-training rollouts succeed this often.
 THRESHOLD = {"lift": 0.9, "door": 0.9, "wipe": 0.5}
 
 
@@ -69,7 +69,7 @@ def _write(out: Path, meta, rows, runs):
     (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "runs": runs}, indent=2))
     name, paper = paper_row(meta.get("task", "lift"), meta.get("demos", 200))
     lines = [f"# {meta.get('task', 'lift')}, {meta.get('demos', 200)} demos — {meta['date']} on {meta['device']}",
-             "", f"Command: `{meta['command']}`", "", f"Paper: SPEC §7, row {name}.", "",
+             "", f"Command: `{meta['command']}`", "", f"Paper: its row {name} (Tables I-III).", "",
              "| arch | ours mean ± sd | paper mean ± sd | NaN | epochs | stop | checkpoint (epoch) | median s/epoch "
              "| eval s | eval compile s | repeat agrees |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -222,7 +222,7 @@ def main():
         result = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
         if args.repeat:
             # On CPU two calls agree bitwise. On a GPU they need not: MJX's scatter-adds run as atomics in no
-            # fixed order, and contact dynamics amplify the rounding (seen on an H100, 2026-12-12). Report it.
+            # fixed order, and contact dynamics amplify the rounding (seen on an H100). Report it.
             again = evaluate.evaluate(task, pcfg, params, cfg, eval_fn=fn)
             result["repeat_agreement"] = float(np.mean(np.asarray(again["per_env_success"])
                                                        == np.asarray(result["per_env_success"])))
@@ -234,7 +234,7 @@ def main():
                       median_epoch_seconds=float(sorted(epoch_s)[len(epoch_s) // 2]),
                       eval_compile_seconds=round(compile_s, 1),
                       # unix times [start, end] of this training and evaluation, to tell which processes
-                      # shared the card when (results/lift_gpu.md, run 3)
+                      # shared the card when
                       train_wall=summary.get("train_wall"), eval_wall=[round(eval_started, 1), round(time.time(), 1)])
         rows.append(result)
         runs[arch] = {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg),
