@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     p.add_argument("--dataset", required=True, help="a folder written by `wavejax collect`")
     p.add_argument("--task", required=True)
     p.add_argument("--arch", default="WA")
-    p.add_argument("--size", default="cpu", help="a network size of `wavejax train --size`")
+    p.add_argument("--size", default="cpu", choices=("cpu", "paper"),
+                   help="a network size of `wavejax train --size`: cpu, or paper (the task's)")
     p.add_argument("--buckets", type=int, nargs="+", default=[1, 4],
                    help="length_buckets to compare; the first is the baseline")
     p.add_argument("--batch", type=int, default=8, help="demonstrations a step")
@@ -39,21 +40,16 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
 
-    from wavejax import cli
-
-    cli.set_xla_flags()
+    # first: importing wavejax sets XLA's flags (wavejax.env), before jax
+    from wavejax import api, optim, parallel, policy, train
     import jax
     import numpy as np
 
     from run import code_version, cpu_name
-    from wavejax import optim, policy, train
-    from wavejax.policy import PolicyConfig
-    from wavejax.train import TrainConfig
 
-    base = TrainConfig(task=args.task, arch=args.arch, dataset=args.dataset, out="", batch=args.batch,
-                       passes=args.passes, eval_envs=0)
-    pcfg = PolicyConfig(**cli.MODEL_SIZES[args.size], attention="stream")
-    base, _, pcfg, seq, _, norm, _ = train.prepare(base, pcfg)
+    base, pcfg = api.train_configs(args.task, args.dataset, "", args.arch, args.size, policy={"attention": "stream"},
+                                   batch=args.batch, passes=args.passes, eval_envs=0)
+    base, _, pcfg, seq, _, norm, _ = train.prepare(base, pcfg, backend="mjx")  # no rollouts: any backend
     params = policy.init(pcfg, jax.random.key(0), int(seq.obs.shape[-1]), norm)
     runs = []
     for k in args.buckets:
@@ -63,7 +59,7 @@ def main(argv=None) -> int:
         fn = train.make_epoch_fn(pcfg, tcfg, seq, plan, optim.AdamWConfig())
         lengths = [int(seq.obs.shape[1]) if n is None else n for n in plan.lengths]
         positions = sum(s * args.batch * n for s, n in zip(plan.steps_per_group, lengths))
-        runs.append({"buckets": k, "fn": fn, "state": train.replicate((params, optim.init(params)), mesh),
+        runs.append({"buckets": k, "fn": fn, "state": parallel.replicate((params, optim.init(params)), mesh),
                      "groups": [len(g) for g in plan.groups], "lengths": lengths, "steps": plan.steps,
                      "positions_per_step": positions / plan.steps, "times": []})
 

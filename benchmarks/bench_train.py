@@ -36,6 +36,9 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+#: ``--size`` names: ``cpu`` (``tasks.CPU_SIZE``), or a task's name for its size in the paper
+#: (``tasks.model_size(task, "paper")``); spelled out so that argparse runs before wavejax and jax are imported
+SIZES = ("cpu", "door", "lift", "wipe")
 #: dense tensor-core peaks [TFLOP/s] (vendor data sheets, SXM parts), by compute dtype: TF32 for float32
 #: matmuls, BF16 for bfloat16 ones.
 PEAKS = {"float32": {"H100": 494.7, "H200": 494.7, "A100": 156.0},
@@ -54,6 +57,15 @@ def model_flops_per_window(layers: int, embed: int, hidden: int, context: int, o
     return float(T * per_token)
 
 
+def size_fields(size: str) -> dict:
+    """The PolicyConfig size fields of a ``--size`` name (:data:`SIZES`)."""
+    from wavejax import tasks
+
+    if size == "cpu":
+        return dict(tasks.CPU_SIZE)
+    return tasks.model_size(size, "paper")
+
+
 def peak_for(device_name: str, override: float | None, dtype: str = "float32") -> float | None:
     if override:
         return override
@@ -65,10 +77,10 @@ def peak_for(device_name: str, override: float | None, dtype: str = "float32") -
 
 def make_step(size: dict, batch: int, obs_dim: int, action_dim: int, dropout: float, dtype: str = "float32"):
     """(jitted ``step(params, opt, key) -> (params, opt, loss)``, (params, opt)) on fixed synthetic windows."""
+    # first: importing wavejax sets XLA's flags (wavejax.env), before jax
+    from wavejax import optim, policy, train
     import jax
     import jax.numpy as jnp
-
-    from wavejax import optim, policy, train
 
     pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, compute_dtype=dtype, **size)
     params = policy.init(pcfg, jax.random.key(0), obs_dim)
@@ -96,12 +108,9 @@ def make_step(size: dict, batch: int, obs_dim: int, action_dim: int, dropout: fl
 
 def bench_jax(size: dict, batch: int, steps: int, obs_dim: int, action_dim: int, dropout: float,
               dtype: str = "float32"):
-    from wavejax.cli import set_xla_flags
-
-    set_xla_flags()
+    step, (params, opt) = make_step(size, batch, obs_dim, action_dim, dropout, dtype)  # imports wavejax, then jax
     import jax
 
-    step, (params, opt) = make_step(size, batch, obs_dim, action_dim, dropout, dtype)
     t0 = time.perf_counter()
     params, opt, loss = jax.block_until_ready(step(params, opt, jax.random.key(2)))
     compile_s = time.perf_counter() - t0
@@ -123,10 +132,11 @@ def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action
     import jax.numpy as jnp
     import numpy as np
 
-    from wavejax import data, optim, policy, train
+    from wavejax import data, optim, parallel, policy, train
+    from wavejax.config import TrainConfig
 
     pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, **size)
-    tcfg = train.TrainConfig(batch=batch, devices=devices)
+    tcfg = TrainConfig(batch=batch, devices=devices)
     N, T = 64, 2 * pcfg.context  # demonstrations x steps; one window ends at every step
     rng = np.random.default_rng(0)
     steps_n, demos_n = np.meshgrid(np.arange(T), np.arange(N))
@@ -136,7 +146,7 @@ def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action
                          index=jnp.asarray(np.stack([demos_n.ravel(), steps_n.ravel()], -1), jnp.int32))
     params = policy.init(pcfg, jax.random.key(0), obs_dim)
     opt = optim.init(params)
-    params, opt = train.replicate((params, opt), train.data_mesh(tcfg))
+    params, opt = parallel.replicate((params, opt), train.data_mesh(tcfg))
     fn = train.make_epoch_fn(pcfg, tcfg, seq, train.epoch_plan(tcfg, pcfg, seq, steps), optim.AdamWConfig())
     t0 = time.perf_counter()
     params, opt, m = jax.block_until_ready(fn(params, opt, jax.random.key(1)))
@@ -237,10 +247,9 @@ def bench_torch(size: dict, batch: int, steps: int, obs_dim: int, action_dim: in
 
 
 def main(argv=None):
-    from wavejax.cli import MODEL_SIZES
-
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--size", default="wipe", choices=sorted(MODEL_SIZES))
+    ap.add_argument("--size", default="wipe", choices=SIZES,
+                    help="cpu (tasks.CPU_SIZE), or a task whose size in the paper to use")
     ap.add_argument("--batch", type=int, default=300)
     ap.add_argument("--steps", type=int, default=20, help="timed steps after the compiling one")
     ap.add_argument("--obs-dim", type=int, default=40, help="observation width (Lift WA: 41)")
@@ -257,12 +266,11 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.devices:
-        from wavejax.cli import CPU_DEVICES_ENV, set_xla_flags
+        # On CPU: enough XLA host devices for the largest count, unless WAVEJAX_CPU_DEVICES says otherwise; set
+        # before wavejax is imported, which sets XLA's flags (wavejax.env; ignored on GPU)
+        os.environ.setdefault("WAVEJAX_CPU_DEVICES", str(max(args.devices)))
 
-        # On CPU: enough XLA host devices for the largest count (ignored on GPU, and if jax is imported).
-        set_xla_flags(None if CPU_DEVICES_ENV in os.environ else max(args.devices))
-
-    size = MODEL_SIZES[args.size]
+    size = size_fields(args.size)
     flops = 3 * args.batch * model_flops_per_window(size["layers"], size["embed"], size["hidden"],
                                                     size["context"], args.obs_dim, args.action_dim)
     rows = [bench_jax(size, args.batch, args.steps, args.obs_dim, args.action_dim, args.dropout, dtype)

@@ -1,4 +1,4 @@
-"""Lift's loop with the physics in MJX and in mujoco C (``wavejax.native``), side by side in one process.
+"""Lift's loop with the physics in MJX and in mujoco C (the two physics backends), side by side in one process.
 
     python benchmarks/c_physics.py [--batch 500] [--steps 8] [--reps 3] [--physics KEY=VALUE ...] [--json out.json]
 
@@ -7,14 +7,18 @@ The same reset states (``task.reset`` of the same keys), ``--steps`` policy step
 * ``mjx loop``: wavejax's own ``task.step`` with a held wave command (a 10 cm/s descent), MJX physics with
   the controller fused in, spread over the XLA host devices by ``rollout.batched`` as evaluation does;
 * ``mjx policy loop``: ``run.py``'s ``policy`` mode, ``rollout.policy_actor`` with an untrained CPU-size net;
-* ``c loop``: the held command through ``native.Rollouts`` (the ``--backend c`` of evaluation): each tick
-  the controller vmapped in JAX, then one step of a ``mujoco.batch.Batch``. Two layouts: one XLA device with
-  one Batch on all threads, and one XLA device per core, each with its own one-thread Batch for its slice
-  (``shard_map``), so that one core's controller overlaps the other core's physics;
-* ``c policy loop``: the same with the policy choosing each step's command and gripper (the net and params
-  of ``mjx policy loop``);
-* ``c physics``: a ``native.Physics`` stepped with the reset pose's gravity torques held, no JAX: the floor
-  under the C loops.
+* ``c loop``: the held command on the task built with the mujoco C backend (``tasks.make(...,
+  backend="c")``), through evaluation's loop (``rollout.run_until_done_batch`` of a
+  ``rollout.memory_actor`` whose memory returns the held command, under ``rollout.batched``): each tick
+  the controller vmapped in JAX, then one step of a ``mujoco.batch.Batch`` per chunk. Two layouts: one
+  chunk on one XLA device, its Batch on ``--nthread`` threads, and one chunk per XLA device, each with
+  its own one-thread Batch for its slice (``shard_map``), so that one core's controller overlaps the
+  other core's physics;
+* ``c policy loop``: the same with the policy choosing each step's command and gripper
+  (``rollout.policy_actor``, the net and params of ``mjx policy loop``);
+* ``c physics``: the C backend's simulations (``task.physics.sims``, a ``physics.mujoco_c.Simulations``)
+  started by the task's reset and then ticked from Python (``Simulations.tick``) with the reset pose's
+  gravity torques held, no JAX: the floor under the C loops.
 
 The C rows include the reset and building the batches, as an evaluation call does; each is timed
 ``--reps`` times and the fastest is reported (all are in the JSON). The held loops are checked against each
@@ -53,20 +57,20 @@ def main(argv=None):
     if args.batch % args.chunk:
         raise SystemExit(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
 
-    from wavejax.cli import _setup_jax
-
-    _setup_jax(cache=False)
+    # first: importing wavejax sets XLA's flags (wavejax.env), before jax
+    from wavejax import policy, rollout, tasks
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     import mujoco
     from run import bench_wavejax, cpu_name, untrained_policy
-    from wavejax import native, policy, rollout, tasks
     from wavejax.tasks.base import TICKS
 
     physics = tasks.parse_physics(args.physics)
-    task = tasks.make("lift", arch=args.arch, physics=physics)
+    task = tasks.make("lift", arch=args.arch, physics=physics, backend="mjx")
+    task_c = tasks.make("lift", arch=args.arch, physics=physics, backend="c")
+    sims = task_c.physics.sims  # the C backend's simulations (physics.mujoco_c.Simulations)
     p = task.default_params()
     b = p.gains.b
     wave = jnp.concatenate([jnp.array([0.0, 0.0, -DESCENT]) * jnp.sqrt(b[:3] / 2), jnp.zeros(4)])  # gripper: hold
@@ -80,6 +84,15 @@ def main(argv=None):
                      "physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "run_s": run_s,
                      "compile_s": compile_s})
         print(f"# {backend}: {rate:,.0f} physics steps/s", file=sys.stderr, flush=True)
+
+    def use_threads(nthread):
+        """Make the C backend's next batches run on ``nthread`` threads (``Simulations.nthread``, by default
+        the CPUs shared among the XLA devices)."""
+        sims.nthread = lambda: nthread
+
+    def warned_sims():
+        """Simulations of the current groups that MuJoCo C raised a warning for."""
+        return int(sum(g.warnings().any(-1).sum() for g in sims.groups.values()))
 
     # --- the MJX loop: wavejax's own step under rollout.batched, qpos after the first and the last step
     def mjx_episode(key):
@@ -104,56 +117,72 @@ def main(argv=None):
         row("mjx policy loop (policy_actor, cpu net)", r["run_s"], r["compile_s"], r["shards"])
     pcfg, pparams = untrained_policy(task)
 
-    # --- the C loops: native.Rollouts, held or with the policy
+    def c_loop(actor, chunk):
+        """Jitted ``(keys, actor input, horizon) -> (qpos, nan)`` of evaluation's loop on the C backend."""
+        def run(keys, act_input, horizon):
+            def one(k, sim_ids):
+                ts = rollout.run_until_done_batch(task_c, lambda _: (p, actor, act_input), k, horizon=horizon,
+                                                  sims=sim_ids)
+                return ts.data.qpos, ts.nan
+            return rollout.batched(one, keys, chunk, per_chunk=True, backend=task_c.backend)
+        return jax.jit(run)
+
+    # --- the C loops: evaluation's loop on the C backend, held or with the policy
     ndev = jax.local_device_count()
     layouts = [(1, args.nthread)] + ([(ndev, 1)] if ndev > 1 and n % ndev == 0 else [])
+    held = rollout.memory_actor(task_c, p, policy.window_memory(pcfg.context, lambda a, w, m: a),
+                                policy.obs_keys_for(task_c, task_c.arch.name))
     for with_policy in (False, True):
-        if with_policy:
-            memory, act_input, keys_obs = policy.memory(pcfg), pparams, pcfg.obs_keys
-        else:
-            memory, act_input, keys_obs = policy.window_memory(pcfg.context, lambda a, w, m: a), wave, policy.obs_keys_for(task, task.arch.name)
+        actor, act_input = (rollout.policy_actor(task_c, p, pcfg), pparams) if with_policy else (held, wave)
         for devices, nthread in layouts:
-            runner = native.Rollouts(task, p, native.policy_driver(task, memory, keys_obs), horizon=steps,
-                                     devices=devices, nthread=nthread)
+            use_threads(nthread)
+            runner = c_loop(actor, n // devices)  # one chunk per device
+            horizon = jnp.int32(steps)            # traced: the one-step check below runs the same program
             t0 = time.perf_counter()
-            runner.run(keys, act_input)     # compiles
+            jax.block_until_ready(runner(keys, act_input, horizon))     # compiles
             first = time.perf_counter() - t0
             times = []
             for _ in range(args.reps):
                 t0 = time.perf_counter()
-                out = runner.run(keys, act_input)
+                qpos, nan = jax.block_until_ready(runner(keys, act_input, horizon))
                 times.append(time.perf_counter() - t0)
             run_s = min(times)
             what = "c policy loop (cpu net)" if with_policy else "c loop"
             row(f"{what} ({devices} XLA device{'s' * (devices > 1)}, {devices} x {nthread}-thread Batch)",
                 run_s, first - run_s, devices)
-            warned = out["warnings"].any(-1)
-            rows[-1].update(run_s_reps=times, c_warned_sims=int(warned.sum()), c_unstable=int(out["nan"].sum()))
+            rows[-1].update(run_s_reps=times, c_warned_sims=warned_sims(), c_unstable=int(np.asarray(nan).sum()))
             if not with_policy and mjx_qpos is not None:
-                one = runner.run(keys, act_input, horizon=1)["qpos"]
+                qpos = np.asarray(qpos)
+                one = np.asarray(runner(keys, act_input, jnp.int32(1))[0])
                 rows[-1]["agreement"] = {
                     "arm_diff_first_step_max_rad": float(np.abs(one - mjx_qpos[0])[:, arm].max()),
-                    "arm_diff_last_step_max_rad": float(np.abs(out["qpos"] - mjx_qpos[1])[:, arm].max()),
-                    "cube_diff_last_step_max_m": float(np.abs(out["qpos"] - mjx_qpos[1])[:, cube].max()),
+                    "arm_diff_last_step_max_rad": float(np.abs(qpos - mjx_qpos[1])[:, arm].max()),
+                    "cube_diff_last_step_max_m": float(np.abs(qpos - mjx_qpos[1])[:, cube].max()),
                     "arm_travel_median_rad": float(np.median(np.abs(mjx_qpos[1] - mjx_qpos[0])[:, arm].max(1)))}
 
-    # --- C physics alone: the reset pose's gravity torques held, fingers open
-    ts0 = jax.jit(jax.vmap(task.reset, in_axes=(None, 0)))(p, keys)
-    qpos, ctrl = np.asarray(ts0.data.qpos), np.asarray(ts0.data.ctrl)
-    fields = native.episode_fields_fn(task)(ts0.episode)
-    fingers = np.asarray(jax.vmap(task.finger_target)(ts0.gripper))
-    active = np.ones(n, bool)
-    read, model = native.data_fields(task, with_force=False), native.c_model(task)  # what the loop returns
+    # --- C physics alone: the simulations the task's reset starts (one Batch of the whole batch), ticked from
+    # Python with the reset pose's gravity torques held and the fingers open
+    use_threads(args.nthread)
+    reset = jax.jit(jax.vmap(task_c.reset, in_axes=(None, 0, 0)))
+    ids = jnp.arange(n, dtype=jnp.int32)
+    rb = task_c.robot
     times = []
     for _ in range(args.reps):
-        sim = native.Physics(task, qpos, ctrl, fields, read, model, nthread=args.nthread)
-        tau = sim.fields()["qfrc_bias"][:, task.robot.arm_dof]
+        ts0 = jax.block_until_ready(reset(p, keys, ids))  # starts the simulations
+        d = ts0.data
+        ctrl = np.zeros((n, task_c.mj_model.nu), np.float32)
+        ctrl[:, rb.arm_ctrl] = np.asarray(d.view["qfrc_bias"])[:, rb.arm_dof]
+        if len(rb.finger_ctrl):
+            ctrl[:, rb.finger_ctrl] = np.asarray(jax.vmap(task_c.finger_target)(ts0.gripper))[:, None]
+        x = np.concatenate([np.asarray(d.sim, np.float32)[:, None], np.asarray(d.gen, np.float32)[:, None],
+                            np.ones((n, 1), np.float32), ctrl], axis=1)  # sim id, start, active, controls
         t0 = time.perf_counter()
         for _ in range(steps * TICKS):
-            sim.tick(tau, fingers, active)
+            sims.tick(x)
         times.append(time.perf_counter() - t0)
     row(f"c physics (1 x {args.nthread}-thread Batch, no JAX)", min(times), 0.0, 0)
-    rows[-1].update(run_s_reps=times, c_warned_sims=int(sim.warnings().any(-1).sum()))
+    rows[-1].update(run_s_reps=times, c_warned_sims=warned_sims())
+    del sims.nthread
 
     base = rows[0]["physics_steps_per_s"]
     for r in rows:

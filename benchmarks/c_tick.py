@@ -1,25 +1,29 @@
-"""Where a tick of the C backend's policy loop spends its time (``wavejax.native``), on this CPU.
+"""Where a tick of the C backend's policy loop spends its time (``wavejax.physics.mujoco_c``), on this CPU.
 
     python benchmarks/c_tick.py [--task lift] [--arch WA] [--batch 500] [--steps 8] [--reps 2]
                                 [--profile] [--json out.json]
 
 Each row is milliseconds of wall time per tick (2 ms of simulated time) for the whole batch, split over
-the XLA host devices as evaluation splits it (one device per core by default, each with a one-thread
-``mujoco.batch.Batch`` for its slice):
+the XLA host devices as evaluation splits it (``rollout.default_chunk``: one chunk per device, one device
+per core by default, each chunk's simulations one ``mujoco.batch.Batch`` on the device's share of threads):
 
-* ``loop``: ``native.Rollouts`` with an untrained CPU-size policy (``run.py``'s ``c-policy`` mode),
-  ``--steps`` policy steps of 25 ticks, reset and batches included as an evaluation call has them;
-* ``jax side``: the same loop with ``Physics.tick`` replaced by one that returns the data of its first call
-  without stepping: the controller, the policy, the task's hooks and the callbacks' own cost;
+* ``loop``: evaluation's loop on the task built with the C backend (``rollout.run_until_done_batch`` of
+  ``rollout.policy_actor`` under ``rollout.batched``; ``run.py``'s ``c-policy`` mode) with an untrained
+  CPU-size policy, ``--steps`` policy steps of 25 ticks, reset and batches included as an evaluation call
+  has them;
+* ``jax side``: the same loop with ``physics.mujoco_c.Group.step`` (a group's tick in C) replaced by one
+  that returns the data of its first call without stepping: the controller, the policy, the task's hooks
+  and the callbacks' own cost;
 * ``controller``: the architecture's controller with its kinematics, vmapped over one device's slice, in a
   scan of 25 ticks whose data depends on the carry (so XLA cannot hoist it out of the loop);
 * ``physics, one batch alone`` and ``physics, all batches at once`` (one Python thread each; ``Batch.step``
-  releases the GIL): ``Batch.step`` of the batches the loop ended with, with the last torques held.
+  releases the GIL): ``Batch.step`` of the batches the loop ended with, with the last controls held.
   Their difference is what the cores take from each other (shared caches, or SMT siblings).
 
 Every row is timed ``--reps`` times, alternating, and the fastest is reported (all are in the JSON): these
 machines are shared, and a row's time moves by tens of percent from minute to minute. ``--profile``
-adds the JAX side's ops by kind and scope (``benchmarks/kernels.py``), with one XLA device.
+adds the JAX side's ops by kind and scope (``benchmarks/kernels.py``) over the whole loop with the physics
+held, with one XLA device.
 """
 
 from __future__ import annotations
@@ -47,51 +51,65 @@ def main(argv=None):
     if args.profile:
         os.environ["WAVEJAX_CPU_DEVICES"] = "1"
 
-    from wavejax.cli import _setup_jax
+    import wavejax  # XLA flags first (wavejax.env), then jax
 
-    _setup_jax(cache=True)
+    wavejax.env.enable_cache()
     import jax
     import jax.numpy as jnp
     import mujoco
     import numpy as np
 
     import run as run_bench
-    from wavejax import controllers, native, policy, rollout, tasks
+    from wavejax import controllers, robot as robot_lib, rollout, tasks
+    from wavejax.physics import mujoco_c
     from wavejax.tasks.base import TICKS
 
-    task = tasks.make(args.task, arch=args.arch)
+    task = tasks.make(args.task, arch=args.arch, backend="c")
+    sims = task.physics.sims
     params = task.default_params()
     pcfg, pparams = run_bench.untrained_policy(task)
-    runner = native.Rollouts(task, params, native.policy_driver(task, policy.memory(pcfg), pcfg.obs_keys),
-                             horizon=args.steps)
+    actor = rollout.policy_actor(task, params, pcfg)
+    chunk = rollout.default_chunk(task.backend, args.batch)
+    shards = rollout.shard_count(args.batch // chunk, chunk, backend=task.backend)
+
+    def episodes(keys, sim_ids, pparams):
+        ts = rollout.run_until_done_batch(task, lambda _: (params, actor, pparams), keys, horizon=args.steps,
+                                          sims=sim_ids)
+        return ts.t
+
+    runner = jax.jit(lambda keys, pp: rollout.batched(lambda k, s: episodes(k, s, pp), keys, chunk,
+                                                      per_chunk=True, backend=task.backend))
     keys = jax.random.split(jax.random.key(0), args.batch)
-    shards = rollout.shard_count(args.batch, 1, runner.devices)
     ticks = args.steps * TICKS
 
-    real_tick = native.Physics.tick
-    held: dict[int, tuple] = {}
+    real_step = mujoco_c.Group.step
+    held: dict[int, np.ndarray] = {}
 
-    def held_tick(self, tau, fingers, active):
+    def held_step(self, ctrl, active):
         if id(self) not in held:
-            held[id(self)] = (self.fields(), self.bad.copy())
+            held[id(self)] = self.rows()
         return held[id(self)]
 
-    def loop(tick):
-        native.Physics.tick = tick
+    def loop(step):
+        mujoco_c.Group.step = step
         try:
             t0 = time.perf_counter()
-            r = runner.run(keys, pparams)
-            return time.perf_counter() - t0, int(r["steps"].min())
+            steps = jax.block_until_ready(runner(keys, pparams))
+            return time.perf_counter() - t0, int(np.asarray(steps).min())
         finally:
-            native.Physics.tick = real_tick
+            mujoco_c.Group.step = real_step
 
     # the controller on one device's slice, fed data that moves with the carry
-    width = args.batch // shards
+    width = chunk
     controller = controllers.CONTROLLERS[task.arch.controller]
     tau_limit = jnp.asarray(task.robot.tau_limit, jnp.float32)
 
+    def kin(f):
+        """The controller's kinematics of one simulation's fields, as the loop's tick computes them."""
+        d = mujoco_c.CData(f, f, jnp.int32(0), jnp.int32(0), jnp.bool_(False))
+        return robot_lib.kinematics(task.model, task.robot, d, task.physics.arm_mass(task.model, task.robot, d))
+
     def controller_fn(fields):
-        kin = lambda f: runner._kinematics(f)  # noqa: E731
         cmd = jnp.full((width, 6), 0.1, jnp.float32)
 
         def tick(cs, _):
@@ -104,18 +122,20 @@ def main(argv=None):
         cs0 = jax.vmap(lambda f: controllers.init_state(kin(f)))(fields)
         return jax.lax.scan(tick, cs0, None, length=TICKS)[0]
 
-    loop(real_tick)  # compile
-    loop(held_tick)
+    loop(real_step)  # compile
+    loop(held_step)
     held.clear()
-    fields = jax.tree.map(jnp.asarray, runner._sims[0].fields())
+    groups = lambda: list(sims.groups.values())  # noqa: E731  (the batches of the last loop, one per device)
+    first = groups()[0]
+    fields = jax.vmap(lambda r: sims.layout.unpack(r)[0])(jnp.asarray(first.rows()))
     ctrl = jax.jit(controller_fn)
     jax.block_until_ready(ctrl(fields))
 
-    def step_batches(sims, n=50):
-        def go(s):
+    def step_batches(batches, n=50):
+        def go(g):
             for _ in range(n):
-                s.batch.step(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        threads = [threading.Thread(target=go, args=(s,)) for s in sims]
+                g.batch.step(stage=mujoco.mjtStage.mjSTAGE_VEL)
+        threads = [threading.Thread(target=go, args=(g,)) for g in batches]
         t0 = time.perf_counter()
         for t in threads:
             t.start()
@@ -126,18 +146,18 @@ def main(argv=None):
     rows = ("loop", "jax side", "controller", "physics, one batch alone", "physics, all batches at once")
     times = {k: [] for k in rows}
     for _ in range(args.reps):
-        s, done = loop(real_tick)
+        s, done = loop(real_step)
         times["loop"].append(s / ticks)
         held.clear()
-        s, _ = loop(held_tick)
+        s, _ = loop(held_step)
         times["jax side"].append(s / ticks)
         t0 = time.perf_counter()
         for _ in range(10):
             jax.block_until_ready(ctrl(fields))
         # one device's slice: the devices run their controllers side by side
         times["controller"].append((time.perf_counter() - t0) / 10 / TICKS)
-        times["physics, one batch alone"].append(step_batches(runner._sims[:1]))
-        times["physics, all batches at once"].append(step_batches(runner._sims))
+        times["physics, one batch alone"].append(step_batches(groups()[:1]))
+        times["physics, all batches at once"].append(step_batches(groups()))
 
     best = {k: min(v) * 1e3 for k, v in times.items()}
     print(f"# {task.name} {args.arch}, batch {args.batch} over {shards} XLA devices ({width} each), "
@@ -153,25 +173,14 @@ def main(argv=None):
     if args.profile:
         import kernels
 
-        captured = []
-        make = runner._step_fn
-
-        def capture(n):
-            fn = make(n)
-
-            def call(*a):
-                captured.append(a)
-                return fn(*a)
-            return call
-        runner._step_fn = capture
-        loop(held_tick)
-        runner._step_fn = make
-        native.Physics.tick = held_tick
+        held.clear()
+        mujoco_c.Group.step = held_step
         try:
-            r = kernels.profile(make(shards), captured[0], reps=3, top=40)
+            r = kernels.profile(runner, (keys, pparams), reps=3, top=40)
         finally:
-            native.Physics.tick = real_tick
-        kernels.print_report(f"the JAX side of one policy step ({TICKS} ticks), batch {args.batch}", r)
+            mujoco_c.Group.step = real_step
+        kernels.print_report(f"the JAX side of the loop ({args.steps} policy steps of {TICKS} ticks, physics held), "
+                             f"batch {args.batch}", r)
         out["profile"] = r
     if args.json:
         with open(args.json, "w") as f:

@@ -7,7 +7,8 @@
     ... [--reps 5] [--top 25 (0: every op)] [--json out.json] [--hlo optimised.hlo.txt]
 
 ``train`` profiles ``bench_train``'s train step (forward over windows, loss, backward, clipping, AdamW);
-``loop`` profiles ``run.py``'s batched episode (``--steps`` policy steps of 25 fused physics ticks).
+``loop`` profiles ``run.py``'s batched episode on MJX (``--steps`` policy steps of 25 fused physics ticks;
+for the C backend's loop, ``c_tick.py --profile``).
 
 The call is compiled and run once (on a GPU with XLA's command buffers off, unless ``--command-buffers``:
 inside a CUDA graph a kernel carries the graph's name, not its own op's), then ``--reps`` calls are traced
@@ -209,10 +210,8 @@ def train_target(args):
     import bench_train
     import jax
 
-    from wavejax.cli import MODEL_SIZES
-
-    step, state = bench_train.make_step(MODEL_SIZES[args.size], args.batch, args.obs_dim, args.action_dim,
-                                        args.dropout, args.dtype)
+    step, state = bench_train.make_step(bench_train.size_fields(args.size), args.batch, args.obs_dim,
+                                        args.action_dim, args.dropout, args.dtype)
     return step, (*state, jax.random.key(2))
 
 
@@ -222,20 +221,21 @@ def loop_target(args):
 
     from wavejax import rollout, tasks
 
-    task = tasks.make(args.task, arch=args.arch, physics=tasks.parse_physics(args.physics))
+    task = tasks.make(args.task, arch=args.arch, physics=tasks.parse_physics(args.physics), backend="mjx")
     episode = run_bench.episode_fn(task, args.mode, args.steps, args.policy_size)
-    if episode is None:
-        raise SystemExit(f"--mode {args.mode} is not available for task {args.task!r}")
     keys = jax.random.split(jax.random.key(0), args.batch)
-    return jax.jit(lambda k: rollout.batched(episode, k, args.chunk or args.batch, per_chunk=True)), (keys,)
+    return jax.jit(lambda k: rollout.batched(episode, k, args.chunk or args.batch, per_chunk=True,
+                                             backend=task.backend)), (keys,)
 
 
 def main(argv=None):
+    import bench_train  # benchmarks/bench_train.py: stdlib only at import
     import run as run_bench  # benchmarks/run.py: stdlib only at import
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("target", choices=("train", "loop"))
-    ap.add_argument("--size", default="wipe", help="train: policy size (cli.MODEL_SIZES)")
+    ap.add_argument("--size", default="wipe", choices=bench_train.SIZES,
+                    help="train: policy size (cpu, or a task's size in the paper)")
     ap.add_argument("--batch", type=int, default=None, help="train: windows (300); loop: environments (16384)")
     ap.add_argument("--obs-dim", type=int, default=40)
     ap.add_argument("--action-dim", type=int, default=7)
@@ -243,7 +243,7 @@ def main(argv=None):
     ap.add_argument("--dtype", default="float32", help="train: the policy's compute dtype")
     ap.add_argument("--task", default="lift")
     ap.add_argument("--arch", default="WA")
-    ap.add_argument("--mode", default="policy", choices=run_bench.MODES)
+    ap.add_argument("--mode", default="policy", choices=run_bench.MJX_MODES)
     ap.add_argument("--steps", type=int, default=4, help="loop: policy steps per call")
     ap.add_argument("--policy-size", default="cpu", choices=("cpu", "paper"))
     ap.add_argument("--chunk", type=int, default=None, help="loop: environments per vmap (all of them)")
@@ -255,14 +255,12 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--hlo", default=None, help="write the optimised HLO text here")
     args = ap.parse_args(argv)
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from wavejax.cli import CPU_DEVICES_ENV, set_xla_flags
-
-    os.environ.setdefault(CPU_DEVICES_ENV, "1")
+    # before wavejax is imported: it sets XLA's flags, the host device count among them (wavejax.env)
+    os.environ.setdefault("WAVEJAX_CPU_DEVICES", "1")
     if not args.command_buffers:
         # CUDA graphs hide the kernels' own HLO names behind the graph's; off, each kernel is attributed.
         os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_gpu_enable_command_buffer="
-    set_xla_flags()
+    import wavejax  # sets XLA's flags (wavejax.env), before jax is imported
     if args.target == "train":
         args.batch = args.batch or 300
         fn, fargs = train_target(args)
@@ -274,7 +272,7 @@ def main(argv=None):
                  f"({25 * args.steps} physics ticks) a call, policy size {args.policy_size}")
     r = profile(fn, fargs, args.reps, args.top, args.hlo)
     r["config"] = vars(args)
-    r["code"] = run_bench.code_version()
+    r["code"] = run_bench.code_version() | {"version": wavejax.__version__}
     print_report(title, r)
     print(f"code: {r['code']}")
     if args.json:

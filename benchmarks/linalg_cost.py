@@ -26,15 +26,11 @@ def main(argv=None):
     ap.add_argument("--calls", type=int, default=100, help="calls timed per rep")
     args = ap.parse_args(argv)
 
-    from wavejax.cli import _setup_jax
-
-    _setup_jax(cache=False)
+    from wavejax import controllers  # first: importing wavejax sets XLA's flags (wavejax.env), before jax
     import jax
     import jax.numpy as jnp
     import numpy as np
     from jax.scipy.linalg import solve_triangular
-
-    from wavejax import controllers
 
     rng = np.random.default_rng(0)
     a = rng.normal(size=(args.batch, 7, 7)).astype(np.float32)

@@ -1,4 +1,5 @@
-"""Where a Lift physics tick spends its time: each stage of ``physics_tick`` timed alone, vmapped.
+"""Where a Lift physics tick spends its time on MJX: each stage of a tick (``wavejax.tasks.base``: the
+backend's ``sense``, the controller, then ``advance``; here MJX's stages one by one) timed alone, vmapped.
 
     python benchmarks/profile_tick.py [--batch 500] [--reps 25]
 
@@ -15,18 +16,17 @@ import argparse
 import os
 import time
 
-from wavejax.cli import CPU_DEVICES_ENV, set_xla_flags
-
 # One XLA device: the stages are timed on states that rollout.batched would otherwise spread over several
-# host devices, next to a model batch on one, which jit refuses to mix.
-os.environ.setdefault(CPU_DEVICES_ENV, "1")
-set_xla_flags()
+# host devices, next to a model batch on one, which jit refuses to mix. Set before wavejax is imported, which
+# sets XLA's flags (wavejax.env).
+os.environ.setdefault("WAVEJAX_CPU_DEVICES", "1")
 
+# first: importing wavejax sets XLA's flags (wavejax.env), before jax
+from wavejax import controllers, robot as robot_lib, rollout, tasks  # noqa: E402
+from wavejax.physics import mjx as mjx_physics  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from mujoco import mjx  # noqa: E402
-
-from wavejax import controllers, robot as robot_lib, rollout, tasks  # noqa: E402
 
 
 def main():
@@ -38,7 +38,7 @@ def main():
     ap.add_argument("--only", nargs="*", default=None, help="substrings of the stage names to time")
     args = ap.parse_args()
 
-    task = tasks.make(args.task, arch="WA")
+    task = tasks.make(args.task, arch="WA", backend="mjx")
     p = task.default_params()
     rb = task.robot
     keys = jax.random.split(jax.random.key(0), args.batch)
@@ -60,7 +60,7 @@ def main():
         return d.replace(ctrl=d.ctrl.at[rb.arm_ctrl].set(tau))
 
     def solve(m, d):
-        return mjx.solve(m, d) if d._impl.efc_J.size else d.replace(qacc=d.qacc_smooth)
+        return mjx.solve(m, d) if mjx_physics.constraint_rows(d) else d.replace(qacc=d.qacc_smooth)
 
     stages = {
         "fwd_position (kinematics, com, crb, collision, constraint rows)": lambda m, d, cs: mjx.fwd_position(m, d),

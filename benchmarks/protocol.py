@@ -2,7 +2,7 @@
 
     python benchmarks/protocol.py [--tasks lift door wipe] [--archs MA WA WA_OSC WA_INT]
                                   [--seeds 10] [--envs 50] [--chunk N] [--size paper|cpu]
-                                  [--horizon-scale 1.0] [--physics iterations=4 ...] [--backend mjx|c]
+                                  [--horizon-scale 1.0] [--physics iterations=4 ...] [--backend mjx|c|auto]
                                   [--attention window|stream] [--json out.json]
 
 Each evaluation is ``wavejax.evaluate.evaluate`` (the function ``wavejax evaluate`` calls) on a randomly
@@ -14,8 +14,11 @@ cache must not grow on the repeat. A random policy rarely succeeds, so its
 episodes run towards the horizon (``mean_steps`` says how far they got): close to the worst case for a
 trained policy, whose episodes stop once every one in the batch is done.
 
-``--backend c`` steps the physics in mujoco C (``wavejax.native``; CPU, every task), the whole batch at
-once. Prints one row per evaluation and the totals (compile and steady state apart); ``--json`` keeps them.
+``--backend`` is the physics backend the task is built with (``tasks.make(..., backend=...)``,
+``wavejax.physics``): ``mjx`` (the default), ``c`` (mujoco C: the CPU's cores, every task), or ``auto``
+(C on a CPU, MJX elsewhere); the chunks are ``rollout.default_chunk``'s for the backend unless
+``--chunk``. Prints one row per evaluation and the totals (compile and steady state apart); ``--json``
+keeps them.
 """
 
 from __future__ import annotations
@@ -43,30 +46,32 @@ def device_name() -> str:
     return getattr(d, "device_kind", d.platform)
 
 
-def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int, chunk: int,
+def evaluate_random(task_name: str, arch: str, size: str, seeds: int, envs: int, chunk: int | None,
                     horizon_scale: float, physics: dict | None = None, backend: str = "mjx",
                     attention: str = "window") -> dict:
+    """One evaluation of a random policy, twice; ``chunk`` None: ``rollout.default_chunk`` of the task's
+    backend."""
     import jax
 
-    from wavejax import cli, evaluate, policy, tasks
+    from wavejax import evaluate, policy, rollout, tasks
 
-    task = tasks.make(task_name, arch=arch, physics=physics)
+    task = tasks.make(task_name, arch=arch, physics=physics, backend=backend)
     p = task.default_params()
     keys = policy.obs_keys_for(task, arch)
-    sizes = cli.MODEL_SIZES[task_name if size == "paper" else "cpu"]
+    sizes = tasks.model_size(task_name, size)
     pcfg = policy.PolicyConfig(arch=arch, obs_keys=keys, dropout=0.0, action_dim=7 if task.has_gripper else 6,
                                attention=attention, **sizes)
     obs = jax.eval_shape(task.reset, p, jax.random.key(0)).obs
     pparams = policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
     horizon = max(1, int(round(task.horizon * horizon_scale)))
-    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=min(chunk, seeds * envs), horizon=horizon,
-                              backend=backend)
-    fn = evaluate.make_eval_fn(task, p, pcfg, cfg.chunk, cfg.horizon, backend)
+    cfg = evaluate.EvalConfig(seeds=seeds, envs=envs, chunk=rollout.default_chunk(task.backend, seeds * envs, chunk),
+                              horizon=horizon)
+    fn = evaluate.make_eval_fn(task, p, pcfg, cfg.chunk, cfg.horizon)
     first = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
     again = evaluate.evaluate(task, pcfg, pparams, cfg, params=p, eval_fn=fn)
     if fn._cache_size() != 1:
         raise RuntimeError(f"{task_name} {arch}: recompiled on a repeated call (cache size {fn._cache_size()})")
-    return {"task": task_name, "arch": arch, "backend": backend, "size": size, "attention": attention,
+    return {"task": task_name, "arch": arch, "backend": task.backend, "size": size, "attention": attention,
             "rollouts": cfg.rollouts, "horizon": horizon,
             "chunk": cfg.chunk, "first_s": first["seconds"], "steady_s": again["seconds"],
             "compile_s": round(first["seconds"] - again["seconds"], 2), "mean_steps": again["mean_steps"],
@@ -83,29 +88,25 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--envs", type=int, default=50)
     ap.add_argument("--chunk", type=int, default=None,
-                    help="vmap width (the batch runs in chunks of this; default 500 on an accelerator, and on CPU "
-                    "evaluate's default 50: a 500-wide rollout on the CPU stopped using it and hung, "
+                    help="vmap width (the batch runs in chunks of this; default the backend's, rollout.default_chunk: "
+                    "on an accelerator and for mujoco C one chunk per device, and for MJX on a CPU up to 50, since "
+                    "a 500-wide rollout there stopped using the CPU and hung, "
                     "docs/performance.md#cpu-devices-and-chunks)")
     ap.add_argument("--size", default="paper", choices=["paper", "cpu"])
     ap.add_argument("--horizon-scale", type=float, default=1.0, help="fraction of each task's horizon")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=4 ls_iterations=4")
-    ap.add_argument("--backend", default="mjx", help="mjx, or c: the physics in mujoco C (wavejax.native)")
+    ap.add_argument("--backend", default="mjx", choices=("mjx", "c", "auto"),
+                    help="the task's physics backend (wavejax.physics): mjx, c (mujoco C), or auto (c on a CPU)")
     ap.add_argument("--attention", default="window", choices=run_bench.ATTENTIONS,
                     help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
-    from wavejax.cli import _setup_jax
-
-    _setup_jax(cache=False)
+    from wavejax import tasks  # first: importing wavejax sets XLA's flags (wavejax.env), before jax
     import jax
 
-    from wavejax import evaluate, tasks
-
     physics = tasks.parse_physics(args.physics)
-    if args.chunk is None:
-        args.chunk = evaluate.EvalConfig.chunk if jax.default_backend() == "cpu" else 500
 
     rows = []
     header = f"{'task':5} {'arch':7} {'rollouts':>8} {'horizon':>7} {'steps':>7} {'compile s':>9} " \

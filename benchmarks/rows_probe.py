@@ -3,7 +3,7 @@
 
     python benchmarks/rows_probe.py [--batch 500] [--chunk 50] [--steps 4] [--json out.json]
 
-A speed probe only: each variant changes the Panda (SPEC's robot has joint limits and ``frictionloss``
+A speed probe only: each variant changes the Panda (the Panda of docs/spec.md §9 has joint limits and ``frictionloss``
 0.1), so none is offered as a setting, and none is checked for accuracy. It says how much of the CPU loop
 target (docs/performance.md#constraint-rows) is in reach by cutting the robot's own rows:
 
@@ -56,15 +56,13 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
-    from wavejax.cli import _setup_jax
-
-    _setup_jax(cache=False)
+    from wavejax import tasks  # first: importing wavejax sets XLA's flags (wavejax.env), before jax
     import jax
     import mujoco
     from mujoco import mjx
 
     import run as run_bench
-    from wavejax import tasks
+    from wavejax.physics import mjx as mjx_physics
     from wavejax.tasks import base, lift
 
     rows = []
@@ -72,8 +70,8 @@ def main(argv=None):
         model = tasks.mj_model("lift", BASE)
         for patch in patches:
             patch(model)
-        task = base.build(lift.make_spec(model), model, arch="WA")
-        nefc = int(mjx.make_data(task.model)._impl.efc_J.shape[0])
+        task = base.build(lift.make_spec(model), model, arch="WA", backend="mjx")
+        nefc = mjx_physics.constraint_rows(mjx.make_data(task.model))
         r = run_bench.bench_wavejax(task, "physics", args.batch, args.steps, args.chunk)
         r.update(variant=name, rows=nefc, devices=jax.local_device_count())
         rows.append(r)

@@ -1,4 +1,4 @@
-"""Throughput of wavejax's batched rollouts next to native mujoco C, for any registered task.
+"""Throughput of wavejax's batched rollouts next to mujoco C's own rollout, for any registered task.
 
     python benchmarks/run.py [--tasks lift ...] [--batches 1 64 500] [--devices 1 2]
                              [--modes teleop policy] [--json out.json] [--plot out.png]
@@ -12,26 +12,29 @@ Where robosuite is importable (by this interpreter, or by ``--robosuite-python``
 is a second baseline, measured in the same run: its environment of the task, one environment, its OSC_POSE
 controller (``benchmarks/robosuite_baseline.py``), and the table gains a column of ratios to it. Modes:
 
-* ``teleop``: the collection loop, a scripted operator moving the wave master, physics and the
-  controller fused in every 2 ms tick (``rollout.teleop_actor``); tasks with no operator are skipped;
-* ``policy``: the evaluation loop, a randomly initialised policy (``--policy-size``: the ``cpu`` size, or
-  ``paper``, the paper's size for the task) (``rollout.policy_actor``) deciding every 20 Hz step, then the
-  same 25 fused ticks. Next to ``teleop`` (no network) it shows what the policy costs;
+* ``teleop``: the collection loop on MJX, a scripted operator (``tasks.operator``) moving the wave master,
+  physics and the controller fused in every 2 ms tick (``rollout.teleop_actor``);
+* ``policy``: the evaluation loop on MJX, a randomly initialised policy (``--policy-size``: the ``cpu``
+  size, or ``paper``, the paper's size for the task) (``rollout.policy_actor``) deciding every 20 Hz step,
+  then the same 25 fused ticks. Next to ``teleop`` (no network) it shows what the policy costs;
 * ``physics``: MJX alone, ``mjx.step`` 25 times a step, from the task's own reset states (the episodes
   the other modes start) with the arm's motors holding the reset pose's gravity torques and the fingers
   open: the same model and contacts without the controller, the policy or the task's bookkeeping, so the
   floor under the other two modes on the same backend. (The mujoco C baseline starts from ``qpos0`` with
   zero control, where the arm falls: its contacts are not the task's.)
-* ``c-policy``: the ``policy`` mode's loop, the same net and params, with the physics in mujoco C
-  (``wavejax.native.Rollouts``, the ``--backend c`` of evaluation): the controller and policy in JAX, each
-  tick's physics in a ``mujoco.batch.Batch``, the whole batch at once over the XLA devices (no chunks).
-  Its timed call includes the reset and building the batches, as an evaluation call does. A task it cannot
-  run is skipped, with the reason on stderr (all three tasks run).
+* ``c-policy``: the ``policy`` mode's net and params on the task built with the mujoco C physics backend
+  (``tasks.make(..., backend="c")``), run by the loop evaluation runs (``evaluate.make_eval_fn``):
+  ``rollout.run_until_done_batch`` over ``rollout.policy_actor`` under ``rollout.batched``, in the chunks
+  ``rollout.default_chunk`` gives (one per XLA device). The controller, policy and task hooks are JAX;
+  each tick's physics is one call into a ``mujoco.batch.Batch`` per chunk. An episode stops stepping once
+  it is done, so the rate counts the steps taken. Its timed call includes the reset and building the
+  batches, as an evaluation call does. A task the C backend cannot run is skipped, with the reason on
+  stderr (all three tasks run).
 
-``teleop`` and ``policy`` run ``rollout.run_episodes`` for ``--steps`` policy steps, and all three modes go
-through ``rollout.batched`` (the function evaluation and collection use), so what is measured is what they
-get. A rollout whose state went non-finite is counted (``nan_rollouts`` in the JSON) and reported on
-stderr. Each ``--devices`` value runs in its own process (XLA's host device count is fixed when jax is
+``teleop`` and ``policy`` run ``rollout.run_episodes`` for ``--steps`` policy steps, ``c-policy``
+``rollout.run_until_done_batch`` up to ``--steps``, and every mode goes through ``rollout.batched`` (the
+function evaluation and collection use), so what is measured is what they get. A rollout whose state went
+non-finite is counted (``nan_rollouts`` in the JSON) and reported on stderr. Each ``--devices`` value runs in its own process (XLA's host device count is fixed when jax is
 imported), with ``WAVEJAX_CPU_DEVICES`` set. ``--plot`` saves the scaling curves (throughput vs batch, one line per device count) if matplotlib is
 importable.
 """
@@ -49,12 +52,17 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+#: XLA_FLAGS as this process found them: ``import wavejax`` adds this process's host device count to them,
+#: and each worker must choose its own (``$WAVEJAX_CPU_DEVICES``)
+XLA_FLAGS_AT_START = os.environ.get("XLA_FLAGS")
 
 TICKS = 25
 #: ``wavejax.policy.ATTENTIONS``, spelled out so that argparse runs before jax is imported (tests/test_policy.py
 #: checks they agree)
 ATTENTIONS = ("window", "stream")
 MODES = ("teleop", "policy", "physics", "c-policy")
+#: the modes that run on MJX (``episode_fn``); ``c-policy`` runs on the mujoco C backend
+MJX_MODES = ("teleop", "policy", "physics")
 
 
 def cpu_name() -> str:
@@ -129,32 +137,33 @@ def bench_robosuite(task_name: str, python: str, steps: int) -> dict | None:
 
 def untrained_policy(task, policy_size: str = "cpu", attention: str = "window"):
     """(config, params) of the freshly initialised policy the ``policy`` mode runs: the task's default
-    observations, ``policy_size`` one of ``cli.MODEL_SIZES`` (``"paper"``: the task's own), and
+    observations, ``policy_size`` one of ``tasks.SIZES`` (``"cpu"``, or ``"paper"``: the task's own), and
     ``attention`` one of ``policy.ATTENTIONS``."""
     import jax
 
-    from wavejax import cli, policy
+    from wavejax import policy, tasks
 
     keys = policy.obs_keys_for(task, task.arch.name)
     pcfg = policy.PolicyConfig(arch=task.arch.name, obs_keys=keys, dropout=0.0, attention=attention,
                                action_dim=7 if task.has_gripper else 6,
-                               **cli.MODEL_SIZES[task.name if policy_size == "paper" else policy_size])
+                               **tasks.model_size(task.name, policy_size))
     obs = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
     return pcfg, policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys))
 
 
 def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu", attention: str = "window"):
-    """(keys (B,) -> final qpos (B, nq)) running ``steps`` policy steps of ``mode`` over a batch; None if the
-    task lacks it."""
+    """``(keys (B,), sims (B,)) -> final qpos (B, nq)`` running ``steps`` policy steps of ``mode`` (one of
+    :data:`MJX_MODES`) over a chunk: the ``fn`` of ``rollout.batched(..., per_chunk=True)``. ``task`` is
+    built with the MJX backend."""
     import jax
 
-    from wavejax import operators, rollout
+    from wavejax import rollout, tasks
 
+    if task.backend != "mjx":
+        raise ValueError(f"mode {mode!r} runs on MJX; the task's backend is {task.backend!r}")
     p = task.default_params()
     if mode == "teleop":
-        if task.name not in operators.OPERATORS:
-            return None
-        actor = rollout.teleop_actor(task, p, operators.make(task.name))
+        actor = rollout.teleop_actor(task, p, tasks.operator(task.name))
         actor_input = rollout.empty_script(steps)
     elif mode == "policy":
         pcfg, actor_input = untrained_policy(task, policy_size, attention)
@@ -175,12 +184,12 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu", attention:
             d, _ = jax.lax.scan(tick, d, None, length=steps * TICKS)
             return d.qpos  # bench_wavejax counts the non-finite rows
 
-        return jax.vmap(episode)
+        return lambda keys, sims: jax.vmap(episode)(keys)
     else:
-        raise ValueError(f"mode = {mode!r}; allowed: {MODES}")
+        raise ValueError(f"mode = {mode!r}; allowed: {MJX_MODES}")
 
-    def episodes(keys):
-        ts, _ = rollout.run_episodes(task, lambda _: (p, actor, actor_input), keys, horizon=steps)
+    def episodes(keys, sims):
+        ts, _ = rollout.run_episodes(task, lambda _: (p, actor, actor_input), keys, horizon=steps, sims=sims)
         return ts.data.qpos
 
     return episodes
@@ -194,11 +203,9 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
     from wavejax import rollout
 
     episode = episode_fn(task, mode, steps, policy_size, attention)
-    if episode is None:
-        return None
     chunk = max(c for c in range(1, min(chunk, batch) + 1) if batch % c == 0)  # widest that divides
     keys = jax.random.split(jax.random.key(0), batch)
-    fn = jax.jit(lambda k: rollout.batched(episode, k, chunk, per_chunk=True))
+    fn = jax.jit(lambda k: rollout.batched(episode, k, chunk, per_chunk=True, backend=task.backend))
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys))
     first = time.perf_counter() - t0
@@ -209,7 +216,7 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
     nan = int(np.sum(~np.all(np.isfinite(np.asarray(qpos)), axis=-1)))
     if nan:
         print(f"# {task.name} {mode} batch {batch}: {nan} of {batch} rollouts went non-finite", file=sys.stderr)
-    shards = rollout.shard_count(batch // chunk, chunk)
+    shards = rollout.shard_count(batch // chunk, chunk, backend=task.backend)
     rate = batch * steps * TICKS / run_s
     return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
             "run_s": run_s, "cpu_s": cpu_s,
@@ -217,60 +224,74 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
             "nan_rollouts": nan}
 
 
-def bench_native(task, batch: int, steps: int, policy_size: str = "cpu", attention: str = "window"):
-    """The ``c-policy`` mode: ``steps`` policy steps of an untrained policy, physics in mujoco C."""
+def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", attention: str = "window"):
+    """The ``c-policy`` mode: up to ``steps`` policy steps of an untrained policy on ``task`` (built with the
+    mujoco C backend), through evaluation's loop: ``rollout.run_until_done_batch`` under
+    ``rollout.batched``, chunked by ``rollout.default_chunk``."""
     import jax
+    import numpy as np
 
-    from wavejax import native, policy, rollout
+    from wavejax import rollout
 
+    p = task.default_params()
     pcfg, pparams = untrained_policy(task, policy_size, attention)
-    try:
-        runner = native.Rollouts(task, task.default_params(), native.policy_driver(task, policy.memory(pcfg), pcfg.obs_keys),
-                                 horizon=steps)
-    except NotImplementedError as e:
-        print(f"# {task.name}: c-policy skipped: {e}", file=sys.stderr)
-        return None
+    actor = rollout.policy_actor(task, p, pcfg)
+    chunk = rollout.default_chunk(task.backend, batch)
+
+    def run(keys, sims, pparams):
+        ts = rollout.run_until_done_batch(task, lambda _: (p, actor, pparams), keys, horizon=steps, sims=sims)
+        return ts.t, ts.nan
+
+    fn = jax.jit(lambda keys, pparams: rollout.batched(lambda k, sims: run(k, sims, pparams), keys, chunk,
+                                                       per_chunk=True, backend=task.backend))
     keys = jax.random.split(jax.random.key(0), batch)
     t0 = time.perf_counter()
-    runner.run(keys, pparams)
+    jax.block_until_ready(fn(keys, pparams))
     first = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
-    r = runner.run(keys, pparams)
+    ran_steps, nans = jax.block_until_ready(fn(keys, pparams))
     run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    assert runner._cache_size() == 1, "recompiled on a repeated call"
-    nan = int(r["nan"].sum())
+    assert fn._cache_size() == 1, "recompiled on a repeated call"
+    nan = int(np.sum(np.asarray(nans)))
     if nan:
         print(f"# {task.name} c-policy batch {batch}: {nan} of {batch} rollouts went unstable", file=sys.stderr)
-    ran = int(r["steps"].sum())  # episodes that ended early (a success) stop stepping
+    ran = int(np.sum(np.asarray(ran_steps)))  # episodes that ended early (a success) stop stepping
     rate = ran * TICKS / run_s
     return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
-            "run_s": run_s, "cpu_s": cpu_s, "physics_steps_per_cpu_s": ran * TICKS / cpu_s, "chunk": batch,
-            "shards": rollout.shard_count(batch, 1), "nan_rollouts": nan}
+            "run_s": run_s, "cpu_s": cpu_s, "physics_steps_per_cpu_s": ran * TICKS / cpu_s, "chunk": chunk,
+            "shards": rollout.shard_count(batch // chunk, chunk, backend=task.backend), "nan_rollouts": nan}
 
 
 def worker(args) -> list[dict]:
     """Runs in a process whose XLA device count was fixed by ``$WAVEJAX_CPU_DEVICES``."""
-    from wavejax.cli import _setup_jax
+    import wavejax  # XLA flags first (wavejax.env), then jax
 
-    _setup_jax(cache=args.cache)  # XLA flags first, then jax
+    if args.cache:
+        wavejax.env.enable_cache()
     import jax
 
     from wavejax import tasks
 
+    physics = tasks.parse_physics(args.physics)
     rows = []
     for name in args.tasks:
-        task = tasks.make(name, arch=args.arch, physics=tasks.parse_physics(args.physics))
+        made = {}  # backend -> the task built on it
         for mode in args.modes:
+            backend = "c" if mode == "c-policy" else "mjx"
+            if backend not in made:
+                try:
+                    made[backend] = tasks.make(name, arch=args.arch, physics=physics, backend=backend)
+                except NotImplementedError as e:  # the C backend cannot read what the task needs
+                    print(f"# {name}: {mode} skipped: {e}", file=sys.stderr)
+                    made[backend] = None
+            task = made[backend]
+            if task is None:
+                continue
             for batch in args.batches:
                 if mode == "c-policy":
-                    r = bench_native(task, batch, args.steps, args.policy_size, args.attention)
-                    if r is None:
-                        break
+                    r = bench_c_policy(task, batch, args.steps, args.policy_size, args.attention)
                 else:
                     r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size, args.attention)
-                if r is None:
-                    print(f"# {name}: no scripted operator; {mode} mode skipped", file=sys.stderr)
-                    break
                 net = args.policy_size + ("" if args.attention == "window" else f" {args.attention}")
                 r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size, attention=args.attention,
                          backend={"physics": "mjx physics only", "c-policy": "mujoco C + jax policy"}.get(
@@ -293,6 +314,10 @@ def run_workers(args) -> list[dict]:
                    "--attention", args.attention, "--physics", *args.physics]
             cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
+            if XLA_FLAGS_AT_START is None:  # not this process's flags, set by its import of wavejax
+                env.pop("XLA_FLAGS", None)
+            else:
+                env["XLA_FLAGS"] = XLA_FLAGS_AT_START
             subprocess.run(cmd, env=env, check=True)
             with open(out) as f:
                 rows += json.load(f)
@@ -332,7 +357,9 @@ def main(argv=None):
                     help="XLA host device counts to run (one process each)")
     ap.add_argument("--modes", nargs="+", default=["teleop", "policy"], choices=MODES)
     ap.add_argument("--steps", type=int, default=4, help="policy steps per timed call (x25 ticks)")
-    ap.add_argument("--chunk", type=int, default=50, help="vmap width inside rollout.batched")
+    ap.add_argument("--chunk", type=int, default=50,
+                    help="vmap width inside rollout.batched, for the MJX modes (c-policy: rollout.default_chunk, "
+                         "one chunk per XLA device)")
     ap.add_argument("--arch", default="WA")
     ap.add_argument("--policy-size", default="cpu", choices=["cpu", "paper"],
                     help="policy mode's network: the cpu preset, or the paper's size for the task")

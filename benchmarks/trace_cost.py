@@ -2,7 +2,8 @@
 loops (``rollout.run_until_done_batch``, ``rollout.run_episodes``: what evaluation, sweeps and collection
 use) against ``vmap`` of the one-environment loops (``run_until_done``, ``run_episode``), in one process.
 
-Both go through ``rollout.batched`` with the same chunks, and the script reports whether their outputs
+Both run on the MJX backend and go through ``rollout.batched`` with the same chunks (the batch-first
+loops as its ``per_chunk`` functions, given each chunk's simulation ids), and the script reports whether their outputs
 are bitwise equal and, where not, by how much they differ (the two are compiled apart, so float rounding
 may differ, and a closed loop grows it). Under vmap a ``while_loop`` or ``scan`` finds which parts of its
 carry are batched by batching its whole body (here 25 MJX ticks with the solver's loops) until that stops
@@ -26,13 +27,13 @@ sys.path[:0] = [os.path.join(HERE, ".."), HERE]
 
 def programs(task_name: str, horizon: int, chunk: int):
     """{name: (batch-first fn, vmapped fn, args builder)} for the evaluation and the collection loops."""
+    # first: importing wavejax sets XLA's flags (wavejax.env), before jax
+    from wavejax import collect, policy, rollout, tasks
+    from wavejax.policy import PolicyConfig
     import jax
     import jax.numpy as jnp
 
-    from wavejax import data, operators, policy, rollout, tasks
-    from wavejax.policy import PolicyConfig
-
-    task = tasks.make(task_name, arch="WA", horizon=horizon)
+    task = tasks.make(task_name, arch="WA", horizon=horizon, backend="mjx")
     p = task.default_params()
     keys = policy.obs_keys_for(task, "WA")
     pcfg = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0, obs_keys=keys,
@@ -44,17 +45,18 @@ def programs(task_name: str, horizon: int, chunk: int):
     actor = rollout.policy_actor(task, p, pcfg)
     # (outcomes, floats): success, NaN and steps taken; the final qpos (and the collection's records)
     outcome = lambda ts, *more: ((ts.success, ts.nan, ts.t), (ts.data.qpos, *more))  # noqa: E731
-    eval_first = lambda k: outcome(rollout.run_until_done_batch(task, lambda _: (p, actor, pp), k))  # noqa: E731
+    eval_first = lambda k, sims: outcome(rollout.run_until_done_batch(task, lambda _: (p, actor, pp), k,  # noqa: E731
+                                                                      sims=sims))
     eval_vmap = lambda k: outcome(rollout.run_until_done(task, p, actor, k, pp))  # noqa: E731
-    out = {"evaluate": (lambda k: rollout.batched(eval_first, k, chunk, per_chunk=True),
-                        lambda k: rollout.batched(eval_vmap, k, chunk), lambda n: (jax.random.split(jax.random.key(0), n),))}
-    if task.name in operators.OPERATORS:
-        tele = rollout.teleop_actor(task, p, operators.make(task.name))
-        col_first = lambda a: outcome(*rollout.run_episodes(task, lambda s: (p, tele, s), *a))  # noqa: E731
-        col_vmap = lambda a: outcome(*rollout.run_episode(task, p, tele, *a))  # noqa: E731
-        out["collect"] = (lambda a: rollout.batched(col_first, a, chunk, per_chunk=True),
-                          lambda a: rollout.batched(col_vmap, a, chunk),
-                          lambda n: ((jax.random.split(jax.random.key(0), n), data.live_scripts(n, horizon)),))
+    out = {"evaluate": (lambda k: rollout.batched(eval_first, k, chunk, per_chunk=True, backend=task.backend),
+                        lambda k: rollout.batched(eval_vmap, k, chunk, backend=task.backend),
+                        lambda n: (jax.random.split(jax.random.key(0), n),))}
+    tele = rollout.teleop_actor(task, p, tasks.operator(task.name))
+    col_first = lambda a, sims: outcome(*rollout.run_episodes(task, lambda s: (p, tele, s), *a, sims=sims))  # noqa: E731
+    col_vmap = lambda a: outcome(*rollout.run_episode(task, p, tele, *a))  # noqa: E731
+    out["collect"] = (lambda a: rollout.batched(col_first, a, chunk, per_chunk=True, backend=task.backend),
+                      lambda a: rollout.batched(col_vmap, a, chunk, backend=task.backend),
+                      lambda n: ((jax.random.split(jax.random.key(0), n), collect.live_scripts(n, horizon)),))
     return out
 
 
@@ -84,16 +86,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the rows here too")
     args = ap.parse_args(argv)
 
-    from wavejax.cli import set_xla_flags
-
-    set_xla_flags()
+    progs = programs(args.task, args.horizon, args.chunk)  # imports wavejax, then jax
     import jax
     import numpy as np
 
     from run import cpu_name
 
     rows = []
-    for name, (first, vmapped, make_args) in programs(args.task, args.horizon, args.chunk).items():
+    for name, (first, vmapped, make_args) in progs.items():
         if name not in args.loops:
             continue
         fn_args = make_args(args.batch)

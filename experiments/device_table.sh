@@ -8,7 +8,7 @@
 #
 # env: TASK (lift), DEMOS (the paper's), DATA / OSC_DATA (datasets to use; collected here when missing),
 #      ARCHS ("MA WA WA_OSC"; WA_INT is always evaluated from WA's training, which is the same computation),
-#      EPOCHS (300), BUDGET (training seconds per architecture), EVAL_EVERY (3), SIZE (the task's),
+#      EPOCHS (300), BUDGET (training seconds per architecture), EVAL_EVERY (3), SIZE (paper: the task's; or cpu),
 #      TRAIN_SET (more TrainConfig overrides, "FIELD=VALUE ..."), MEM_FRACTION (0.2: of the card's memory, per
 #      process), COLLECT_BATCH (512; episodes per collection call: a 512-wide Door collection did not finish
 #      one batch in 585 s on an H100), OUT, SITE.

@@ -11,19 +11,15 @@ A prediction that switches exactly one step after every label is reading the fin
 
 import sys
 
-from wavejax.cli import set_xla_flags
-
-set_xla_flags()
-
+from wavejax import data, policy  # first: importing wavejax sets XLA's flags (wavejax.env), before jax
+from wavejax.config import load_policy
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wavejax import data, policy, train  # noqa: E402
-
 
 def main(path: str) -> None:
-    tcfg, pcfg, params = train.load_policy(path)
+    tcfg, pcfg, params = load_policy(path)
     arrays, _ = data.load(tcfg.dataset)
     split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
     _, val = data.split_demos(len(arrays["length"]), split, tcfg.val_fraction)
@@ -52,4 +48,7 @@ def main(path: str) -> None:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) != 2 or sys.argv[1] in ("-h", "--help"):
+        print(__doc__)
+        sys.exit(0 if len(sys.argv) == 2 else 2)
     main(sys.argv[1])

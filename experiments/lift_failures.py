@@ -1,11 +1,11 @@
 """Where a Lift policy fails: each rollout of a checkpoint sorted into the phase it stopped in.
 
-    python experiments/lift_failures.py CKPT [--envs 20] [--json out.json]
+    python experiments/lift_failures.py CKPT [--envs 20] [--backend auto|mjx|c] [--json out.json]
 
 Runs the checkpoint on the first ``--envs`` environments of the protocol's seed 0 (``evaluate.env_keys``),
-recording every step (``rollout.run_episode``), and reports per environment: the closest approach of the
-gripper to the cube, the first step the policy commanded "close", the gripper-to-cube distance then, and
-the highest the cube got. Each failure gets one phase:
+recording every step (``rollout.run_episodes``, on ``--backend``: auto is mujoco C on a CPU, MJX on a
+GPU), and reports per environment: the closest approach of the gripper to the cube, the first step the
+policy commanded "close", the gripper-to-cube distance then, and the highest the cube got. Each failure gets one phase:
 
 * ``never reached``: the gripper never came within ``--reach`` (2 cm) of the cube's centre;
 * ``reached, never closed``: it came close but the policy never commanded "close";
@@ -18,24 +18,22 @@ import argparse
 import json
 from collections import Counter
 
-from wavejax.cli import set_xla_flags
-
-set_xla_flags()
-
+# first: importing wavejax sets XLA's flags (wavejax.env), before jax
+from wavejax import evaluate, physics as physics_lib, rollout, tasks
+from wavejax.config import load_policy
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wavejax import evaluate, rollout, tasks, train  # noqa: E402
 
-
-def phases(ckpt: str, envs: int, reach: float = 0.02) -> list[dict]:
-    tcfg, pcfg, pparams = train.load_policy(ckpt)
+def phases(ckpt: str, envs: int, reach: float = 0.02, backend: str = "auto") -> list[dict]:
+    tcfg, pcfg, pparams = load_policy(ckpt)
     if tcfg.task != "lift":
         raise ValueError(f"checkpoint {ckpt} is of task {tcfg.task!r}; this script reads Lift rollouts")
-    task = tasks.make("lift", arch=tcfg.arch)
+    task = tasks.make("lift", arch=tcfg.arch, backend=backend)
     params = task.default_params()
     actor = rollout.policy_actor(task, params, pcfg)
-    run = jax.jit(jax.vmap(lambda k: rollout.run_episode(task, params, actor, k, pparams)))
+    # the batch at once: environment i in simulation i (the ids mujoco C's backend keeps them under)
+    run = jax.jit(lambda k: rollout.run_episodes(task, lambda _: (params, actor, pparams), k))
     ts, rec = run(evaluate.env_keys(1, envs))
     valid, grip = np.asarray(rec["valid"]), np.asarray(rec["gripper"])
     dist = np.linalg.norm(np.asarray(rec["obs"]["gripper_to_cube"]), axis=-1)
@@ -61,9 +59,11 @@ def main():
     ap.add_argument("checkpoint")
     ap.add_argument("--envs", type=int, default=20)
     ap.add_argument("--reach", type=float, default=0.02, help="closest approach that counts as reached [m]")
+    ap.add_argument("--backend", default="auto", choices=physics_lib.CHOICES,
+                    help="where the physics runs (wavejax.physics): auto (mujoco C on a CPU, MJX on a GPU), mjx or c")
     ap.add_argument("--json")
     args = ap.parse_args()
-    rows = phases(args.checkpoint, args.envs, args.reach)
+    rows = phases(args.checkpoint, args.envs, args.reach, args.backend)
     print(f"{'env':>4} {'phase':24} {'min dist':>8} {'close at':>8} {'dist then':>9} {'cube rise':>9}")
     for r in rows:
         then = "" if r["dist_at_close"] is None else f"{r['dist_at_close']:.3f}"

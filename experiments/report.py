@@ -14,12 +14,18 @@ The layout it reads (each claim a folder with ``result.json`` and a short README
 - ``paper/paper.json``: the paper's mean and sd per row and architecture (its Tables I-III).
 - ``paper/<row>/result.json``: ``numbers[scale][arch]`` holds ``training_seeds``, a list of one training's
   protocol result each (``mean``, ``sd`` over its evaluation seeds, ``eval_seeds``, ``envs``, ``nan_episodes``),
-  and ``run``, the key of that cell's run in ``command``, ``commit``, ``machine``, ``date`` and ``stale_after``.
+  and ``run``, the key of that cell's run in ``command``, ``commit``, ``machine``, ``date`` and ``source``.
 - ``ablations/<name>/result.json``: ``numbers.variants``, a list of ``{name, task, arch, training_seeds}``.
 - ``benchmarks/<name>/result.json``: ``headline`` (``label``, ``value``, ``unit``) and ``numbers``.
 
-Every folder's ``command``, ``commit``, ``machine``, ``date``, ``config``, ``stale_after`` and ``source`` are
-either single values or mappings from a run's key to its value.
+Every folder's ``command``, ``commit``, ``machine``, ``date``, ``config`` and ``source`` are either single values or
+mappings from a run's key to its value. ``source`` names the files the numbers were copied from, each as
+``<commit>:<path>`` or, where the original path is a working folder's, as its git blob id; ``git show`` prints either.
+
+Only results that current code would reproduce are committed: a run made by code that has since changed behaviour
+is rerun or removed, never marked. A ``result.json`` that still says so (a ``stale_after`` that is not null, or a
+mapping in which any run's value is not null) makes both modes exit 1 with one line naming it. A paper cell with no
+current result reads "not run on current code".
 """
 
 from __future__ import annotations
@@ -46,11 +52,6 @@ def load(results: Path) -> tuple[dict, list[tuple[str, dict]]]:
     return paper, claims
 
 
-def per_run(value, run):
-    """A field that is either one value or a mapping from run keys to values, for ``run``."""
-    return value.get(run) if isinstance(value, dict) and run in value else value
-
-
 def summary(seeds: list[dict]) -> tuple[float, float, int]:
     """Mean and sd of a cell: one training's mean and sd over its evaluation seeds, or with several trainings
     the mean and sample sd (ddof 1) of their means. Also the number of trainings."""
@@ -65,12 +66,15 @@ def protocol(seeds: list[dict]) -> str:
     return ", ".join(f"{a}×{b}" for a, b in sizes)
 
 
-def ours(cell: dict | None, stale: bool) -> str:
+NOT_RUN = "not run on current code"
+
+
+def ours(cell: dict | None) -> str:
     if not cell:
-        return "—"
+        return NOT_RUN
     mean, sd, n = summary(cell["training_seeds"])
     seeds = f"{n} training seed{'s' if n > 1 else ''}"
-    return f"{mean:.3f} ± {sd:.3f} ({seeds}, {protocol(cell['training_seeds'])}){' †' if stale else ''}"
+    return f"{mean:.3f} ± {sd:.3f} ({seeds}, {protocol(cell['training_seeds'])})"
 
 
 def paper_cell(row: dict, arch: str) -> str:
@@ -96,11 +100,11 @@ def headline(h: dict | None) -> str:
     return f"{h['label']}: {', '.join(fmt_number(v) for v in vals)} {h.get('unit', '')}".rstrip()
 
 
-def staleness(result: dict) -> str:
-    """yes, partly (some of a folder's runs) or no: whether code made after a run changed what it measures."""
+def stale(result: dict) -> bool:
+    """Whether a result says some of its runs were made by code that has since changed behaviour: a
+    ``stale_after`` that is not null (or, as a mapping from runs, with any value not null). Absent is current."""
     s = result.get("stale_after")
-    flags = [bool(v) for v in s.values()] if isinstance(s, dict) else [bool(s)]
-    return "yes" if all(flags) else "partly" if any(flags) else "no"
+    return any(v is not None for v in s.values()) if isinstance(s, dict) else s is not None
 
 
 def short(value, cut=(";",)) -> str:
@@ -126,33 +130,51 @@ def first_sentence(text: str) -> str:
     return text
 
 
+def paper_table(paper: dict, claims: list[tuple[str, dict]], prefix: str) -> list[str]:
+    """The paper-vs-ours table's lines; links to the rows' folders are relative to ``prefix``."""
+    rows = {r["row"]: (folder, r) for folder, r in claims if r.get("kind") == "paper"}
+    lines = ["| row | arch | paper | ours, paper scale | ours, cpu scale |", "| --- | --- | --- | --- | --- |"]
+    for name, prow in paper["rows"].items():
+        folder, result = rows.get(name, (None, {}))
+        num = result.get("numbers", {})
+        for arch in ARCHS:
+            cells = [ours(num.get(scale, {}).get(arch)) for scale in SCALES]
+            link = f"[{name}]({prefix}{folder}/)" if folder else name
+            lines.append(f"| {link} | {arch} | {paper_cell(prow, arch)} ({prow['table']}) | {cells[0]} | {cells[1]} |")
+    return lines
+
+
+#: the markers between which the top-level README.md holds a copy of the paper-vs-ours table
+README_MARKERS = ("<!-- paper-table:start -->", "<!-- paper-table:end -->")
+
+
+def with_readme_table(text: str, table: list[str]) -> str:
+    """The top-level README's ``text`` with the table between :data:`README_MARKERS` replaced."""
+    start, end = README_MARKERS
+    if start not in text or end not in text:
+        raise ValueError(f"README.md lacks the markers {start} ... {end}")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return head + start + "\n" + "\n".join(table) + "\n" + end + tail
+
+
 def render(paper: dict, claims: list[tuple[str, dict]]) -> str:
     rows = {r["row"]: (folder, r) for folder, r in claims if r.get("kind") == "paper"}
     lines = [HEADER, "", "# Results", "",
              "Each claim has a folder with a machine-readable `result.json` (the claim, the command, the code "
-             "commit, the machine, the date, the config, the numbers, `source`: the files they were copied from "
-             "as path@commit, and `stale_after`: whether later code changed what they measure) and a short "
-             "README.md. Everything below is computed from those files.", "",
+             "commit, the machine, the date, the config, the numbers and `source`: the files they were copied from, "
+             "as `<commit>:<path>` or a git blob id, either printed by `git show`) and a short README.md. Only "
+             "results that current code would reproduce are kept: a run made by code that has since changed "
+             "behaviour is rerun or removed. Everything below is computed from those files.", "",
              "## The paper's comparison rows", "",
              "Success rate under the paper's protocol, mean ± sd. **Paper**: `paper/paper.json`, from the paper's "
              "Tables I-III (10 seeds × 50 environments). **Ours**: with one training seed, its mean and sd over its "
              "evaluation seeds; with several, the mean and sample sd of their means. **Scale** `paper`: the paper's "
              "network size for the task; `cpu`: the small network (2 layers, 4 heads, 64 wide, context 10). "
-             "`10×50` is evaluation seeds × environments. † marks a cell made by code that has since changed "
-             "behaviour (the row's README says how). Bar charts against the paper: `paper/<row>/comparison.png` "
-             "(drawn where matplotlib is installed).", "",
-             "| row | arch | paper | ours, paper scale | ours, cpu scale |", "| --- | --- | --- | --- | --- |"]
-    for name, prow in paper["rows"].items():
-        folder, result = rows.get(name, (None, {}))
-        num = result.get("numbers", {})
-        for arch in ARCHS:
-            cells = []
-            for scale in SCALES:
-                c = num.get(scale, {}).get(arch)
-                stale = bool(c) and bool(per_run(result.get("stale_after"), c["run"]))
-                cells.append(ours(c, stale))
-            link = f"[{name}]({folder}/)" if folder else name
-            lines.append(f"| {link} | {arch} | {paper_cell(prow, arch)} ({prow['table']}) | {cells[0]} | {cells[1]} |")
+             f"`10×50` is evaluation seeds × environments. *{NOT_RUN}*: no current result for the cell (an older "
+             "run was removed because later code changed behaviour, or it was never run). Bar charts against the "
+             "paper: `paper/<row>/comparison.png` (drawn where matplotlib is installed).", "",
+             *paper_table(paper, claims, prefix="")]
     ablations = [(f, r) for f, r in claims if r.get("kind") == "ablation" and "variants" in r.get("numbers", {})]
     if ablations:
         lines += ["", "## Ablations: learning", "",
@@ -161,17 +183,16 @@ def render(paper: dict, claims: list[tuple[str, dict]]) -> str:
         for folder, r in ablations:
             for v in r["numbers"]["variants"]:
                 lines.append(f"| [{folder.split('/', 1)[1]}]({folder}/) | {v['task']} | {v['arch']} | {v['name']} | "
-                             f"{ours(v, False)} |")
+                             f"{ours(v)} |")
     benches = [(f, r) for f, r in claims if r.get("kind") == "benchmark"]
     if benches:
         lines += ["", "## Benchmarks", "", "| benchmark | headline | machine |", "| --- | --- | --- |"]
         for folder, r in benches:
             lines.append(f"| [{folder.split('/', 1)[1]}]({folder}/) | {headline(r.get('headline'))} | "
                          f"{short(r.get('machine', ''), cut=(';', ' (', ' on a '))} |")
-    lines += ["", "## Index of claims", "", "| folder | claim | code | stale |", "| --- | --- | --- | --- |"]
+    lines += ["", "## Index of claims", "", "| folder | claim | code |", "| --- | --- | --- |"]
     for folder, r in claims:
-        lines.append(f"| [{folder}]({folder}/) | {first_sentence(r['claim'])} | {short(r.get('commit', ''))} | "
-                     f"{staleness(r)} |")
+        lines.append(f"| [{folder}]({folder}/) | {first_sentence(r['claim'])} | {short(r.get('commit', ''))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -190,9 +211,11 @@ def plot(paper: dict, claims: list[tuple[str, dict]], results: Path) -> None:
         fig, ax = plt.subplots(figsize=(6, 3.6))
         series = [("paper", [prow.get(a, {}).get("mean") for a in ARCHS], [prow.get(a, {}).get("sd") for a in ARCHS])]
         for scale in SCALES:
+            if not result["numbers"].get(scale):
+                continue  # no current result at this scale: no empty series
             means, sds = [], []
             for a in ARCHS:
-                c = result["numbers"].get(scale, {}).get(a)
+                c = result["numbers"][scale].get(a)
                 m, s, _ = summary(c["training_seeds"]) if c else (None, None, 0)
                 means.append(m)
                 sds.append(s)
@@ -219,14 +242,27 @@ def main(argv=None) -> int:
     ap.add_argument("--no-plots", action="store_true", help="do not draw the paper rows' bar charts")
     args = ap.parse_args(argv)
     paper, claims = load(args.results)
+    old = [f"{folder}/result.json" for folder, r in claims if stale(r)]
+    if old:
+        print(f"{', '.join(old)}: stale_after is set (made by code that has since changed behaviour); rerun or "
+              "remove it", file=sys.stderr)
+        return 1
     text = render(paper, claims)
     readme = args.results / "README.md"
+    top = args.results.parent / "README.md"
+    top_text = (with_readme_table(top.read_text(), paper_table(paper, claims, prefix="results/"))
+                if top.is_file() and README_MARKERS[0] in top.read_text() else None)
     if args.check:
         if not readme.is_file() or readme.read_text() != text:
             print(f"{readme} is out of date: run python experiments/report.py", file=sys.stderr)
             return 1
+        if top_text is not None and top.read_text() != top_text:
+            print(f"{top}'s paper table is out of date: run python experiments/report.py", file=sys.stderr)
+            return 1
         return 0
     readme.write_text(text)
+    if top_text is not None:
+        top.write_text(top_text)
     if not args.no_plots:
         plot(paper, claims, args.results)
     return 0

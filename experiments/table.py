@@ -1,17 +1,21 @@
 """Reproduce a row of the paper's Tables I-III: collect demos, train MA / WA / WA_OSC / WA_INT, evaluate 50 x 10.
 
-    python experiments/table.py --task lift --out runs/table_lift [--demos 200] [--size lift] [--epochs 500]
+    python experiments/table.py --task lift --out runs/table_lift [--demos 200] [--size paper|cpu] [--epochs 500]
         [--archs MA WA WA_OSC WA_INT] [--dataset DIR] [--osc-dataset DIR] [--max-train-seconds S]
-        [--checkpoint best|last] [--repeat] [--set FIELD=VALUE ...]
+        [--checkpoint best|last] [--repeat] [--backend auto|mjx|c] [--set FIELD=VALUE ...]
     python experiments/table.py --combine runs/a runs/b ... --out runs/table_lift
 
 Architectures may run in separate processes (one ``--archs`` each, sharing one ``--dataset``), which on a GPU
 machine lets their compilations use the host's cores in parallel; ``--combine`` then joins their results.
 
 Writes ``<out>/results.json`` and ``<out>/results.md`` (the table beside the paper's row, with the command,
-configs, device and date). The defaults are the paper's sizes and protocol; on a CPU use ``--size cpu``,
-fewer demos and epochs, and a smaller protocol (``--seeds``, ``--envs``). The evaluated checkpoint is the one
-whose in-training rollouts succeeded most often (``best``; ``--set eval_every=N`` sets how often they run).
+configs, device and date). The defaults are the paper's sizes and protocol (``tasks.REGISTRY``: its
+demonstration counts and success thresholds; its results are ``results/paper/paper.json``); on a CPU use
+``--size cpu``, fewer demos and epochs,
+and a smaller protocol (``--seeds``, ``--envs``). The evaluated checkpoint is the one whose in-training
+rollouts succeeded most often (``best``; ``--set eval_every=N`` sets how often they run). Collection,
+training's rollouts and evaluation run on ``--backend`` (``wavejax.physics``; auto: mujoco C on a CPU, MJX
+on a GPU).
 """
 
 from __future__ import annotations
@@ -23,29 +27,58 @@ import sys
 import time
 from pathlib import Path
 
-from wavejax.cli import set_xla_flags  # noqa: E402
-
-set_xla_flags()
-
+# first: importing wavejax sets XLA's flags (wavejax.env), before jax
+from wavejax import (api, architectures, checkpoint, collect, evaluate, io as wio, physics as physics_lib,
+                     rollout, tasks, train)
+from wavejax.config import TrainConfig, load_policy
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wavejax import architectures, checkpoint, data, evaluate, tasks, train  # noqa: E402
-from wavejax.cli import MODEL_SIZES, _override  # noqa: E402
-from wavejax.policy import PolicyConfig  # noqa: E402
-from wavejax.train import TrainConfig  # noqa: E402
-
 NAN = float("nan")
-#: The paper's Tables I-III: its mean and sd per (task, demonstrations) and architecture.
-PAPER = {
-    ("lift", 200): {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)},
-    ("door", 300): {"MA": (0.836, 0.045), "WA": (0.694, 0.057), "WA_OSC": (0.786, 0.063), "WA_INT": (0.728, 0.074)},
-    ("door", 500): {"MA": (0.994, NAN), "WA": (0.946, NAN), "WA_OSC": (0.978, NAN), "WA_INT": (0.774, NAN)},
-    ("wipe", 500): {"MA": (0.346, 0.052), "WA": (0.546, 0.057), "WA_OSC": (0.702, 0.069), "WA_INT": (0.724, 0.046)},
-}
-DEFAULT_DEMOS = {"lift": 200, "door": 500, "wipe": 500}
-#: The paper's training stops once the in-training rollouts succeed this often.
-THRESHOLD = {"lift": 0.9, "door": 0.9, "wipe": 0.5}
+#: The paper's success rates, transcribed from its Tables I-III.
+PAPER_JSON = Path(__file__).resolve().parents[1] / "results" / "paper" / "paper.json"
+
+
+def paper_rows(path: Path = PAPER_JSON) -> dict:
+    """``{(task, demonstrations): {architecture: (mean, sd)}}`` of ``paper.json`` (sd NaN where the paper
+    gives none)."""
+    rows = json.loads(path.read_text())["rows"]
+    return {(r["task"], r["demos"]): {a: (v["mean"], NAN if v["sd"] is None else v["sd"])
+                                      for a, v in r.items() if isinstance(v, dict)}
+            for r in rows.values()}
+
+
+PAPER = paper_rows()
+#: The demonstrations collected by default: the most the paper reports for the task.
+DEFAULT_DEMOS = {name: max(e.paper_demos) for name, e in tasks.REGISTRY.items()}
+
+
+def parse_set(pairs) -> dict:
+    """``--set FIELD=VALUE`` pairs as TrainConfig fields, each value parsed by its field's default's type."""
+    defaults = {f.name: getattr(TrainConfig(), f.name) for f in dataclasses.fields(TrainConfig)}
+    out = {}
+    for pair in pairs or []:
+        name, sep, text = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE")
+        if name not in defaults:
+            raise SystemExit(f"--set {name}: unknown field of TrainConfig; fields: {sorted(defaults)}")
+        current = defaults[name]
+        try:
+            if isinstance(current, bool):
+                value = {"true": True, "false": False, "1": True, "0": False}[text.lower()]
+            elif isinstance(current, int):
+                value = int(text)
+            elif isinstance(current, float):
+                value = float(text)
+            elif current is None:  # an optional number
+                value = None if text.lower() == "none" else float(text) if "." in text or "e" in text else int(text)
+            else:
+                value = text
+        except (KeyError, ValueError):
+            raise SystemExit(f"--set {name}={text!r}: not a valid {type(current).__name__}") from None
+        out[name] = value
+    return out
 
 
 def paper_row(task: str, demos: int) -> tuple[str, dict]:
@@ -55,9 +88,9 @@ def paper_row(task: str, demos: int) -> tuple[str, dict]:
     return f"{task} ({n} demos)", PAPER[(task, n)]
 
 
-def write_results(out: Path, rows, runs, manifests, t0, task: str, demos: int):
+def write_results(out: Path, rows, runs, manifests, t0, task: str, demos: int, backend: str):
     meta = {"command": " ".join(["python"] + sys.argv), "device": str(jax.devices()[0]), "task": task,
-            "demos": demos,
+            "demos": demos, "backend": backend,
             "date": time.strftime("%Y-%m-%d"), "total_seconds": round(time.perf_counter() - t0, 1),
             "datasets": {t: {k: m.get(k) for k in ("kept", "attempted", "seconds", "loop", "controller", "sha256")}
                          for t, m in manifests.items()}}
@@ -65,8 +98,7 @@ def write_results(out: Path, rows, runs, manifests, t0, task: str, demos: int):
 
 
 def _write(out: Path, meta, rows, runs):
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "runs": runs}, indent=2))
+    wio.write_json(out / "results.json", {"meta": meta, "rows": rows, "runs": runs})
     name, paper = paper_row(meta.get("task", "lift"), meta.get("demos", 200))
     lines = [f"# {meta.get('task', 'lift')}, {meta.get('demos', 200)} demos — {meta['date']} on {meta['device']}",
              "", f"Command: `{meta['command']}`", "", f"Paper: its row {name} (Tables I-III).", "",
@@ -80,7 +112,7 @@ def _write(out: Path, meta, rows, runs):
                      f"{r['epochs']} | {stop} | {r.get('checkpoint_kind', 'last')} ({r.get('checkpoint_epoch', r['epochs'])}) | "
                      f"{r['median_epoch_seconds']:.2f} | {r['seconds']:.1f} | "
                      f"{r.get('eval_compile_seconds', NAN):.1f} | {r.get('repeat_agreement', NAN):.3f} |")
-    (out / "results.md").write_text("\n".join(lines) + "\n")
+    wio.write_text(out / "results.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
@@ -133,10 +165,13 @@ def main():
     ap.add_argument("--out", help="results folder (default: runs/table_<task>)")
     ap.add_argument("--demos", type=int, help="demonstrations to collect (default: the paper's, 200/500/500)")
     ap.add_argument("--demo-batch", type=int, default=128)
-    ap.add_argument("--size", choices=sorted(MODEL_SIZES), help="model size preset (default: the task's)")
+    ap.add_argument("--size", choices=tasks.SIZES, default="paper",
+                    help="model size preset: paper (the task's size in the paper) or cpu")
     ap.add_argument("--epochs", type=int, default=500)
     ap.add_argument("--archs", nargs="+", default=["MA", "WA", "WA_OSC", "WA_INT"])
-    ap.add_argument("--chunk", type=int, default=500, help="evaluation chunk (500: all rollouts at once)")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="evaluation chunk (default: all rollouts at once on MJX; on mujoco C the backend's, "
+                         "rollout.default_chunk: one chunk per XLA device)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--envs", type=int, default=50)
     ap.add_argument("--dataset", help="dataset folder to use or create (default: <out>/data)")
@@ -153,6 +188,8 @@ def main():
                     "what WA does (same demonstrations, observation and label; only execution differs), so this "
                     "evaluates WA's training as WA_INT without repeating it")
     ap.add_argument("--combine", nargs="+", metavar="DIR", help="join results.json of these runs into --out")
+    ap.add_argument("--backend", default="auto", choices=physics_lib.CHOICES,
+                    help="where the physics runs (wavejax.physics): auto (mujoco C on a CPU, MJX on a GPU), mjx or c")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
     args = ap.parse_args()
 
@@ -161,7 +198,13 @@ def main():
         combine(args.combine, out)
         return
     demos = args.demos or DEFAULT_DEMOS[args.task]
-    size = args.size or args.task
+    backend = physics_lib.resolve(args.backend)
+    overrides = parse_set(args.set)
+    rollouts = args.seeds * args.envs
+    # MJX runs a batch all at once (what a GPU wants); mujoco C one chunk per XLA device
+    eval_chunk = min(args.chunk or rollouts, rollouts) if backend == "mjx" else \
+        rollout.default_chunk(backend, rollouts, args.chunk)
+    demo_chunk = args.demo_batch if backend == "mjx" else None
     t0 = time.perf_counter()
     datasets = {}
 
@@ -172,16 +215,16 @@ def main():
             given = args.dataset if teleop == "WA" else args.osc_dataset
             ds = Path(given) if given else out / ("data" if teleop == "WA" else f"data_{teleop}")
             if not (ds / "manifest.json").is_file():
-                _, stats = data.collect_dataset(ds, args.task, demos, arch=teleop, batch=args.demo_batch,
-                                                chunk=args.demo_batch)
+                _, stats = collect.collect_dataset(ds, args.task, demos, arch=teleop, batch=args.demo_batch,
+                                                   chunk=demo_chunk, backend=backend)
                 print(f"collected {stats.kept}/{stats.attempted} ({teleop}) in {stats.seconds:.1f} s", flush=True)
             datasets[teleop] = ds
         return datasets[teleop]
 
     rows, runs = [], {}
     for arch in args.archs:
-        task = tasks.make(args.task, arch=arch)
-        cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=min(args.chunk, args.seeds * args.envs))
+        task = tasks.make(args.task, arch=arch, backend=backend)
+        cfg = evaluate.EvalConfig(seeds=args.seeds, envs=args.envs, chunk=eval_chunk)
         keys = jax.device_put(evaluate.env_keys(cfg.seeds, cfg.envs))
         compiled = None
         if args.from_run:
@@ -189,7 +232,7 @@ def main():
             # rather than after (the compile is most of a minute on a GPU host).
             first = wait_for_first_checkpoint(Path(args.from_run))
             if first is not None:
-                _, pcfg, params = train.load_policy(first)
+                _, pcfg, params = load_policy(first)
                 compiled = (pcfg, *compile_eval(task, pcfg, params, cfg, keys))
             summary = wait_for_training(Path(args.from_run))
             tcfg = TrainConfig(**summary["train"])
@@ -199,20 +242,20 @@ def main():
             train_s = summary["train_seconds"]
         else:
             ds = dataset_for(arch)
-            base = TrainConfig(task=args.task, arch=arch, dataset=str(ds), out=str(out / arch), epochs=args.epochs,
-                               max_seconds=args.max_train_seconds, success_threshold=THRESHOLD[args.task])
-            tcfg = _override(TrainConfig, base, args.set)
+            # training stops at the task's success threshold (TrainConfig.success_threshold None: tasks.REGISTRY)
+            fields = dict(epochs=args.epochs, max_seconds=args.max_train_seconds) | overrides
+            tcfg, pcfg = api.train_configs(args.task, ds, out / arch, arch, args.size, **fields)
             t_train, started = time.perf_counter(), time.time()
-            summary = train.train(tcfg, PolicyConfig(**MODEL_SIZES[size]),
+            summary = train.train(tcfg, pcfg, backend=backend,
                                   progress=lambda r: print(arch, time.strftime("%H:%M:%S"), r, flush=True))
             train_s = time.perf_counter() - t_train
             summary = {k: summary[k] for k in ("epochs", "history", "checkpoint", "best_checkpoint", "stopped_early",
                                                 "stopped_on_time")}
             summary.update(train=dataclasses.asdict(tcfg), train_seconds=round(train_s, 1),
                            train_wall=[round(started, 1), round(time.time(), 1)])
-            data._atomic_write(Path(tcfg.out) / "trained.json", lambda f: f.write(json.dumps(summary).encode()))
+            wio.write_json(Path(tcfg.out) / "trained.json", summary)
         path = summary["best_checkpoint"] if args.checkpoint == "best" else summary["checkpoint"]
-        _, pcfg, params = train.load_policy(path)
+        _, pcfg, params = load_policy(path)
         ckpt_epoch = int(checkpoint.load(path)["metadata"]["epoch"])
         eval_started = time.time()
         if compiled is not None and compiled[0] == pcfg:
@@ -244,7 +287,7 @@ def main():
         if args.from_run:
             manifests[architectures.teleop_arch(tcfg.arch)] = json.loads(
                 (Path(tcfg.dataset) / "manifest.json").read_text())
-        write_results(out, rows, runs, manifests, t0, args.task, demos)
+        write_results(out, rows, runs, manifests, t0, args.task, demos, backend)
 
 
 if __name__ == "__main__":

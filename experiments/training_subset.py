@@ -9,7 +9,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from wavejax import data  # noqa: E402
+from wavejax import collect  # noqa: E402
 
 
 def main(argv=None):
@@ -19,7 +19,7 @@ def main(argv=None):
     ap.add_argument("--task", required=True)
     ap.add_argument("--archs", nargs="+", required=True)
     args = ap.parse_args(argv)
-    m = data.training_subset(args.src, args.out, args.task, args.archs)
+    m = collect.training_subset(args.src, args.out, args.task, args.archs)
     size = os.path.getsize(os.path.join(args.out, "demos.npz")) / 2**20
     print(f"{args.out}: {sorted(m['arrays'])}, {size:.1f} MiB")
 

@@ -1,10 +1,10 @@
 """The scripted Wipe operator over many seeds: success rate binned by the sampled sliding friction.
 
-    python experiments/wipe_operator.py [--episodes 256] [--batch 64] [--json out.json]
+    python experiments/wipe_operator.py [--episodes 256] [--batch 64] [--backend auto|mjx|c] [--json out.json]
 
-Runs the collecting program (``data.collect_batch_fn``: operator, wave master, task) on episode keys
-``fold_in(key(seed), i)``, as ``wavejax collect`` does, and prints the success rate per friction bin, the
-failure causes and the wall time.
+Runs the collecting program (``collect.collect_batch_fn``: operator, wave master, task; on ``--backend``,
+auto being mujoco C on a CPU and MJX on a GPU) on episode keys ``fold_in(key(seed), i)``, as ``wavejax
+collect`` does, and prints the success rate per friction bin, the failure causes and the wall time.
 """
 
 from __future__ import annotations
@@ -13,31 +13,32 @@ import argparse
 import json
 import time
 
-from wavejax.cli import set_xla_flags  # noqa: E402
-
-set_xla_flags()
-
+# first: importing wavejax sets XLA's flags (wavejax.env), before jax
+from wavejax import collect, physics, rollout, tasks
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-
-from wavejax import data, operators, tasks  # noqa: E402
 
 BINS = (0.0, 0.05, 0.15, 0.3, 0.5, 10.0)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=256)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     ap.add_argument("--horizon", type=int, default=None, help="policy steps; the task's default if unset")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="episodes run at once inside a batch (default: the backend's, rollout.default_chunk)")
+    ap.add_argument("--backend", default="auto", choices=physics.CHOICES,
+                    help="where the physics runs (wavejax.physics): auto (mujoco C on a CPU, MJX on a GPU), mjx or c")
     args = ap.parse_args()
-    task = tasks.make("wipe", arch="WA", horizon=args.horizon)
+    task = tasks.make("wipe", arch="WA", horizon=args.horizon, backend=args.backend)
     params = task.default_params()
-    fn = data.collect_batch_fn(task, params, operators.make("wipe"), args.batch)
-    scripts = data.live_scripts(args.batch, task.horizon)
+    chunk = rollout.default_chunk(task.backend, args.batch, args.chunk)
+    fn = collect.collect_batch_fn(task, params, tasks.operator("wipe"), chunk)
+    scripts = collect.live_scripts(args.batch, task.horizon)
     root = jax.random.key(args.seed)
     cols = {k: [] for k in ("friction", "success", "wiped", "arm_touch", "overforce", "nan", "steps")}
     t0 = time.perf_counter()
@@ -62,7 +63,8 @@ def main() -> None:
                          "mean_wiped": float(c["wiped"][sel].mean())})
     ok = c["success"]
     out = {"episodes": int(len(ok)), "success": float(ok.mean()), "seconds": round(seconds, 1),
-           "horizon": task.horizon, "batch": args.batch, "device": str(jax.devices()[0]),
+           "horizon": task.horizon, "batch": args.batch, "chunk": chunk, "backend": task.backend,
+           "device": str(jax.devices()[0]),
            "arm_touch": int(c["arm_touch"].sum()), "overforce": int(c["overforce"].sum()), "nan": int(c["nan"].sum()),
            "mean_steps_success": float(c["steps"][ok].mean()) if ok.any() else None, "bins": rows,
            "per_episode": {k: np.round(v.astype(float), 4).tolist() for k, v in c.items()}}

@@ -98,7 +98,7 @@ for ax, (d_m, d_s, name) in zip(axes, [(b / 4, b / 4, "d_m = d_s = b/4"), (b / 4
 axes[0].set_ylabel("wave [sqrt(W)]"); axes[0].legend(fontsize=8); plt.tight_layout()'''),
     new_markdown_cell("""## Why the robot's controller uses d = b
 
-On the robot (SPEC §2), the wave `u_r` sets the reference velocity through an impedance controller with
+On the robot (docs/spec.md §2), the wave `u_r` sets the reference velocity through an impedance controller with
 companion damping `d`: in closed form `xd_r = (sqrt(2b)·u_r + c·xd_e − k·(x_r − x_e))/(b + c + d)`, and the
 reflected wave is `v_r = sqrt(2b)·xd_r − u_r`. Below, a 1-DoF mass [1 kg] under that controller (k = 150,
 damping D = 75 on its measured velocity, as published) receives a held wave of 1 sqrt(W), the way a WA
@@ -111,7 +111,7 @@ Two parts of `v_r` are worth telling apart:
   wave is bounced straight back.
 * **the load.** Once the mass moves steadily, the spring holds the force the damping `D` demands, the port
   is terminated by `d + D`, and `v_r → (b − d − D)/(b + d + D)·u_r` at a speed `sqrt(2b)·u/(b + d + D)`
-  (SPEC §8's `sqrt(2b)·u/(2b + D)` for `d = b`). That part is information, not an echo: the reaction the
+  (docs/spec.md §8's `sqrt(2b)·u/(2b + D)` for `d = b`). That part is information, not an echo: the reaction the
   policy observes (`prev_v`) reports what the robot is pushing against."""),
     new_code_cell('''D = 75.0
 

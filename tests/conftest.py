@@ -245,14 +245,14 @@ BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training te
 
 
 @pytest.fixture(scope="session")
-def collected(lift_wa):
-    """50 seeds of teleoperated Lift through one compiled function (two chunks of 25, one per CPU device):
-    (the function, (keys, final states, records))."""
+def collected(lift_c):
+    """50 seeds of teleoperated Lift in mujoco C (the CPU's default backend) through one compiled function
+    (two chunks of 25, one per CPU device): (the function, (keys, final states, records))."""
     from wavejax import collect, tasks
 
-    fn = collect.collect_batch_fn(lift_wa, lift_wa.default_params(), tasks.operator("lift"), CHUNK)
+    fn = collect.collect_batch_fn(lift_c, lift_c.default_params(), tasks.operator("lift"), CHUNK)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
-    ts, recs = fn(keys, collect.live_scripts(BATCH, lift_wa.horizon))
+    ts, recs = fn(keys, collect.live_scripts(BATCH, lift_c.horizon))
     return fn, (keys, ts, recs)
 
 

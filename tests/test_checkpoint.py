@@ -1,13 +1,15 @@
 """msgpack checkpoints: round trip to identical actions, and clear errors for every kind of bad file."""
 
 import dataclasses
+from pathlib import Path
 
 import jax
+import msgpack
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import checkpoint, optim, policy
+from wavejax import checkpoint, config, optim, policy
 from wavejax.policy import PolicyConfig
 
 CFG = PolicyConfig(arch="MA", obs_keys=("x",), layers=1, heads=2, embed=8, hidden=16, context=4)
@@ -48,7 +50,6 @@ def test_bad_files_give_clear_errors(saved, tmp_path):
     bad.write_bytes(b"\x93\x01\x02\x03")
     with pytest.raises(checkpoint.CheckpointError, match="not a wavejax checkpoint"):
         checkpoint.load(bad)
-    import msgpack
     raw = msgpack.unpackb(blob, raw=False)
     bad.write_bytes(msgpack.packb(dict(raw, schema_version=7), use_bin_type=True))
     with pytest.raises(checkpoint.CheckpointError, match="schema_version = 7"):
@@ -56,3 +57,30 @@ def test_bad_files_give_clear_errors(saved, tmp_path):
     other = {"policy": dict(config["policy"], embed=16)}
     with pytest.raises(checkpoint.CheckpointError, match="config mismatch: policy.embed: expected 16"):
         checkpoint.load(path, expect_config=other)
+
+
+FIXTURE = Path(__file__).parent / "fixtures" / "schema2.ckpt"
+
+
+def test_a_schema_2_checkpoint_loads_through_its_migration():
+    """A checkpoint the schema-2 code wrote (committed as tests/fixtures/schema2.ckpt; that code left out
+    config fields at the values they had before they existed) reads as schema 3 with those fields put back,
+    rebuilds its model, and acts."""
+    raw = msgpack.unpackb(FIXTURE.read_bytes(), raw=False)
+    assert raw["schema_version"] == 2 and "attention" not in raw["config"]["policy"]
+    assert not {"split_seed", "physics", "length_buckets"} & set(raw["config"]["train"])
+    ck = checkpoint.load(FIXTURE)
+    assert ck["schema_version"] == checkpoint.SCHEMA_VERSION == 3
+    assert ck["config"]["policy"]["attention"] == "window"
+    assert (ck["config"]["train"]["split_seed"], ck["config"]["train"]["physics"],
+            ck["config"]["train"]["length_buckets"]) == (None, "", 1)
+    tcfg, pcfg, params = config.load_policy(FIXTURE)
+    assert (tcfg.task, tcfg.arch, pcfg.embed, pcfg.attention) == ("lift", "MA", 8, "window")
+    obs = jax.random.normal(jax.random.key(1), (pcfg.context, params["norm"]["obs_mean"].shape[0]))
+    assert np.isfinite(np.asarray(policy.act(pcfg, params, obs, jnp.ones(pcfg.context, bool)))).all()
+    # and the current schema writes every field: nothing to migrate
+    assert checkpoint.migrate(ck) is ck
+
+
+def test_the_migration_chain_reaches_the_current_schema():
+    assert sorted(checkpoint.MIGRATIONS) == list(range(2, checkpoint.SCHEMA_VERSION))

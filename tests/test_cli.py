@@ -64,7 +64,7 @@ def test_scan_argparse_errors_and_help(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["scan", "--help"])
     assert e.value.code == 0 and "--hyper FIELD=V1,V2" in capsys.readouterr().out
-    for argv, message in ((["scan", "--size", "huge"], "invalid choice: 'huge' (choose from cpu, paper)"),
+    for argv, message in ((["scan", "--size", "huge"], "invalid choice: 'huge'"),
                           (["scan", "--task", "pour"], "invalid choice: 'pour'"),
                           (["evaluate", "no/such.ckpt", "--backend", "gpu"], "invalid choice: 'gpu'")):
         with pytest.raises(SystemExit) as e:  # checked before any file is read

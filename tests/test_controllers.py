@@ -1,4 +1,4 @@
-"""The controller family against SPEC §2: a NumPy transcription, closed-form cases and invariants.
+"""The controller family against docs/spec.md §2: a NumPy transcription, closed-form cases and invariants.
 
 A 6-D point mass (seven joints, the seventh redundant) gives a plant where the algebra is exact; the Panda
 checks follow in the task-level tests below.
@@ -134,7 +134,7 @@ def test_delayed_loop_port_is_not_passive():
     np.testing.assert_allclose(delayed["twist"], exact["twist"], atol=2e-3)
 
 
-# --- NumPy transcription of SPEC §2 ------------------------------------------------------------------
+# --- NumPy transcription of docs/spec.md §2 ------------------------------------------------------------------
 
 def _np_qmul(a, b):
     aw, ax, ay, az = a

@@ -195,7 +195,8 @@ def test_episodes_ended_by_the_task_stop_stepping_in_c(lift_c):
     np.testing.assert_array_equal(np.asarray(ts.success), success)
     steps = np.asarray(ts.t)
     assert not np.asarray(ts.nan).any() and (steps == np.where(success | failure, 1, horizon)).all()
-    clock = judged.physics.sims.groups[0].batch.bind("time")   # each simulation's own time
+    groups = sorted(judged.physics.sims.groups.items())   # one per device's chunk
+    clock = np.concatenate([g.batch.bind("time") for _, g in groups])   # each simulation's own time
     np.testing.assert_allclose(clock, steps * TICKS * task.mj_model.opt.timestep, rtol=1e-9)
 
 

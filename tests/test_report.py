@@ -1,5 +1,6 @@
 """experiments/report.py: the committed results/README.md is what the generator writes from the result.json files,
-and a changed number makes --check fail. Runs the generator as a subprocess: no jax, a few seconds."""
+a changed number makes --check fail, a cell with no current result says so, and a result marked stale makes --check
+fail. Runs the generator as a subprocess: no jax, a few seconds."""
 
 import json
 import subprocess
@@ -31,19 +32,20 @@ def _tree(root: Path) -> Path:
     (results / "paper" / "lift_200" / "result.json").write_text(json.dumps({
         "claim": "Lift: success rate.", "kind": "paper", "row": "lift_200", "command": {"r": "wavejax quickstart"},
         "commit": {"r": "abc1234"}, "machine": {"r": "a CPU"}, "date": {"r": "2026-01-01"}, "config": {},
-        "stale_after": {"r": None}, "numbers": {"cpu": {
+        "numbers": {"cpu": {
             "MA": {"run": "r", "training_seeds": [{"seed": 0, "mean": 0.9, "sd": 0.04, **seed},
                                                   {"seed": 1, "mean": 0.8, "sd": 0.05, **seed}]},
             "WA": {"run": "r", "training_seeds": [{"seed": 0, "mean": 0.7, "sd": 0.06, **seed}]}}}}))
     (results / "ablations" / "a").mkdir(parents=True)
     (results / "ablations" / "a" / "result.json").write_text(json.dumps({
         "claim": "A variant.", "kind": "ablation", "command": "x", "commit": "abc1234", "machine": "a CPU",
-        "date": "2026-01-01", "config": {}, "stale_after": None, "numbers": {"variants": [
-            {"name": "v", "task": "lift", "arch": "MA", "training_seeds": [{"seed": 0, "mean": 0.5, "sd": 0.1, **seed}]}]}}))
+        "date": "2026-01-01", "config": {}, "numbers": {"variants": [
+            {"name": "v", "task": "lift", "arch": "MA",
+             "training_seeds": [{"seed": 0, "mean": 0.5, "sd": 0.1, **seed}]}]}}))
     (results / "benchmarks" / "b").mkdir(parents=True)
     (results / "benchmarks" / "b" / "result.json").write_text(json.dumps({
         "claim": "A speed.", "kind": "benchmark", "command": "y", "commit": "abc1234", "machine": "a CPU",
-        "date": "2026-01-01", "config": {}, "stale_after": "later code", "numbers": {"rate": 1234.5},
+        "date": "2026-01-01", "config": {}, "numbers": {"rate": 1234.5},
         "headline": {"label": "rate", "value": 1234.5, "unit": "steps/s"}}))
     return results
 
@@ -56,6 +58,9 @@ def test_check_fails_once_a_number_changes(tmp_path):
     assert "0.850 ± 0.071 (2 training seeds, 10×50)" in text  # the mean and sample sd of the two seeds' means
     assert "0.700 ± 0.060 (1 training seed, 10×50)" in text and "0.964 ± 0.031 (Table I)" in text
     assert "rate: 1,234 steps/s" in text
+    # the row has no paper-scale run: those cells say so, and no cell carries a number older code made
+    assert "| [lift_200](paper/lift_200/) | MA | 0.964 ± 0.031 (Table I) | not run on current code | 0.850" in text
+    assert "†" not in text and "stale" not in text
     assert report("--check", "--results", str(results)).returncode == 0
     path = results / "paper" / "lift_200" / "result.json"
     d = json.loads(path.read_text())
@@ -64,3 +69,20 @@ def test_check_fails_once_a_number_changes(tmp_path):
     out = report("--check", "--results", str(results))
     assert out.returncode == 1
     assert "out of date" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_check_fails_on_a_stale_result(tmp_path):
+    results = _tree(tmp_path)
+    assert report("--results", str(results), "--no-plots").returncode == 0
+    assert report("--check", "--results", str(results)).returncode == 0
+    path = results / "benchmarks" / "b" / "result.json"
+    d = json.loads(path.read_text())
+    d["stale_after"] = None  # null is tolerated: current
+    path.write_text(json.dumps(d))
+    assert report("--check", "--results", str(results)).returncode == 0
+    d["stale_after"] = {"r": None, "s": "made before a change that altered what it measures"}
+    path.write_text(json.dumps(d))
+    out = report("--check", "--results", str(results))
+    assert out.returncode == 1
+    assert len(out.stderr.strip().splitlines()) == 1 and "benchmarks/b/result.json" in out.stderr
+    assert report("--results", str(results), "--no-plots").returncode == 1  # nor is a README written from it

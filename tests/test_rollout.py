@@ -27,7 +27,7 @@ class Toy(NamedTuple):
 
     horizon: int = 12
 
-    def reset(self, params, key):
+    def reset(self, params, key, sim=0):
         x = 0.3 * jax.random.normal(key, (2,))
         false = jnp.bool_(False)
         return State(x, {"x": x}, false, false, false, jnp.int32(0))
@@ -82,7 +82,7 @@ def test_run_episodes_is_vmap_of_run_episode():
 def test_batched_per_chunk_is_batched_per_environment(chunk):
     task = Toy()
     one = lambda a: rollout.run_until_done(task, setup(a[1])[0], setup(a[1])[1], a[0], setup(a[1])[2]).x  # noqa: E731
-    many = lambda a: rollout.run_until_done_batch(task, setup, a[0], a[1]).x  # noqa: E731
+    many = lambda a, sims: rollout.run_until_done_batch(task, setup, a[0], a[1], sims=sims).x  # noqa: E731
     want = jax.jit(lambda a: rollout.batched(one, a, chunk))((KEYS, XS))
     got = jax.jit(lambda a: rollout.batched(many, a, chunk, per_chunk=True))((KEYS, XS))
     np.testing.assert_array_equal(want, got)

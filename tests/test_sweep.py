@@ -76,20 +76,26 @@ AXES = (("gains.b", (75.0, 150.0)), ("latency", (0, 7)), ("interpolate", (False,
 QPOS = lambda ts: ts.data.qpos  # noqa: E731
 
 
-@pytest.fixture(scope="module")
-def swept(lift_wa, two_policies):
+def _sweep(task, two_policies):
     """16 points (checkpoint x b x latency x interpolation) x 2 seeds x 1 environment, final qpos recorded."""
     pcfg, pols = two_policies
     cfg = sweep.SweepConfig(axes=AXES, seeds=2, envs=1, chunk=8, horizon=HORIZON)
-    fn = sweep.make_sweep_fn(lift_wa, pcfg, cfg.chunk, HORIZON, stacked=True, measure=sweep.with_record(QPOS))
-    res = sweep.run(lift_wa, pcfg, pols, cfg, labels=["p1", "p2"], record=QPOS, sweep_fn=fn)
+    fn = sweep.make_sweep_fn(task, pcfg, cfg.chunk, HORIZON, stacked=True, measure=sweep.with_record(QPOS))
+    res = sweep.run(task, pcfg, pols, cfg, labels=["p1", "p2"], record=QPOS, sweep_fn=fn)
     points = [dict(checkpoint=c, **p) for c in (0, 1) for p in cfg.points]  # run() adds the checkpoint axis
     return cfg, res, points, fn
 
 
-def test_sweep_tabulates_every_point_and_each_point_is_its_own(lift_wa, two_policies, swept, tmp_path):
+# mujoco C (the CPU's default) by default; MJX too in the slow tier
+@pytest.fixture(scope="module", params=["c", pytest.param("mjx", marks=pytest.mark.slow)])
+def swept(request, lift_wa, lift_c, two_policies):
+    task = lift_c if request.param == "c" else lift_wa
+    return (task, *_sweep(task, two_policies))
+
+
+def test_sweep_tabulates_every_point_and_each_point_is_its_own(two_policies, swept, tmp_path):
     pcfg, pols = two_policies
-    cfg, res, points, fn = swept
+    task, cfg, res, points, fn = swept
     G, N = len(points), cfg.seeds * cfg.envs
     got = res["recorded"]
     assert got.shape[:2] == (G, N) and res["points"] == G
@@ -101,7 +107,7 @@ def test_sweep_tabulates_every_point_and_each_point_is_its_own(lift_wa, two_poli
     for g in (5, 10, 15):
         p = points[g]
         same = tuple((name, (p[name],) * len(values)) for name, values in AXES)
-        alone = sweep.run(lift_wa, pcfg, pols, dataclasses.replace(cfg, axes=(("checkpoint", (p["checkpoint"],) * 2),)
+        alone = sweep.run(task, pcfg, pols, dataclasses.replace(cfg, axes=(("checkpoint", (p["checkpoint"],) * 2),)
                                                                  + same), record=QPOS, sweep_fn=fn)["recorded"]
         np.testing.assert_allclose(alone, np.broadcast_to(got[g], alone.shape), atol=1e-6)
 
@@ -123,10 +129,11 @@ def test_sweep_tabulates_every_point_and_each_point_is_its_own(lift_wa, two_poli
 
 
 @pytest.mark.slow
-def test_sweep_equals_rollouts_with_explicit_params(lift_wa, two_policies, swept):
-    """Each point against ``run_until_done`` with its TaskParams built by hand and its own policy unstacked."""
+def test_sweep_equals_rollouts_with_explicit_params(lift_wa, two_policies):
+    """Each point against ``run_until_done`` with its TaskParams built by hand and its own policy unstacked
+    (MJX: the same float32 computation in two layouts)."""
     pcfg, pols = two_policies
-    cfg, res, points, _ = swept
+    cfg, res, points, _ = _sweep(lift_wa, two_policies)
 
     def direct(pp, b, lat, interp, key):
         six = jnp.full(6, b)

@@ -24,7 +24,7 @@ def test_zero_wave_holds_still(lift_wa, lift_reset, lift_step):
 
 
 def test_free_space_velocity_close_to_ideal(lift_wa, lift_reset, lift_step):
-    # Ideal sqrt(2b) u / (2b + D) = 0.0544 m/s; joint friction costs a little (SPEC §8 saw 0.051).
+    # Ideal sqrt(2b) u / (2b + D) = 0.0544 m/s; joint friction costs a little (docs/spec.md §8 saw 0.051).
     p = lift_wa.default_params()
     s = _run(lift_step, p, lift_reset(p, jax.random.key(0)), jnp.array([1.0, 0, 0, 0, 0, 0, -1]), 60)
     x0 = s.obs["ee_pos"]

@@ -9,6 +9,7 @@ import pytest
 
 from wavejax import collect, data, tasks, teleop
 from wavejax.tasks import operators
+from conftest import BATCH
 
 # The small quickstart notebook's collection (4 episodes in two chunks of 2): the replay test uses this layout,
 # so it loads the notebook's compiled program from the persistent compilation cache.
@@ -27,19 +28,26 @@ def test_operator_succeeds_on_95_percent_of_50_seeds(collected):
     assert success.mean() >= 0.95, success.mean()
 
 
-def test_c_collection_teleoperates_mjxs_episodes(lift_c, collected):
-    """Collecting with the physics in mujoco C gives each episode the reset and operator keys MJX's
-    collection gives it, so the demonstrations are MJX's to within the two engines' difference: here the
-    same lengths and gripper commands, the hand and cube within 3 mm over the whole demo (1-1.5 mm
-    measured), the waves within 3% of their peak. The recorded labels are the tick-means of the per-tick
-    waves, as in MJX's records."""
+@pytest.fixture(scope="module")
+def mjx_small(lift_wa):
+    """4 teleoperated Lift episodes in MJX (two chunks of 2): (the program, (keys, final states, records))."""
+    fn = collect.collect_batch_fn(lift_wa, lift_wa.default_params(), tasks.operator("lift"), SMALL_CHUNK)
+    keys = _keys(0, SMALL_BATCH)
+    ts, recs = fn(keys, collect.live_scripts(SMALL_BATCH, lift_wa.horizon))
+    return fn, (keys, ts, jax.tree.map(np.asarray, recs))
+
+
+def test_the_backends_collect_the_same_demonstrations(collected, mjx_small):
+    """Collecting in mujoco C and in MJX gives each episode the same reset and operator keys, so the
+    demonstrations are each other's to within the two engines' difference: here the same lengths and
+    gripper commands, the hand and cube within 3 mm over the whole demo, the waves within 3% of their
+    peak. The recorded labels are the tick-means of the per-tick waves."""
     _, (_, ts, recs) = collected
-    n = 4
-    assert np.asarray(ts.success)[:n].all()
-    mjx = collect.demo_arrays(jax.tree.map(np.asarray, recs), np.arange(n))
-    c, stats = collect.collect(lift_c, tasks.operator("lift"), n, batch=n)
-    assert (stats.kept, stats.attempted, stats.nan) == (n, n, 0) and list(c["episode"]) == list(range(n))
-    np.testing.assert_array_equal(c["key"], np.asarray(jax.random.key_data(_keys(0, n))))
+    _, (_, ts_m, recs_m) = mjx_small
+    n = SMALL_BATCH
+    assert np.asarray(ts.success)[:n].all() and np.asarray(ts_m.success).all()
+    c = collect.demo_arrays(jax.tree.map(lambda x: np.asarray(x)[:n], recs), np.arange(n))
+    mjx = collect.demo_arrays(recs_m, np.arange(n))
     np.testing.assert_array_equal(c["length"], mjx["length"])
     np.testing.assert_array_equal(c["gripper"], mjx["gripper"])
     for k in ("obs/ee_pos", "obs/cube_pos"):
@@ -50,37 +58,44 @@ def test_c_collection_teleoperates_mjxs_episodes(lift_c, collected):
 
 
 @pytest.mark.slow
-def test_operator_succeeds_on_95_percent_of_100_seeds(lift_wa, collected):
+def test_operator_succeeds_on_95_percent_of_100_seeds(lift_c, collected):
     fn, (_, ts, _) = collected
-    more, _ = fn(_keys(50, 50), collect.live_scripts(50, lift_wa.horizon))
+    more, _ = fn(_keys(50, 50), collect.live_scripts(50, lift_c.horizon))
     success = np.concatenate([np.asarray(ts.success), np.asarray(more.success)])
     nan = np.concatenate([np.asarray(ts.nan), np.asarray(more.nan)])
     assert success.shape == (100,) and not nan.any()
     assert success.mean() >= 0.95, success.mean()
 
 
-@pytest.mark.after_notebooks  # the quickstart's collection program
-def test_replay_reproduces_the_demo_bitwise_in_the_same_layout(lift_wa, collected):
-    p = lift_wa.default_params()
-    fn = collect.collect_batch_fn(lift_wa, p, tasks.operator("lift"), SMALL_CHUNK)
-    keys = _keys(0, SMALL_BATCH)
-    ts, recs = fn(keys, collect.live_scripts(SMALL_BATCH, lift_wa.horizon))
+def test_replay_reproduces_the_demo_bitwise_in_the_same_layout_and_closely_on_the_other_backend(
+        lift_wa, lift_c, collected, mjx_small):
+    """Replayed through the program that collected them (only the scripts differ), demonstrations come back
+    bitwise, in MJX and in mujoco C. Replayed on the other backend, or in another layout, they still succeed,
+    the hand within 2 mm of its recorded path."""
+    fn, (keys, ts, recs) = mjx_small
     ts_r, recs_r = fn(keys, collect.replay_scripts(recs["u_ticks"], recs["gripper"], lift_wa.horizon))
-    assert np.asarray(ts.success).any()
     np.testing.assert_array_equal(ts_r.success, ts.success)
     for k in recs["obs"]:
         np.testing.assert_array_equal(recs_r["obs"][k], recs["obs"][k])
     np.testing.assert_array_equal(ts_r.data.qpos, ts.data.qpos)
 
-    # Demos collected in another layout (the 50 wide, 25 chunk program of `collected`), replayed 4 at a time
-    # here: not necessarily bitwise, but they still succeed.
-    _, (keys50, ts50, recs50) = collected
-    i = np.flatnonzero(np.asarray(ts50.success))[:SMALL_BATCH]
-    scripts = collect.replay_scripts(np.asarray(recs50["u_ticks"])[i], np.asarray(recs50["gripper"])[i],
-                                  lift_wa.horizon)
-    ts_o, _ = fn(keys50[i], scripts)
-    assert np.asarray(ts_o.success).all()
+    fn50, (keys50, ts50, recs50) = collected
+    recs50 = jax.tree.map(np.asarray, recs50)
+    ts_c, recs_c = fn50(keys50, collect.replay_scripts(recs50["u_ticks"], recs50["gripper"], lift_c.horizon))
+    np.testing.assert_array_equal(ts_c.success, ts50.success)
+    np.testing.assert_array_equal(np.asarray(recs_c["obs"]["ee_pos"]), recs50["obs"]["ee_pos"])
+    np.testing.assert_array_equal(np.asarray(ts_c.data.qpos), np.asarray(ts50.data.qpos))
 
+    # C's demonstrations (the 50-wide layout) replayed 4 at a time in MJX, and MJX's in mujoco C
+    i = np.flatnonzero(np.asarray(ts50.success))[:SMALL_BATCH]
+    arrays = collect.demo_arrays(jax.tree.map(lambda x: x[i], recs50), np.arange(len(i)))
+    arrays["key"] = np.asarray(jax.random.key_data(keys50))[i]
+    r = collect.replay(lift_wa, arrays, batch=SMALL_BATCH, fn=fn)
+    assert r["succeeded"] == SMALL_BATCH and r["nan"] == 0 and r["max_ee_error"] < 2e-3, r
+    arrays = collect.demo_arrays(recs, np.arange(SMALL_BATCH))
+    arrays["key"] = np.asarray(jax.random.key_data(keys))
+    r = collect.replay(lift_c, arrays, batch=BATCH, fn=fn50)
+    assert r["succeeded"] == SMALL_BATCH and r["nan"] == 0 and r["max_ee_error"] < 2e-3, r
 
 def test_lift_operator_descends_only_when_lined_up_and_turns_to_the_face():
     """The approach funnel (operators.lift_operator): just over the grasp point, the operator descends when

@@ -167,10 +167,9 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
     # The device count is not part of the match: results do not depend on it (test_sharding.py).
     assert train.train(_cfg(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
-    # The paper's window attention is stored as checkpoints from before the stream variant were, without the
-    # field, so those still resume; a stream run is not taken for one.
-    assert "attention" not in checkpoint.load(tmp_path / "run" / "last.ckpt")["config"]["policy"]
-    with pytest.raises(ValueError, match="policy.attention: expected 'stream', checkpoint has '<missing>'"):
+    # The checkpoint holds every field (schema 3): a stream run is not taken for a window one.
+    assert checkpoint.load(tmp_path / "run" / "last.ckpt")["config"]["policy"]["attention"] == "window"
+    with pytest.raises(ValueError, match="policy.attention: expected 'stream', checkpoint has 'window'"):
         train.train(_cfg(synthetic, tmp_path, epochs=2), dataclasses.replace(SMALL, attention="stream"))
 
 
@@ -190,7 +189,7 @@ def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(syn
     # a dataset without the field (all before it existed) keeps the scene's, and the config records none
     s = train.train(_cfg(synthetic, tmp_path / "c", epochs=1, eval_every=1), SMALL)
     assert config.load_policy(s["checkpoint"])[0].physics == ""
-    assert "physics" not in checkpoint.load(s["checkpoint"])["config"]["train"]
+    assert checkpoint.load(s["checkpoint"])["config"]["train"]["physics"] == ""
     with pytest.raises(ValueError, match=r"TrainConfig.physics = 'iterations=0'"):
         TrainConfig(physics="iterations=0")
 
@@ -248,7 +247,7 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     _, pcfg, params = config.load_policy(s["checkpoint"])
     # The protocol on 2 environments over the task's horizon: the program of training's rollouts, which the
     # persistent compilation cache hands back. (The small quickstart notebook builds the same program, but its
-    # kernel's key differs: JAX numbers private functions by what the process traced before, NOTES §25.3.)
+    # kernel's key differs: JAX numbers private functions by what the process traced before, docs/testing.md.)
     cfg = evaluate.EvalConfig(seeds=1, envs=2, chunk=2)
     fn = evaluate.make_eval_fn(s["task"], s["task"].default_params(), pcfg, cfg.chunk, cfg.horizon)
     a = evaluate.evaluate(s["task"], pcfg, params, cfg, eval_fn=fn)
@@ -287,7 +286,7 @@ def test_a_dataset_without_an_observation_the_policy_needs_is_refused_by_name(sy
     del arrays["obs/cube_yaw_error"]
     old = data.save(tmp_path / "old", arrays, {"task": "lift"})
     tcfg = TrainConfig(task="lift", arch="WA", dataset=str(old), out=str(tmp_path / "run"), epochs=1, eval_envs=0)
-    with pytest.raises(data.DatasetError, match="no observation 'cube_yaw_error'.*collected again"):
+    with pytest.raises(data.DatasetError, match="no observation 'cube_yaw_error'.*collect it again"):
         train.prepare(tcfg, SMALL)
 
 

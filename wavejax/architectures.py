@@ -1,4 +1,4 @@
-"""Control architectures (SPEC §3): the one place that maps a name to how an action reaches the robot.
+"""Control architectures (docs/spec.md §3): the one place that maps a name to how an action reaches the robot.
 
 An architecture fixes three things:
 

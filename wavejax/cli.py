@@ -26,6 +26,8 @@ from wavejax.policy import PolicyConfig
 
 #: how long an interrupted process waits for a file being written to be whole [s]
 INTERRUPT_GRACE = 1.0
+#: the interrupt watcher's socket pair, kept for the life of the process (the wakeup fd must stay open)
+_WAKEUP: list = []
 
 
 # --- printing -----------------------------------------------------------------------------------------
@@ -77,8 +79,8 @@ def _override(cls, base, pairs, option: str):
                 value = int(text)
             elif isinstance(current, float):
                 value = float(text)
-            elif current is None:
-                value = None if text.lower() == "none" else int(text)
+            elif current is None:  # an optional number
+                value = None if text.lower() == "none" else float(text) if "." in text or "e" in text else int(text)
             else:
                 value = text
         except (KeyError, ValueError):
@@ -520,6 +522,7 @@ def _exit_promptly_on_interrupt() -> None:
     if threading.current_thread() is not threading.main_thread():
         return
     recv, send = socket.socketpair()
+    _WAKEUP[:] = [recv, send]
     send.setblocking(False)
     signal.set_wakeup_fd(send.fileno(), warn_on_full_buffer=False)
 

@@ -156,17 +156,20 @@ def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: i
     return manifest, stats
 
 
-def replay(task, arrays: dict, n: int | None = None, batch: int = 64) -> dict:
+def replay(task, arrays: dict, n: int | None = None, batch: int = 64, fn=None) -> dict:
     """Replay the first ``n`` demonstrations of a dataset's ``arrays`` open loop on ``task`` (its backend):
-    their recorded per-tick waves and gripper commands, through the program that collects.
+    their recorded per-tick waves and gripper commands, through the program that collects (``fn``, one of
+    :func:`collect_batch_fn` for ``batch`` episodes, or made here if None).
 
     Returns how they end: ``replayed``, ``succeeded`` (those that succeed again), ``nan`` and
     ``max_ee_error`` [m], the largest distance between the end effector's replayed and recorded positions
     over every step of every demonstration (0 on the backend and batch layout that collected them).
     """
     n = len(arrays["length"]) if n is None else min(n, len(arrays["length"]))
-    batch = min(batch, n)
-    fn = collect_batch_fn(task, task.default_params(), tasks.operator(task.name), rollout.default_chunk(task.backend, batch))
+    if fn is None:
+        batch = min(batch, n)
+        fn = collect_batch_fn(task, task.default_params(), tasks.operator(task.name),
+                              rollout.default_chunk(task.backend, batch))
     keys_all = jax.random.wrap_key_data(jnp.asarray(arrays["key"][:n]))
     succeeded = nan = 0
     err = 0.0

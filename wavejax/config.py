@@ -24,11 +24,12 @@ class TrainConfig:
       out: run folder for checkpoints.
       epochs: the most epochs to run; batch: examples per step (:func:`examples`: windows, or whole
         demonstrations for the stream attention); passes: passes over the training examples per epoch
-        (SPEC: about 3).
+        (docs/spec.md §6: about 3).
       lr_max, lr_min, period_epochs: cosine annealing with warm restarts.
       weight_decay, clip_norm: AdamW.
       eval_every: epochs between checkpoints and rollouts; eval_envs: fresh environments per rollout
-        evaluation (0: checkpoint only); success_threshold: stop once rollouts reach it.
+        evaluation (0: checkpoint only); success_threshold: stop once rollouts reach it (None: the task's,
+        ``tasks.REGISTRY``: 0.9 for Lift and Door, 0.5 for Wipe).
       val_fraction: demonstrations held out; seed: everything random derives from it.
       split_seed: seeds the train/validation split instead of ``seed`` (a hyperparameter scan shares
         one split between members of different seeds); None: ``seed``.
@@ -65,7 +66,7 @@ class TrainConfig:
     clip_norm: float = 1.0
     eval_every: int = 50
     eval_envs: int = 10
-    success_threshold: float = 0.9
+    success_threshold: float | None = None
     val_fraction: float = 0.1
     seed: int = 0
     observe_force: bool = False
@@ -91,6 +92,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.passes = {self.passes}; must be > 0")
         if not 0 < self.lr_min <= self.lr_max:
             raise ValueError(f"TrainConfig.lr_min = {self.lr_min}, lr_max = {self.lr_max}; need 0 < min <= max")
+        if self.success_threshold is not None and not 0.0 <= self.success_threshold <= 1.0:
+            raise ValueError(f"TrainConfig.success_threshold = {self.success_threshold}; allowed [0, 1] (None: the "
+                             "task's)")
         if self.eval_envs < 0:
             raise ValueError(f"TrainConfig.eval_envs = {self.eval_envs}; must be >= 0")
         if self.devices < 0:

@@ -1,4 +1,4 @@
-"""The 500 Hz controller family (SPEC §2). One tick = one 2 ms physics step.
+"""The 500 Hz controller family (docs/spec.md §2). One tick = one 2 ms physics step.
 
 Every controller is a pure function ``tick(gains, state, command, kin) -> (tau, state)``:
 
@@ -42,7 +42,7 @@ SINGULAR_DAMPING = 1e-4
 
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
-    """Gains of the controller family; defaults are the published ones (SPEC §2).
+    """Gains of the controller family; defaults are the published ones (docs/spec.md §2).
 
     Attributes:
       b_v, b_w: wave impedance, linear [N·s/m] and angular [N·m·s/rad].
@@ -159,7 +159,7 @@ def damped_triangular(b: jax.Array, delta) -> jax.Array:
 
     Written out (n reflections over static slices) rather than through ``jnp.linalg.qr`` or ``svd``, so
     that under ``vmap`` it is a few fused elementwise kernels: on a GPU a batched SVD here took 38% of a
-    Lift tick (``benchmarks/NOTES.md`` §7). ``delta > 0`` keeps every column nonzero.
+    Lift tick (``docs/performance.md#task-space-inertia``). ``delta > 0`` keeps every column nonzero.
     """
     m, n = b.shape
     x = jnp.concatenate([b, delta * jnp.eye(n, dtype=b.dtype)])           # (m + n, n)
@@ -180,7 +180,7 @@ def cholesky(a: jax.Array) -> jax.Array:
     Like :func:`damped_triangular`, written out over static slices rather than through
     ``jnp.linalg.cholesky``: on the CPU that is one LAPACK call per matrix, which for a vmapped batch of the
     Panda's 7 x 7 mass matrices, with the two triangular solves of :func:`task_inertia`, was slower than
-    these loops (``benchmarks/linalg_cost.py``, ``benchmarks/NOTES.md`` §11.3).
+    these loops (``benchmarks/linalg_cost.py``, ``docs/performance.md#task-space-inertia``).
     """
     n = a.shape[0]
     low = jnp.zeros_like(a)
@@ -228,7 +228,7 @@ def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
     delta = SINGULAR_DAMPING * jnp.sqrt(jnp.sum(b * b))
     r_inv = triangular_inverse(damped_triangular(b, jnp.maximum(delta, jnp.finfo(b.dtype).tiny)))
     # R^-1 R^-T as a broadcast and a sum, not a matmul: under vmap on the CPU a batched (6, 6) product is a
-    # GEMM call per matrix, 0.32 ms of a C-backend tick at 250 environments (benchmarks/NOTES.md §18.1)
+    # GEMM call per matrix, 0.32 ms of a C-backend tick at 250 environments (docs/performance.md#c-backend-tick)
     lam = jnp.sum(r_inv[:, None, :] * r_inv[None, :, :], axis=-1)
     minv_jt = triangular_solve(chol.T, b, lower=False)         # L^-T L^-1 J^T
     return 0.5 * (lam + lam.T), minv_jt
@@ -244,7 +244,7 @@ def joint_torques(gains: Gains, state: ControllerState, kin: Kinematics, wrench:
     lam, minv_jt = task_inertia(kin)
     posture = kin.mass @ (gains.null_kp * (state.q_posture - kin.q) - gains.null_kv * kin.qd)
     # Jbar^T posture = Lambda (M^-1 J^T)^T posture (Lambda is symmetric): matrix-vector products only, since
-    # forming Jbar was a batched (7, 6, 6) matmul, as costly as Lambda's on the CPU (benchmarks/NOTES.md §18.1)
+    # forming Jbar was a batched (7, 6, 6) matmul, as costly as Lambda's on the CPU (docs/performance.md#c-backend-tick)
     null = posture - kin.jac.T @ (lam @ (minv_jt.T @ posture))
     tau = kin.jac.T @ wrench + kin.bias + null
     return jnp.clip(tau, -tau_limit, tau_limit)

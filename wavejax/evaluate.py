@@ -1,4 +1,4 @@
-"""The paper's evaluation protocol (SPEC §7): 10 seeds, each fixing a set of 50 environments.
+"""The paper's evaluation protocol (docs/spec.md §7): 10 seeds, each fixing a set of 50 environments.
 
 All rollouts run as one jitted, vmapped (chunked) computation. The result keeps NaN episodes apart from
 failures: a NaN episode is neither a success nor a failure, it is reported.

@@ -51,7 +51,7 @@ def layer_norm(p: dict, x, eps: float = 1e-5):
     two-pass ``jnp.var`` form chains reductions instead (the variance waits for the mean). The one-pass
     variance loses precision when a row's mean dwarfs its spread; the residual stream it normalises is
     not like that. With a fused q/k/v projection (since taken back), a Lift-size train step on the CPU got
-    1.3x faster (benchmarks/NOTES.md §8.3).
+    1.3x faster (docs/performance.md#levers).
     """
     return _layer_norm(x, p["scale"], p["bias"], eps)
 
@@ -102,7 +102,7 @@ def keep_mask(key, shape, rate):
     per element, where ``jax.random.bernoulli`` runs a 20-round Threefry-2x32 block per two elements. So
     the mask is a pure function of (key, index), like Threefry's: the same under ``jit``, ``vmap`` and any
     device count, and independent between keys as far as the two words are. On an H100, Threefry's
-    Bernoulli draw was the largest fusion of a Wipe-size train step (benchmarks/NOTES.md §16). The keep
+    Bernoulli draw was the largest fusion of a Wipe-size train step (docs/performance.md#train-step). The keep
     probability is ``1 - rate`` to within 2^-24.
     """
     n = math.prod(shape)
@@ -208,7 +208,7 @@ def _attention(bp: dict, h_q, kk, v, allowed, offset, dtype, drop):
         att = drop(jax.nn.softmax(jnp.where(allowed[None], logits, -1e30), axis=-1))
         # heads first, as the product's batch dimension leaves it: on the CPU, asking for "thk" added a
         # transpose of the output that ran the product about ten times slower than the logits' product
-        # of the same size (benchmarks/NOTES.md §19.3)
+        # of the same size (docs/performance.md#policy-forward)
         o = _matmul("hts,shk->htk", att, v, dtype, dtype)
         return _matmul("htk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
 
@@ -243,8 +243,7 @@ def _keys_values(bp: dict, h, dtype):
     """One block's keys and values (T, H, hd) at the normalised inputs ``h`` (T, D), in ``dtype``."""
     # Three projections (these two and the query in _attention), not one of the concatenated weights: on an
     # H100 the fused one's split of its output and, backward, the concatenation of the three gradients moved
-    # q/k/v-sized arrays between layouts, 4.3 ms of a Wipe-size train step of 46 ms (benchmarks/NOTES.md
-    # §17.1; the saving is not measured yet). On the CPU the two are alike.
+    # q/k/v-sized arrays between layouts, 4.3 ms of a Wipe-size train step of 46 ms (docs/performance.md#train-step; the saving is not measured yet). On the CPU the two are alike.
     with jax.named_scope("attention"):
         return (_matmul("td,dhk->thk", h, bp["wk"], dtype, dtype),
                 _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype))
@@ -313,7 +312,7 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
 
     # Unrolled: a rolled scan over layers stacks every layer's saved activations into (layers, ...) buffers
     # and slices them back out in the backward pass; on an H100 those copies took a fifth of a Wipe-size
-    # train step (benchmarks/NOTES.md §7).
+    # train step (docs/performance.md#levers).
     if not last_only:
         x, _ = jax.lax.scan(block, x, (p, keys), unroll=True)
         return x
@@ -365,7 +364,7 @@ def transformer_step(p: dict, x, cache: dict, *, act, dtype=jnp.float32):
     # A Python loop over the layers, each writing its new key and value into the whole cache in place: a
     # scan over the layers would slice the cache into per-layer inputs and stack the outputs back, and
     # under vmap that moved the batch axis of the whole cache twice a step. Lift's paper-size step at 500
-    # environments on the CPU: 217 ms scanned, 112 ms so (benchmarks/NOTES.md §22).
+    # environments on the CPU: 217 ms scanned, 112 ms so (docs/performance.md#stream-attention).
     for layer in range(K.shape[0]):
         bp = jax.tree.map(lambda a: a[layer], p)
         h = layer_norm(bp["ln1"], x)

@@ -136,10 +136,10 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
 # written over the vmapped policy step rather than vmapped itself. Under vmap, a scan or while_loop is
 # batched by finding which parts of its carry the batch reaches, a fixpoint that batches the whole body
 # (25 ticks of MJX, its solver's loops inside) several times over. A Lift evaluation traced in 48 s
-# that way and in 19 s written batch-first, a collection in 44 s and 18 s (benchmarks/NOTES.md §15). It
+# that way and in 19 s written batch-first, a collection in 44 s and 18 s (docs/performance.md#tracing). It
 # is the same computation: JAX's batched while_loop also steps every environment and keeps the finished
 # ones' state, and it also batches the whole carry once the loop's condition is batched. The programs are
-# compiled apart, though, so their float rounding may differ: in the runs of §15 the collections were
+# compiled apart, though, so their float rounding may differ: in those runs the collections were
 # bitwise equal and the evaluations ended alike, with final states apart by up to about 1e-4.
 
 #: ``setup(x) -> (params, actor, actor input)`` of one environment, from its entry of the batch's ``xs``
@@ -220,13 +220,13 @@ def shard_count(chunks: int, chunk: int = 1, devices: int | None = None, backend
 
 
 def default_chunk(backend: str, n: int, chunk: int | None = None) -> int:
-    """The chunk a batch of ``n`` rollouts runs in: ``chunk`` if given; else for MJX the widest divisor of
-    ``n`` up to :data:`MJX_CHUNK`, and for mujoco C one chunk per device (its ticks are one C call per
-    chunk, so the widest chunk pays the fewest calls)."""
+    """The chunk a batch of ``n`` rollouts runs in: ``chunk`` if given; else for MJX on a CPU the widest
+    divisor of ``n`` up to :data:`MJX_CHUNK`, and elsewhere (mujoco C, whose ticks are one C call per chunk,
+    and MJX on an accelerator, which a narrow chunk leaves mostly idle) one chunk per device."""
     if chunk is not None:
         return min(chunk, n)
-    if backend == "c":
-        return n // shard_count(n, 1, backend="c")
+    if backend == "c" or jax.default_backend() != "cpu":
+        return n // shard_count(n, 1, backend=backend)
     return max(c for c in range(1, min(MJX_CHUNK, n) + 1) if n % c == 0)
 
 

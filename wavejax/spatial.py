@@ -49,7 +49,7 @@ def quat_integrate_world(q, w, dt):
 
 
 def orientation_error(q_ref, q):
-    """Orientation error used by the impedance law (SPEC §2).
+    """Orientation error used by the impedance law (docs/spec.md §2).
 
     The vector part of ``q_ref (x) conj(q)``, with the sign chosen so the scalar part is >= 0 (the short
     way round). For small errors it is half the rotation vector from ``q`` to ``q_ref`` in the world frame.

@@ -1,4 +1,4 @@
-"""The master side of wave teleoperation (SPEC §4).
+"""The master side of wave teleoperation (docs/spec.md §4).
 
 A virtual master device (mass 1.2) is moved by the operator's displacement per tick; a master port,
 coupled to the device by a spring ``K_m`` and matched to the channel by ``-b xd_md``, sends the wave

@@ -1,4 +1,4 @@
-"""Behaviour cloning (SPEC §6): a jitted epoch of AdamW steps over shuffled examples, validation loss,
+"""Behaviour cloning (docs/spec.md §6): a jitted epoch of AdamW steps over shuffled examples, validation loss,
 periodic in-graph rollouts, early stopping, checkpoints, and exact resume.
 
 An example is a window of ``context`` steps ending at a demonstration's step, for the paper's window
@@ -411,6 +411,8 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                                      rollout.default_chunk(task.backend, tcfg.eval_envs))
                if tcfg.eval_envs else None)
     fingerprint = manifest["sha256"]
+    threshold = (tasks.entry(tcfg.task).success_threshold if tcfg.success_threshold is None
+                 else tcfg.success_threshold)
     stopped = out_of_time = False
     # The checkpoint whose rollouts did best so far is also best.ckpt: the highest success, then on ties the
     # highest mean reward (the task's progress: Wipe's proportion wiped, where success is all or nothing),
@@ -434,7 +436,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                 row["rollout_nan"] = int(np.sum(np.asarray(nan)))
                 row["rollout_reward"] = evaluate.summarize(np.asarray(success), np.asarray(nan), 1,
                                                            tcfg.eval_envs, np.asarray(reward))["mean_reward"]
-                stopped = row["rollout_success"] >= tcfg.success_threshold
+                stopped = row["rollout_success"] >= threshold
             history.append(row)
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),

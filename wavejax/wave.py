@@ -1,4 +1,4 @@
-"""Wave variables: pure math, no MuJoCo (SPEC §1).
+"""Wave variables: pure math, no MuJoCo (docs/spec.md §1).
 
 For a port with velocity ``xd`` and force ``f`` and wave impedance ``b > 0``::
 

@@ -1,5 +1,5 @@
 <!--
-  Door: open a spring-latched door (shared/SPEC.md section 5).
+  Door: open a spring-latched door (docs/spec.md §5).
 
   The door assembly hangs from one fixed body, door_frame, whose position and yaw tasks/door.py rewrites per
   episode (body_pos, body_quat). In the frame's coordinates the door faces the robot (-x), the hinge is on

@@ -1,12 +1,12 @@
 <!--
-  Lift: pick up a cube from a table (shared/SPEC.md section 5).
+  Lift: pick up a cube from a table (docs/spec.md §5).
 
   The table top is at z = 0.8 m. Its collision surface is a plane at that height (plane-box contact is
   far cheaper in MJX than box-box); the box under it is visual. The cube's size, position and yaw are
   randomised at reset by wavejax/tasks/lift.py, which rewrites geom_size for the cube per environment.
   Contact pairs are listed explicitly: nothing else collides. The three named guard_* only keep the hand and
   the fingertip pads out of the table; `tasks.make(physics={"guard_condim": 1})` makes them frictionless,
-  which removes 36 of the scene's 112 constraint rows (benchmarks/NOTES.md §8).
+  which removes 36 of the scene's 112 constraint rows (docs/performance.md#constraint-rows).
 -->
 <mujoco model="wavejax_lift">
   <compiler angle="radian" autolimits="true"/>

@@ -1,5 +1,5 @@
 <!--
-  Franka Emika Panda for wavejax, written from shared/panda.md.
+  Franka Emika Panda for wavejax, written from the Panda's published data (docs/spec.md §9).
 
   Kinematics and inertia: MuJoCo Menagerie's Panda parameters.
   Joint dynamics: robosuite's torque-controlled Panda (damping, frictionloss, armature), which is what the

@@ -1,5 +1,5 @@
 <!--
-  Wipe: wipe a dirty table (shared/SPEC.md section 5).
+  Wipe: wipe a dirty table (docs/spec.md §5).
 
   Layout as robosuite's Wipe relative to the robot: a 0.5 x 0.8 m table top whose centre is 0.56 m in front
   of the robot base (robosuite: table at x = 0.15, base at x = -0.16 - 0.5/2), top at z = 0.9 m, 12 mm below

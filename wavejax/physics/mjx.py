@@ -1,15 +1,9 @@
 """The MJX physics backend: pure, jittable, vmappable; the only module that touches MJX's internals.
 
-A backend gives :mod:`wavejax.tasks.base` the four moments of a 2 ms tick (MuJoCo's ``mj_step1`` /
-control / ``mj_step2`` split, as ``mjcb_control`` sees it) and the two quantities the robot reads that
-MuJoCo computes differently per backend:
-
-* ``start(m, qpos, ctrl, sim)``: an episode's data at rest, after the position and velocity stages;
-* ``sense(m, d)``: the position and velocity stages of ``d`` (what the controller reads);
-* ``advance(m, d, ctrl, active)``: actuation, acceleration, the constraint solve and the Euler update;
-* ``settle(m, d)``: the kinematics of the state after the last tick, for the observation;
-* ``finite(d)`` and ``arm_mass(m, robot, d)``; the hand's contact wrench is ``robot.contact_wrench``,
-  which reads MJX's contacts through :func:`contact_wrench` here, or mujoco C's contact sensor.
+A backend (``wavejax.physics.Backend``) gives :mod:`wavejax.tasks.base` the moments of a 2 ms tick
+(MuJoCo's ``mj_step1`` / control / ``mj_step2`` split, as ``mjcb_control`` sees it). The hand's contact
+wrench is ``robot.contact_wrench``, which reads MJX's contacts through :func:`contact_wrench` here, or
+mujoco C's contact sensor.
 
 Every other call into ``mujoco.mjx`` private parts (``Data._impl``, ``mjx._src``) goes through the
 functions below, so that an MJX upgrade touches this file alone.
@@ -17,13 +11,15 @@ functions below, so that an MJX upgrade touches this file alone.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+from wavejax.physics import Backend
 
 NAME = "mjx"
 
@@ -82,19 +78,6 @@ def contact_wrench(m: mjx.Model, robot, d: mjx.Data) -> jax.Array:
     torque = jnp.cross(arm, f_world) + jnp.einsum("ni,nij->nj", c.force[:, 3:], c.frame) * on_hand
     valid = (c.dist <= 0)[:, None]
     return jnp.concatenate([jnp.sum(f_world * valid, 0), jnp.sum(torque * valid, 0)])
-
-
-class Backend(NamedTuple):
-    """MJX bound to one scene (see the module docstring for what each function does)."""
-
-    name: str
-    model: mjx.Model
-    start: Callable
-    sense: Callable
-    advance: Callable
-    settle: Callable
-    finite: Callable
-    arm_mass: Callable
 
 
 def make(mj_model: mujoco.MjModel, spec=None, robot=None) -> Backend:

@@ -1,6 +1,6 @@
 """The mujoco C physics backend: each simulation an ``MjData`` of a ``mujoco.batch.Batch``, stepped in C.
 
-It offers the calls of :mod:`wavejax.physics.mjx` (``start``, ``sense``, ``advance``, ``settle``,
+It offers the calls of ``wavejax.physics.Backend`` (``start``, ``sense``, ``advance``, ``settle``,
 ``finite``, ``arm_mass``), written for one environment, so the task's reset and 20 Hz step are the very
 functions MJX runs. What differs is what an environment's data is: here a :class:`CData`, the fields
 the controller and the task's hooks read (MJX's shapes, float32) copied out of C, with the id of the
@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 import threading
-from typing import Any, Callable, NamedTuple
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +37,7 @@ from jax.experimental import io_callback
 from mujoco import batch as mj_batch
 
 from wavejax import robot as robot_lib
-from wavejax.physics import mjx as mjx_backend
+from wavejax.physics import Backend, mjx as mjx_backend
 
 NAME = "c"
 #: MuJoCo C's warnings of an unstable simulation; it resets the simulation's data when it raises them
@@ -47,6 +47,8 @@ UNSTABLE = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning
 CONTACT = robot_lib.HAND_CONTACT
 #: the field of :class:`CData` that carries the arm's (7, 7) joint-space inertia
 MASS = "arm_mass"
+#: groups of simulations kept at once; starting more ends the oldest
+MAX_GROUPS = 64
 #: data that ``mj_step`` computes only for sensors that need it, so a batch's copy of it would be stale
 NOT_STEPPED = frozenset({"cacc", "cfrc_int", "cfrc_ext", "subtree_linvel", "subtree_angmom", "qfrc_inverse"})
 
@@ -180,12 +182,13 @@ class Layout:
         self.dtypes = [read[k].dtype for k in self.names]
         self.sizes = [int(np.prod(sh)) for sh in self.shapes]
         self.offsets = np.cumsum([0] + self.sizes).tolist()
-        self.width = self.offsets[-1] + 2        # the fields, then the bad flag and the start's number
+        self.width = self.offsets[-1] + 3        # the fields, then the sim id, the bad flag, the start's number
 
-    def unpack(self, row: jax.Array) -> tuple[dict, jax.Array, jax.Array]:
+    def unpack(self, row: jax.Array) -> tuple[dict, jax.Array, jax.Array, jax.Array]:
+        """(fields, bad flag, start number, sim id) of one row."""
         f = {k: row[o:o + n].reshape(sh).astype(dt)
              for k, sh, dt, n, o in zip(self.names, self.shapes, self.dtypes, self.sizes, self.offsets)}
-        return f, row[-2] > 0.5, row[-1].astype(jnp.int32)
+        return f, row[-2] > 0.5, row[-1].astype(jnp.int32), row[-3].astype(jnp.int32)
 
 
 class Group:
@@ -222,6 +225,7 @@ class Group:
             else:
                 value = v[k]
             out[:, o:o + size] = np.asarray(value).reshape(n, size)
+        out[:, -3] = self.ids
         out[:, -2] = self.bad
         out[:, -1] = self.gen
         return out
@@ -278,6 +282,10 @@ class Simulations:
         with self.lock:
             self.gens += 1
             gen = self.gens
+            if len(np.unique(ids)) < len(ids):
+                # ids that repeat (a vmap of one environment's reset, every one sim 0): fresh ones instead,
+                # which the states carry from here on
+                ids = len(self.owner) + np.arange(len(ids))
             if ids.max() >= len(self.owner):
                 self.owner = np.concatenate([self.owner, np.full(ids.max() + 1 - len(self.owner), -1)])
             for key in set(self.owner[ids].tolist()) - {-1}:   # groups that lose a simulation end
@@ -286,6 +294,10 @@ class Simulations:
             group = Group(self, ids, gen, values, qpos, ctrl)
             self.owner[ids] = ids[0]
             self.groups[int(ids[0])] = group
+            while len(self.groups) > MAX_GROUPS:  # the oldest go: a state of theirs is refused, by name
+                key = min(self.groups, key=lambda k: self.groups[k].gen)
+                self.owner[self.owner == key] = -1
+                del self.groups[key]
         return group.rows()
 
     def group(self, ids: np.ndarray, gens: np.ndarray) -> Group:
@@ -304,10 +316,12 @@ class Simulations:
         return self.group(ids, gens).step(x[:, 3:].astype(np.float64), active)
 
     def warnings(self, ids) -> np.ndarray:
-        """(n, mjNWARNING) MuJoCo C's warning counts of simulations ``ids`` (of one group)."""
-        ids = np.asarray(ids, np.int64)
-        group = self.groups[int(self.owner[ids[0]])]
-        return group.warnings()[np.searchsorted(group.ids, ids)]
+        """(n, mjNWARNING) MuJoCo C's warning counts of simulations ``ids``."""
+        rows = []
+        for i in np.asarray(ids, np.int64):
+            group = self.groups[int(self.owner[i])]
+            rows.append(group.warnings()[int(np.searchsorted(group.ids, i))])
+        return np.stack(rows)
 
 
 def host_call(fn: Callable, width: int) -> Callable:
@@ -325,21 +339,6 @@ def host_call(fn: Callable, width: int) -> Callable:
         return flat.reshape((axis_size, x.shape[1], width)), True
 
     return call
-
-
-class Backend(NamedTuple):
-    """mujoco C bound to one scene (see :mod:`wavejax.physics.mjx` for what each function does)."""
-
-    name: str
-    model: Any               # the mjx.Model the task's hooks read (episode_model edits it)
-    start: Callable
-    sense: Callable
-    advance: Callable
-    settle: Callable
-    finite: Callable
-    arm_mass: Callable
-    sims: Simulations
-    read: dict
 
 
 def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Callable, episode_model: Callable,
@@ -374,8 +373,8 @@ def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Calla
         values = [jnp.ravel(leaves[i]).astype(jnp.float32) for i in index]
         x = jnp.concatenate([jnp.asarray(sim, jnp.float32)[None], qpos.astype(jnp.float32),
                              ctrl.astype(jnp.float32), *values])
-        f, bad, gen = layout.unpack(start_call(x[None])[0])
-        return CData(f, f, jnp.asarray(sim, jnp.int32), gen, bad)
+        f, bad, gen, sim = layout.unpack(start_call(x[None])[0])
+        return CData(f, f, sim, gen, bad)
 
     def sense(m_ep, d):
         del m_ep
@@ -385,7 +384,7 @@ def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Calla
         del m_ep
         x = jnp.concatenate([jnp.stack([d.sim.astype(jnp.float32), d.gen.astype(jnp.float32),
                                         jnp.asarray(active, jnp.float32)]), ctrl.astype(jnp.float32)])
-        f, bad, _ = layout.unpack(tick_call(x[None])[0])
+        f, bad, _, _ = layout.unpack(tick_call(x[None])[0])
         # as MJX's data after its Euler update: the new state, the kinematics of the tick's start and the
         # contact forces of its solve
         view = {**d.view, "qpos": f["qpos"], "qvel": f["qvel"], CONTACT: f[CONTACT]}

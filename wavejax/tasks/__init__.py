@@ -1,6 +1,6 @@
 """The task registry: one name -> one :class:`Entry` (the task's module, its scripted operator, its model
-size in the paper, the paper's demonstration counts and results). ``make("lift", arch="WA")`` builds a
-Task."""
+size in the paper, the paper's demonstration counts, its training stop threshold). ``make("lift",
+arch="WA")`` builds a Task."""
 
 from __future__ import annotations
 
@@ -15,34 +15,22 @@ from wavejax.robot import load_model
 from wavejax.tasks import door, lift, operators, wipe
 from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 
-NAN = float("nan")
-
-
 class Entry(NamedTuple):
-    """Everything a task's name stands for."""
+    """Everything a task's name stands for (the paper's success rates for these rows are data, in
+    ``results/paper/paper.json``)."""
 
     module: ModuleType       # SCENE, make_spec and optionally TOOL (a tool file that replaces the gripper)
     operator: Callable[[], operators.Operator]   # its scripted teleoperator
     paper_size: dict         # the policy's size in the paper (PolicyConfig fields)
-    paper: dict              # demonstrations -> {architecture: (mean, sd)}: the paper's results (docs/spec.md §7)
+    paper_demos: tuple       # the demonstration counts of the paper's rows for the task (docs/spec.md §7)
     success_threshold: float  # training stops once in-training rollouts succeed this often (docs/spec.md §6)
-
-    @property
-    def paper_demos(self) -> tuple:
-        """The demonstration counts the paper reports, ascending."""
-        return tuple(sorted(self.paper))
 
 
 REGISTRY = {
-    "lift": Entry(lift, operators.lift_operator, dict(layers=4, heads=8, embed=256, hidden=256, context=60),
-                  {200: {"MA": (0.964, 0.031), "WA": (0.83, 0.039), "WA_OSC": (0.87, 0.044), "WA_INT": (0.89, 0.047)}},
+    "lift": Entry(lift, operators.lift_operator, dict(layers=4, heads=8, embed=256, hidden=256, context=60), (200,), 0.9),
+    "door": Entry(door, operators.door_operator, dict(layers=6, heads=8, embed=512, hidden=512, context=60), (300, 500),
                   0.9),
-    "door": Entry(door, operators.door_operator, dict(layers=6, heads=8, embed=512, hidden=512, context=60),
-                  {300: {"MA": (0.836, 0.045), "WA": (0.694, 0.057), "WA_OSC": (0.786, 0.063), "WA_INT": (0.728, 0.074)},
-                   500: {"MA": (0.994, NAN), "WA": (0.946, NAN), "WA_OSC": (0.978, NAN), "WA_INT": (0.774, NAN)}},
-                  0.9),
-    "wipe": Entry(wipe, operators.wipe_operator, dict(layers=8, heads=12, embed=768, hidden=768, context=60),
-                  {500: {"MA": (0.346, 0.052), "WA": (0.546, 0.057), "WA_OSC": (0.702, 0.069), "WA_INT": (0.724, 0.046)}},
+    "wipe": Entry(wipe, operators.wipe_operator, dict(layers=8, heads=12, embed=768, hidden=768, context=60), (500,),
                   0.5),
 }
 #: the policy size that trains on a laptop CPU in minutes, for every task

@@ -1,4 +1,4 @@
-"""Door: open a spring-latched door (SPEC §5).
+"""Door: open a spring-latched door (docs/spec.md §5).
 
 The scene (``assets/door.xml``): a door on a hinge (0 to 0.4 rad, damping 0.1) carries a lever handle on a
 latch joint (±1.57 rad, spring 1 N·m/rad towards 0, 0.1 N·m of dry friction). A tongue on the latch sits

@@ -1,4 +1,4 @@
-"""Lift: pick up a cube (SPEC §5).
+"""Lift: pick up a cube (docs/spec.md §5).
 
 Randomised per episode: cube half-size in [0.020, 0.022] m per axis, position uniform within ±3 cm in x and
 y, yaw uniform in [-pi, pi), and N(0, 0.02) rad of noise on each arm joint. Success: the cube centre rises
@@ -47,7 +47,7 @@ def grasp_yaw_error(ee_quat, cube_quat):
     Every face of the cube is as good to grasp, so only the yaw modulo 90° matters. A policy observing the
     quaternions alone has to learn this saw-tooth of them (8 teeth over the cube's half-angle circle),
     which a small network fits poorly: cloned Lift policies at CPU size closed on the cube up to 45° off
-    its faces while the operator aligns to 3° (results/quickstart_cpu.md). The scripted operator turns by
+    its faces while the operator aligns to 3° (docs/design.md, "What the Lift quickstart taught"). The scripted operator turns by
     this same quantity.
     """
     yaw_e = spatial.quat_yaw(spatial.quat_mul(ee_quat, spatial.quat_conj(Q_DOWN)))

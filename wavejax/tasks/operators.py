@@ -75,14 +75,14 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     what it sees, which a cloned policy can follow from states near the demonstrations. With "align above,
     then descend" (gated at 3°), no demonstration showed a gripper near the cube and off its face, and
     cloned policies that arrived there 10–40° off pushed the cube about instead of turning
-    (results/quickstart_cpu.md, session 5).
+    (docs/design.md, "What the Lift quickstart taught").
 
     *Tremor.* Each step the hand adds white noise of sd ``tremor`` [m/s] and ``turn_tremor`` [rad/s], drawn
     per episode from those ranges. Through the wave channel it knocks the arm off the operator's path, and
     the demonstrations show the operator bringing it back: the states a cloned policy drifts into, with the
     correction to take there (the noise injection of DART, Laskey et al. 2017). The label carries the noise
     too, but it is unpredictable, so the regression averages it out. What it changed on the CPU
-    quickstart: results/quickstart_cpu.md, session 5.
+    quickstart: docs/design.md, "What the Lift quickstart taught".
 
     It closes once the gripper is within ``close_xy`` [m] of the grasp point sideways, ``close_z`` [m] in
     height and ``close_yaw`` [rad] of the face, moving slower than ``close_speed`` [m/s]; the open fingers

@@ -1,4 +1,4 @@
-"""Wipe: wipe a dirty table with a rectangular tool (SPEC §5).
+"""Wipe: wipe a dirty table with a rectangular tool (docs/spec.md §5).
 
 Randomised per episode: 100 blobs of dirt laid as one random path (start uniform on the covered part of the
 table, 5 mm per step, the heading turned with probability 0.3 by N(0, 0.5) rad and turned again while the
