@@ -279,3 +279,27 @@ def test_a_stream_policy_acts_in_closed_loop_as_its_sequence_forward_over_what_i
     np.testing.assert_allclose(seq[..., :6], motion, atol=1e-5)
     np.testing.assert_allclose(seq[..., 6], rec["gripper"], atol=1e-5)
     assert np.abs(np.diff(motion, axis=1)).max() > 1e-3    # the policy's actions change as it sees more
+
+
+def test_a_wide_c_batch_over_two_devices_does_not_deadlock(lift_c):
+    """256 environments over the CPU devices: each device's start call carries over 64 KB of model fields,
+    which XLA's CPU runtime copies asynchronously; with a callback running on every device the copy once
+    waited for a thread the callbacks held. The operands now travel in small pieces
+    (``mujoco_c.OPERAND_LIMIT``)."""
+    import threading
+
+    n = 256
+    per_device = n // jax.local_device_count()
+    width = 1 + lift_c.mj_model.nq + lift_c.mj_model.nu + sum(
+        getattr(lift_c.mj_model, name).size for name in lift_c.physics.sims.field_names)
+    assert per_device * width * 4 > 64 * 1024 or jax.local_device_count() == 1
+    done = {}
+
+    def run():
+        done["ts"] = jax.block_until_ready(held_fn(lift_c, n=n)(jax.random.split(jax.random.key(0), n), ACTION, 1))
+
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+    worker.join(timeout=300)
+    assert "ts" in done, "the wide C batch did not finish in 300 s (a deadlock)"
+    assert (np.asarray(done["ts"].t) == 1).all() and not np.asarray(done["ts"].nan).any()

@@ -25,6 +25,7 @@ unstable (bad qpos, qvel, qacc or ctrl; C then resets it) ends there as a NaN ep
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 from typing import Callable
@@ -324,13 +325,26 @@ class Simulations:
         return np.stack(rows)
 
 
+#: the most float32 values one callback operand carries: XLA's CPU runtime copies a larger host operand
+#: asynchronously, and with a callback running on each of several CPU devices at once that copy waited for
+#: a thread the callbacks held (a deadlock at 250 environments a device; docs/performance.md)
+OPERAND_LIMIT = 8192
+
+
 def host_call(fn: Callable, width: int) -> Callable:
     """``x (B, W) -> fn(x) (B, width)`` float32 through ``io_callback``, batch-first under ``vmap``: a vmap of
-    it (at any depth) folds the mapped axes into B, so C sees the whole batch in one call."""
+    it (at any depth) folds the mapped axes into B, so C sees the whole batch in one call. ``x`` travels in
+    pieces of at most :data:`OPERAND_LIMIT` values and is joined again on the host."""
+
+    def joined(*pieces, shape):
+        return fn(np.concatenate([np.asarray(p) for p in pieces]).reshape(shape))
 
     @jax.custom_batching.custom_vmap
     def call(x):
-        return io_callback(fn, jax.ShapeDtypeStruct((x.shape[0], width), jnp.float32), x)
+        flat = x.reshape(-1)
+        pieces = [flat[i:i + OPERAND_LIMIT] for i in range(0, flat.shape[0], OPERAND_LIMIT)]
+        return io_callback(functools.partial(joined, shape=x.shape),
+                           jax.ShapeDtypeStruct((x.shape[0], width), jnp.float32), *pieces)
 
     @call.def_vmap
     def _(axis_size, in_batched, x):
