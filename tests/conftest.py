@@ -61,11 +61,11 @@ def pytest_runtest_protocol(item, nextitem):
 #: this process's name as a pytest-xdist worker ("gw0", ...), or None when the session runs in one process
 XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 #: test modules that share an expensive session fixture, and so run on one xdist worker (``--dist loadgroup``),
-#: which compiles it once: the teleoperated Lift demos (``collected``), and the vmapped Lift step and reset
-XDIST_GROUPS = {"test_teleop": "collected", "test_train": "collected",
-                "test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
+#: which compiles it once: the vmapped MJX Lift step and reset. (test_train's one use of the teleoperated demos,
+#: ``collected``, compiles mujoco C's collection, cheap enough to do on each worker that needs it.)
+XDIST_GROUPS = {"test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
 #: the groups handed out first, longest first (the rest follow in collection order)
-XDIST_FIRST = ["notebook_quickstart", "collected", "lift_vstep"]
+XDIST_FIRST = ["test_train", "lift_vstep", "notebook_quickstart", "test_teleop"]
 
 
 def notebook_group(name: str) -> str:

@@ -9,5 +9,6 @@ def test_xdist_groups_name_test_modules_and_notebooks():
     for module in conftest.XDIST_GROUPS:
         assert (ROOT / "tests" / f"{module}.py").is_file(), module
     notebooks = {conftest.notebook_group(p.name) for p in (ROOT / "notebooks").glob("*.ipynb")}
+    modules = {p.stem for p in (ROOT / "tests").glob("test_*.py")}
     for group in conftest.XDIST_FIRST:
-        assert group in notebooks or group in conftest.XDIST_GROUPS.values(), group
+        assert group in notebooks or group in conftest.XDIST_GROUPS.values() or group in modules, group

@@ -240,8 +240,9 @@ def cmd_quickstart(args) -> int:
         rows.append(result)
         written += [ckpt, out_json]
         print(evaluate.format_table([result]), flush=True)
-    print()
-    print(evaluate.format_table(rows))
+    if len(rows) > 1:
+        print()
+        print(evaluate.format_table(rows))
     print(f"total {time.perf_counter() - t_start:.0f} s on {_where()}, physics in {_backend_name(backend)}")
     print("wrote: " + ", ".join(str(p) for p in [*datasets.values(), *written]))
     return 0
