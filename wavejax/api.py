@@ -81,17 +81,18 @@ def train_policy(task: str, dataset, out, arch: str = "WA", size: str = "cpu", b
 
 def evaluate_checkpoint(checkpoint, seeds: int = 10, envs: int = 50, backend: str = "auto",
                         arch: str | None = None, physics: dict | None = None, chunk: int | None = None,
-                        json=None) -> dict:
+                        json=None, progress: Callable | None = None) -> dict:
     """The protocol (``seeds`` x ``envs`` fixed environments) on a checkpoint, executed as its own
     architecture or as ``arch`` (one that learns the same thing: ``architectures.same_training``), with
-    the checkpoint's solver overrides or ``physics``; the result is also written to ``json`` if given."""
+    the checkpoint's solver overrides or ``physics``; the result is also written to ``json`` if given.
+    ``progress``: see ``evaluate.evaluate``."""
     if json is not None:
         wio.check_output_file(json, "json")
     cfg = evaluate_lib.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)
     tcfg, pcfg, params = config_lib.load_policy(checkpoint)
     physics = tasks.parse_physics(tcfg.physics) if physics is None else physics
     task = tasks.make(tcfg.task, arch=arch or tcfg.arch, physics=physics, backend=backend)
-    result = evaluate_lib.evaluate(task, pcfg, params, cfg)
+    result = evaluate_lib.evaluate(task, pcfg, params, cfg, progress=progress)
     result["checkpoint"] = str(checkpoint)
     result["physics"] = tasks.physics_text(physics)
     if json is not None:

@@ -50,6 +50,37 @@ def _print_row(row):
     print("  ".join(parts), flush=True)
 
 
+class EvalProgress:
+    """Prints an evaluation's phases: when it compiled, then a line that updates (at most twice a second)
+    with the policy step reached, the episodes done and an estimate of the time left."""
+
+    def __init__(self, rollouts: int, horizon: int):
+        self.rollouts, self.horizon = rollouts, horizon
+        self.t0 = self.shown = time.perf_counter()
+        self.lock = threading.Lock()
+        self.done: dict[int, int] = {}
+
+    def __call__(self, event, *values):
+        with self.lock:
+            now = time.perf_counter()
+            if event == "compiled":
+                print(f"  compiled in {values[0]:.0f} s; running {self.rollouts} rollouts", flush=True)
+                self.t0 = self.shown = now
+                return
+            step, done, batch = values
+            self.done[batch] = max(self.done.get(batch, 0), done) if step > 1 else done
+            if now - self.shown < 0.5:
+                return
+            self.shown = now
+            elapsed = now - self.t0
+            frac = min(1.0, step / self.horizon)
+            eta = f", at most {elapsed * (1 / frac - 1):.0f} s left in this chunk" if frac < 1 else ""
+            print(f"\r  policy step {step}/{self.horizon}, {elapsed:.0f} s{eta}   ", end="", flush=True)
+
+    def close(self):
+        print("\r" + " " * 70 + "\r", end="", flush=True)
+
+
 def _backend_name(backend: str) -> str:
     return "mujoco C" if backend == "c" else "MJX"
 
@@ -158,8 +189,11 @@ def cmd_evaluate(args) -> int:
     backend = physics.resolve(args.backend)
     print(f"evaluating {args.checkpoint} ({tcfg.task} {tcfg.arch}): {args.seeds} seeds x {args.envs} environments, "
           f"physics in {_backend_name(backend)}, {_where()}; compiling, then running", flush=True)
+    task = tasks.make(tcfg.task, arch=tcfg.arch)
+    progress = EvalProgress(args.seeds * args.envs, task.horizon)
     result = api.evaluate_checkpoint(args.checkpoint, args.seeds, args.envs, backend=backend,
-                                     physics=_physics(args), chunk=args.chunk, json=args.json)
+                                     physics=_physics(args), chunk=args.chunk, json=args.json, progress=progress)
+    progress.close()
     print(evaluate.format_table([result]))
     if args.json:
         print(f"wrote {args.json}")
@@ -235,8 +269,10 @@ def cmd_quickstart(args) -> int:
         out_json = root / f"eval_{arch}{tag}.json"
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments; compiling, then running",
               flush=True)
+        progress = EvalProgress(args.seeds * args.envs, tasks.make("lift", arch=arch).horizon)
         result = api.evaluate_checkpoint(ckpt, args.seeds, args.envs, backend=backend, arch=arch,
-                                         physics=physics_opts, chunk=args.chunk, json=out_json)
+                                         physics=physics_opts, chunk=args.chunk, json=out_json, progress=progress)
+        progress.close()
         rows.append(result)
         written += [ckpt, out_json]
         print(evaluate.format_table([result]), flush=True)

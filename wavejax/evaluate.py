@@ -46,16 +46,17 @@ def env_keys(seeds: int, envs: int):
     return jax.vmap(per_seed)(jnp.arange(seeds)).reshape(-1)
 
 
-def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None):
+def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None, progress=None):
     """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments, on the
     task's physics backend.
 
     ``reward`` is the task's final reward: its progress (Wipe: the proportion of blobs wiped), which says
-    more than success where success is all or nothing."""
+    more than success where success is all or nothing. ``progress``: see ``rollout.run_until_done_batch``."""
     actor = rollout.policy_actor(task, params, policy_config)
 
     def run(keys, sims, pparams):
-        ts = rollout.run_until_done_batch(task, lambda _: (params, actor, pparams), keys, horizon=horizon, sims=sims)
+        ts = rollout.run_until_done_batch(task, lambda _: (params, actor, pparams), keys, horizon=horizon, sims=sims,
+                                          progress=progress)
         return ts.success, ts.nan, ts.t, ts.reward
 
     return jax.jit(lambda keys, pparams: rollout.batched(lambda k, sims: run(k, sims, pparams), keys, chunk,
@@ -77,20 +78,34 @@ def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, rewar
     }
 
 
-def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None) -> dict:
-    """Run the protocol; returns the summary with timing (compile time reported apart)."""
+def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None, progress=None) -> dict:
+    """Run the protocol; returns the summary with timing (compile time reported apart).
+
+    ``progress``, if given, hears of the phases: ``progress("compiled", seconds)`` once the program is
+    compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
     params = params or task.default_params()
     chunk = rollout.default_chunk(task.backend, cfg.rollouts, cfg.chunk)
     if cfg.rollouts % chunk:
         raise ValueError(f"seeds x envs = {cfg.rollouts} is not a multiple of chunk = {chunk}")
-    fn = eval_fn or make_eval_fn(task, params, policy_config, chunk, cfg.horizon)
     keys = jax.device_put(env_keys(cfg.seeds, cfg.envs))
+    compile_s = None
+    if eval_fn is None:
+        step = (lambda t, done, n: progress("step", int(t), int(done), int(n))) if progress else None
+        t0 = time.perf_counter()
+        fn = make_eval_fn(task, params, policy_config, chunk, cfg.horizon, step).lower(keys, pparams).compile()
+        compile_s = time.perf_counter() - t0
+        if progress:
+            progress("compiled", compile_s)
+    else:
+        fn = eval_fn
     t0 = time.perf_counter()
     success, nan, steps, reward = jax.block_until_ready(fn(keys, pparams))
     seconds = time.perf_counter() - t0
     out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs, np.asarray(reward))
     out.update(seconds=round(seconds, 2), mean_steps=float(np.asarray(steps).mean()), rollouts=cfg.rollouts,
                task=task.name, arch=task.arch.name, backend=task.backend)
+    if compile_s is not None:
+        out["compile_seconds"] = round(compile_s, 2)
     return out
 
 

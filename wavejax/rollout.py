@@ -180,10 +180,13 @@ def freeze(live, new, old):
 
 
 def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None,
-                         sims=None):
+                         sims=None, progress: Callable | None = None):
     """:func:`run_until_done` over a batch (environments as in :func:`run_episodes`): one ``while_loop``
     that steps every environment until all are done (or ``horizon``, which may be traced: one program for
-    every horizon up to the task's), a finished one's state kept."""
+    every horizon up to the task's), a finished one's state kept.
+
+    ``progress(step, done, batch)``, if given, is called on the host after every policy step with the step
+    reached and how many of the batch's episodes are done (a ``jax.debug.callback``: the caller prints)."""
     horizon = task.horizon if horizon is None else horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
@@ -195,7 +198,10 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
 
     def body(c):
         ts, astate = jax.vmap(one)(xs, c[0], c[1], k_steps, c[2])
-        return freeze(running(c), (ts, astate, c[2] + 1), c)
+        c = freeze(running(c), (ts, astate, c[2] + 1), c)
+        if progress is not None:
+            jax.debug.callback(progress, jnp.max(c[2]), jnp.sum(c[0].done | (c[2] >= horizon)), keys.shape[0])
+        return c
 
     i = jnp.zeros(keys.shape[0], jnp.int32)
     ts, _, _ = jax.lax.while_loop(lambda c: jnp.any(running(c)), body, (ts, astate, i))
