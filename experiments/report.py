@@ -159,7 +159,6 @@ def with_readme_table(text: str, table: list[str]) -> str:
 
 
 def render(paper: dict, claims: list[tuple[str, dict]]) -> str:
-    rows = {r["row"]: (folder, r) for folder, r in claims if r.get("kind") == "paper"}
     lines = [HEADER, "", "# Results", "",
              "Each claim has a folder with a machine-readable `result.json` (the claim, the command, the code "
              "commit, the machine, the date, the config, the numbers and `source`: the files they were copied from, "
