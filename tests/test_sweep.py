@@ -158,3 +158,13 @@ def test_cli_axis_parsing():
         sweep.parse_axis("gains.b")
     with pytest.raises(ValueError, match="not a number"):
         sweep.parse_axis("gains.b=x")
+
+
+def test_a_sweep_reports_its_phases(lift_c, two_policies):
+    """A sweep says when its program has compiled, then how far the policy steps have got."""
+    pcfg, pols = two_policies
+    events = []
+    cfg = sweep.SweepConfig(axes=(("latency", (0, 3)),), seeds=1, envs=2, horizon=2)
+    res = sweep.run(lift_c, pcfg, pols[:1], cfg, progress=lambda *e: events.append(e))
+    assert events[0][0] == "compiled" and {e[0] for e in events[1:]} == {"step"}
+    assert max(e[1] for e in events[1:]) == 2 and len(res["rows"]) == 2

@@ -291,10 +291,20 @@ def cmd_sweep(args) -> int:
                                 envs=args.envs, chunk=args.chunk, horizon=args.horizon)
     print(f"sweeping {len(cfg.points)} grid points x {cfg.seeds} seeds x {cfg.envs} environments over "
           f"{len(args.checkpoints)} checkpoint(s), physics in {_backend_name(backend)}, {_where()}", flush=True)
-    result = sweep_lib.sweep_checkpoints(
-        args.checkpoints, cfg, backend=backend,
-        progress=lambda r: print(f"  {r['arch']}: {r['points']} points, {r['rollouts']} rollouts, compile "
-                                 f"{r['compile_seconds']} s, run {r['seconds']} s", flush=True))
+    printers = []
+
+    def step_progress(rollouts, horizon):
+        printers.append(EvalProgress(rollouts, horizon))
+        return printers[-1]
+
+    def group_done(r):
+        if printers:
+            printers[-1].close()
+        print(f"  {r['arch']}: {r['points']} points, {r['rollouts']} rollouts, compile {r['compile_seconds']} s, "
+              f"run {r['seconds']} s", flush=True)
+
+    result = sweep_lib.sweep_checkpoints(args.checkpoints, cfg, backend=backend, progress=group_done,
+                                         step_progress=step_progress)
     meta = {"command": "wavejax " + " ".join(args.argv), "device": str(jax.devices()[0]), "backend": backend,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
     paths = sweep_lib.save(args.out, result, meta)

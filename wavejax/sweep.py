@@ -188,12 +188,13 @@ def with_record(record=None):
 
 
 def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
-                  measure=outcome):
+                  measure=outcome, progress=None):
     """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
 
     With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
     otherwise one policy is shared by every rollout (no checkpoint axis to gather from).
-    ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default).
+    ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default);
+    ``progress``: see ``rollout.run_until_done_batch``.
     """
 
     def setup(g, grid: Grid, pparams):
@@ -206,7 +207,8 @@ def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, s
         return params, actor, pp
 
     def run(idx, keys, sims, grid, pparams):
-        ts = rollout.run_until_done_batch(task, lambda g: setup(g, grid, pparams), keys, idx, horizon, sims)
+        ts = rollout.run_until_done_batch(task, lambda g: setup(g, grid, pparams), keys, idx, horizon, sims,
+                                          progress)
         return jax.vmap(measure)(ts)
 
     def fn(grid, idx, keys, pparams):
@@ -228,7 +230,7 @@ def stack_params(params_list: list):
 
 def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
         controller_config: controllers.ControllerConfig | None = None, labels: list | None = None,
-        record=None, sweep_fn=None) -> dict:
+        record=None, sweep_fn=None, progress=None) -> dict:
     """Evaluate every grid point of ``cfg`` for policies of one architecture and shape.
 
     Args:
@@ -260,12 +262,15 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
                          f"chunk = {chunk}")
     stacked = n_ckpt > 1
     pparams = stack_params(pparams_list) if stacked else pparams_list[0]
-    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, with_record(record))
+    step = (lambda t, done, n: progress("step", int(t), int(done), int(n))) if progress else None
+    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, with_record(record), step)
     idx = jnp.repeat(jnp.arange(G, dtype=jnp.int32), N)
     keys = jnp.tile(evaluate.env_keys(cfg.seeds, cfg.envs), G)
     t0 = time.perf_counter()
     compiled = fn.lower(grid, idx, keys, pparams).compile()
     t1 = time.perf_counter()
+    if progress:
+        progress("compiled", t1 - t0)
     (success, nan, steps), recorded = jax.block_until_ready(compiled(grid, idx, keys, pparams))
     t2 = time.perf_counter()
     success, nan, steps = (np.asarray(x).reshape(G, N) for x in (success, nan, steps))
@@ -299,10 +304,12 @@ def plain(value):
     return float(value)
 
 
-def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str = "auto") -> dict:
+def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str = "auto",
+                      step_progress=None) -> dict:
     """Sweep checkpoint files: those of one task, architecture and network shape are stacked on the
     ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache). The
-    physics runs on ``backend`` (``wavejax.physics``)."""
+    physics runs on ``backend`` (``wavejax.physics``). ``progress(run summary)`` hears of each group done;
+    ``step_progress`` (a callable of a group's size, returning ``run``'s ``progress``) of the steps within."""
     groups: dict = {}
     for path in paths:
         tcfg, pcfg, params = config_lib.load_policy(path)
@@ -312,7 +319,9 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
     rows, runs = [], []
     for (task_name, arch, physics, pcfg), members in groups.items():
         task = tasks_lib.make(task_name, arch=arch, physics=tasks_lib.parse_physics(physics), backend=backend)
-        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members])
+        size = len(members) * len(cfg.points) * cfg.seeds * cfg.envs
+        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members],
+                  progress=step_progress(size, cfg.horizon or task.horizon) if step_progress else None)
         for r in res["rows"]:
             r.setdefault("checkpoint", members[0][0])
         rows += res["rows"]
