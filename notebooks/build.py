@@ -1,4 +1,6 @@
-"""Writes the notebooks from the cells below (edit here, then ``python notebooks/build.py``)."""
+"""Writes the notebooks from the cells below: edit here, then ``python notebooks/build.py --execute``, which
+writes them and runs each small (``WAVEJAX_NOTEBOOK_SMALL=1``) so that the committed notebooks carry the
+outputs of a run (tests/test_notebooks.py checks both)."""
 
 from pathlib import Path
 
@@ -287,6 +289,27 @@ def notebook(cells):
 
 NOTEBOOKS = {"wave_variables.ipynb": WAVE, "quickstart.ipynb": QUICK}
 
+def execute(name: str) -> None:
+    """Run ``notebooks/<name>`` small in a kernel of its own and write it back with its outputs."""
+    import os
+    import tempfile
+
+    import nbclient
+
+    nb = nbformat.read(HERE / name, as_version=4)
+    out = Path(tempfile.mkdtemp(prefix="wavejax_notebook_"))
+    env = dict(os.environ, WAVEJAX_NOTEBOOK_SMALL="1", WAVEJAX_NOTEBOOK_OUT=str(out),
+               PYTHONPATH=os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")]))
+    nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
+                            resources={"metadata": {"path": str(out)}}).execute(env=env)
+    nbformat.write(nb, HERE / name)
+
+
 if __name__ == "__main__":
+    import sys
+
     for name, cells in NOTEBOOKS.items():
         nbformat.write(notebook(cells), HERE / name)
+        if "--execute" in sys.argv[1:]:
+            execute(name)
+            print("executed", name)

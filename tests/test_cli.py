@@ -238,6 +238,9 @@ def test_the_quickstart_collects_and_evaluates_in_c_on_a_cpu(tmp_path, capsys):
                      "--attention", "stream"]) == 0
     printed = capsys.readouterr().out
     assert "physics in mujoco C" in printed and "stream attention" in printed, printed
+    # one table for one architecture, the devices counted, and where everything went
+    assert printed.count("success mean") == 1 and "on 2 CPU devices" in printed or jax.local_device_count() != 2
+    assert f"wrote: {out / 'data'}" in printed
     manifest = json.loads((out / "data" / "manifest.json").read_text())
     assert manifest["backend"] == "c" and manifest["kept"] == 4 and manifest["nan"] == 0
     ckpt = checkpoint.load(out / "MA_stream" / "last.ckpt")

@@ -23,6 +23,14 @@ def _images(nb) -> int:
     return sum("image/png" in o.get("data", {}) for c in nb.cells if c.cell_type == "code" for o in c.outputs)
 
 
+def test_the_committed_notebooks_carry_the_outputs_of_a_run():
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        nb = nbformat.read(path, as_version=4)
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert code and all(c.get("execution_count") for c in code), path.name
+        assert sum(len(c.outputs) for c in code) >= len(code) // 2, path.name
+
+
 def test_notebooks_are_what_build_py_writes():
     spec = importlib.util.spec_from_file_location("notebook_build", ROOT / "notebooks" / "build.py")
     build = importlib.util.module_from_spec(spec)
