@@ -62,12 +62,13 @@ def test_the_mjx_adapter_reads_contacts_and_constraint_rows(lift_wa, lift_vreset
     d = jax.tree.map(lambda x: x[0], ts.data)
     m = lift_wa.model
     assert mjx_physics.constraint_rows(d) == d._impl.efc_J.shape[0] > 0
-    c = mjx_physics.contacts(m, d)
+    # one jitted program (op by op, the contact forces take half a minute of dispatch)
+    c, wrench = jax.jit(lambda d: (mjx_physics.contacts(m, d), mjx_physics.contact_wrench(m, lift_wa.robot, d)))(d)
     n = c.geom.shape[0]
     assert n > 0 and c.frame.shape == (n, 3, 3) and c.force.shape == (n, 6) and c.dist.shape == (n,)
     assert mjx_physics.contact_friction(d).shape[-1] == 5
     # at the reset pose the hand touches nothing: no wrench
-    np.testing.assert_array_equal(np.asarray(mjx_physics.contact_wrench(m, lift_wa.robot, d)), 0.0)
+    np.testing.assert_array_equal(np.asarray(wrench), 0.0)
 
 
 def test_backends_start_from_the_same_states(lift_wa, lift_c, lift_vreset):
