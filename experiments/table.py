@@ -30,7 +30,7 @@ from pathlib import Path
 # first: importing wavejax sets XLA's flags (wavejax.env), before jax
 from wavejax import (api, architectures, checkpoint, collect, evaluate, io as wio, physics as physics_lib,
                      rollout, tasks, train)
-from wavejax.config import TrainConfig, load_policy
+from wavejax.config import TrainConfig, load_policy, parse_overrides
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -54,31 +54,11 @@ DEFAULT_DEMOS = {name: max(e.paper_demos) for name, e in tasks.REGISTRY.items()}
 
 
 def parse_set(pairs) -> dict:
-    """``--set FIELD=VALUE`` pairs as TrainConfig fields, each value parsed by its field's default's type."""
-    defaults = {f.name: getattr(TrainConfig(), f.name) for f in dataclasses.fields(TrainConfig)}
-    out = {}
-    for pair in pairs or []:
-        name, sep, text = pair.partition("=")
-        if not sep:
-            raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE")
-        if name not in defaults:
-            raise SystemExit(f"--set {name}: unknown field of TrainConfig; fields: {sorted(defaults)}")
-        current = defaults[name]
-        try:
-            if isinstance(current, bool):
-                value = {"true": True, "false": False, "1": True, "0": False}[text.lower()]
-            elif isinstance(current, int):
-                value = int(text)
-            elif isinstance(current, float):
-                value = float(text)
-            elif current is None:  # an optional number
-                value = None if text.lower() == "none" else float(text) if "." in text or "e" in text else int(text)
-            else:
-                value = text
-        except (KeyError, ValueError):
-            raise SystemExit(f"--set {name}={text!r}: not a valid {type(current).__name__}") from None
-        out[name] = value
-    return out
+    """``--set FIELD=VALUE`` pairs as TrainConfig fields (``wavejax.config.parse_overrides``)."""
+    try:
+        return parse_overrides(TrainConfig, TrainConfig(), pairs, "--set")
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
 
 
 def paper_row(task: str, demos: int) -> tuple[str, dict]:

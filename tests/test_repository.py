@@ -67,6 +67,7 @@ def test_the_library_has_no_import_cycle():
 
     for m in sorted(graph):
         visit(m, [])
+    assert set(state) == set(graph) and all(v == 2 for v in state.values())  # every module visited, none open
 
 
 def test_no_module_imports_another_modules_private_names_or_imports_the_library_inside_a_function():
@@ -110,7 +111,8 @@ def test_no_file_is_a_work_log():
     assert files, "not a git checkout"
     rounds = re.compile(r"_s\d+(/|$)")
     assert not [f for f in files if rounds.search(f)]
-    pattern = re.compile(r"NOTES\.md|NOTES §|[Ss]ession \d+|shared/SPEC|SPEC §|\bround \d+\b")
+    notes, spec = "NOTES", "SPEC"   # spelled apart so that this file does not match itself
+    pattern = re.compile(rf"{notes}\.md|{notes} §|[Ss]ession \d+|shared/{spec}|{spec} §|\bround \d+\b")
     offenders = []
     for f in files:
         path = ROOT / f

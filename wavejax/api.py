@@ -17,8 +17,14 @@ import dataclasses
 from pathlib import Path
 from typing import Callable
 
-from wavejax import (collect as collect_lib, config as config_lib, evaluate as evaluate_lib, io as wio,
-                     scan as scan_lib, sweep as sweep_lib, tasks, train as train_lib)
+import wavejax.collect as collect_lib
+import wavejax.config as config_lib
+import wavejax.evaluate as evaluate_lib
+import wavejax.io as wio
+import wavejax.scan as scan_lib
+import wavejax.sweep as sweep_lib
+import wavejax.tasks as tasks
+import wavejax.train as train_lib
 from wavejax.config import TrainConfig
 from wavejax.policy import PolicyConfig
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import jax
 
 import wavejax
-from wavejax import (api, architectures, collect as collect_lib, data, env, evaluate, io as wio, physics,
-                     scan as scan_lib, sweep as sweep_lib, tasks, train)
+from wavejax import (api, architectures, collect as collect_lib, config as config_lib, data, env, evaluate,
+                     io as wio, physics, scan as scan_lib, sweep as sweep_lib, tasks, train)
 from wavejax.config import TrainConfig
 from wavejax.policy import PolicyConfig
 
@@ -92,39 +92,12 @@ def _where() -> str:
 
 # --- parsing helpers ----------------------------------------------------------------------------------
 
-def _override(cls, base, pairs, option: str):
-    """Apply ``--set field=value`` overrides to a frozen config, parsing values by the field's type."""
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    changes = {}
-    for pair in pairs or []:
-        if "=" not in pair:
-            raise ValueError(f"{option} {pair!r}: expected FIELD=VALUE")
-        name, text = pair.split("=", 1)
-        if name not in fields:
-            raise ValueError(f"{option} {name}: unknown field of {cls.__name__}; fields: {sorted(fields)}")
-        current = getattr(base, name)
-        try:
-            if isinstance(current, bool):
-                value = {"true": True, "false": False, "1": True, "0": False}[text.lower()]
-            elif isinstance(current, int):
-                value = int(text)
-            elif isinstance(current, float):
-                value = float(text)
-            elif current is None:  # an optional number
-                value = None if text.lower() == "none" else float(text) if "." in text or "e" in text else int(text)
-            else:
-                value = text
-        except (KeyError, ValueError):
-            raise ValueError(f"{option} {name}={text!r}: not a valid {type(current).__name__}") from None
-        changes[name] = value
-    return dataclasses.replace(base, **changes)
-
-
 def _train_configs(args) -> tuple[TrainConfig, PolicyConfig]:
     architectures.get(args.arch)
     tcfg, pcfg = api.train_configs(args.task, args.dataset, args.out, args.arch, args.size,
                                    physics=_physics(args))
-    return _override(TrainConfig, tcfg, args.set, "--set"), _override(PolicyConfig, pcfg, args.policy, "--policy")
+    return (config_lib.override(TrainConfig, tcfg, args.set, "--set"),
+            config_lib.override(PolicyConfig, pcfg, args.policy, "--policy"))
 
 
 def _physics(args) -> dict | None:

@@ -104,6 +104,41 @@ class TrainConfig:
                              f"{self.devices}: every device takes an equal share of the batch")
 
 
+def parse_overrides(cls, base, pairs, option: str) -> dict:
+    """``FIELD=VALUE`` pairs (command-line overrides of the frozen config ``base`` of class ``cls``) as the
+    changes they make, each value parsed by the field's current type; a bad pair is a ValueError naming
+    ``option``, the field and the value."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    changes = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise ValueError(f"{option} {pair!r}: expected FIELD=VALUE")
+        name, text = pair.split("=", 1)
+        if name not in fields:
+            raise ValueError(f"{option} {name}: unknown field of {cls.__name__}; fields: {sorted(fields)}")
+        current = getattr(base, name)
+        try:
+            if isinstance(current, bool):
+                value = {"true": True, "false": False, "1": True, "0": False}[text.lower()]
+            elif isinstance(current, int):
+                value = int(text)
+            elif isinstance(current, float):
+                value = float(text)
+            elif current is None:  # an optional number
+                value = None if text.lower() == "none" else float(text) if "." in text or "e" in text else int(text)
+            else:
+                value = text
+        except (KeyError, ValueError):
+            raise ValueError(f"{option} {name}={text!r}: not a valid {type(current).__name__}") from None
+        changes[name] = value
+    return changes
+
+
+def override(cls, base, pairs, option: str):
+    """``base`` with the ``FIELD=VALUE`` pairs applied (:func:`parse_overrides`)."""
+    return dataclasses.replace(base, **parse_overrides(cls, base, pairs, option))
+
+
 def run_config(tcfg: TrainConfig, pcfg: PolicyConfig) -> dict:
     """What a checkpoint stores of its configs: every field of both."""
     return {"train": dataclasses.asdict(tcfg), "policy": dataclasses.asdict(pcfg)}

@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 
 from wavejax import spatial
-from wavejax.tasks import door as door_task, wipe as wipe_task
+import wavejax.tasks.door as door_task
+import wavejax.tasks.wipe as wipe_task
 from wavejax.tasks.base import POLICY_DT
 from wavejax.tasks.lift import Q_DOWN, TABLE_TOP, grasp_yaw_error
 
