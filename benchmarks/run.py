@@ -271,7 +271,10 @@ def worker(args) -> list[dict]:
     import jax
 
     from wavejax import tasks
+    from wavejax.tasks import base
 
+    if args.precision == "default":  # the platform's matmul default (TF32 on a recent GPU) for the physics
+        base.PRECISION = None
     physics = tasks.parse_physics(args.physics)
     rows = []
     for name in args.tasks:
@@ -294,6 +297,7 @@ def worker(args) -> list[dict]:
                     r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size, args.attention)
                 net = args.policy_size + ("" if args.attention == "window" else f" {args.attention}")
                 r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size, attention=args.attention,
+                         precision=args.precision,
                          backend={"physics": "mjx physics only", "c-policy": "mujoco C + jax policy"}.get(
                              mode, f"mjx {mode}") + (f" ({net} net)" if "policy" in mode else ""),
                          devices=jax.local_device_count(), device=f"{jax.devices()[0].platform} x{r['shards']}")
@@ -311,7 +315,7 @@ def run_workers(args) -> list[dict]:
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
                    "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size,
-                   "--attention", args.attention, "--physics", *args.physics]
+                   "--attention", args.attention, "--precision", args.precision, "--physics", *args.physics]
             cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             if XLA_FLAGS_AT_START is None:  # not this process's flags, set by its import of wavejax
@@ -367,6 +371,9 @@ def main(argv=None):
                     help="the policy's attention (wavejax.policy): the paper's window, or the cached stream variant")
     ap.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
                     help="solver options to override (tasks.PHYSICS_OPTIONS), e.g. iterations=3 ls_iterations=4")
+    ap.add_argument("--precision", default="highest", choices=["highest", "default"],
+                    help="matmul precision of the physics and controller (wavejax.tasks.base.PRECISION); "
+                         "'default' is the platform's (TF32 on a recent GPU), to measure what full float32 costs")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
     ap.add_argument("--cache", action="store_true",

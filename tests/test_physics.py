@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from wavejax import architectures, evaluate, physics, policy, rollout, tasks
+from wavejax import architectures, collect, evaluate, physics, policy, rollout, tasks
 from wavejax.physics import mjx as mjx_physics, mujoco_c
 from wavejax.tasks import base
 from wavejax.tasks.base import TICKS
@@ -304,3 +304,20 @@ def test_a_wide_c_batch_over_two_devices_does_not_deadlock(lift_c):
     worker.join(timeout=300)
     assert "ts" in done, "the wide C batch did not finish in 300 s (a deadlock)"
     assert (np.asarray(done["ts"].t) == 1).all() and not np.asarray(done["ts"].nan).any()
+
+
+@pytest.mark.slow  # 100 episodes of each task on both backends: about 15 minutes on 2 cores
+@pytest.mark.parametrize("name", sorted(tasks.REGISTRY))
+def test_the_scripted_operator_ends_100_episodes_alike_on_both_backends(name):
+    """The parity the one core promises: from the same keys, the same episode outcome on >= 95% of 100."""
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(100))
+    success = {}
+    for backend in ("mjx", "c"):
+        task = tasks.make(name, arch="WA", backend=backend)
+        fn = collect.collect_batch_fn(task, task.default_params(), tasks.operator(name),
+                                      rollout.default_chunk(backend, 100))
+        ts, _ = fn(keys, collect.live_scripts(100, task.horizon))
+        assert not np.asarray(ts.nan).any(), backend
+        success[backend] = np.asarray(ts.success)
+    assert success["mjx"].mean() >= 0.95 and success["c"].mean() >= 0.95, {b: s.mean() for b, s in success.items()}
+    assert (success["mjx"] == success["c"]).mean() >= 0.95

@@ -29,6 +29,11 @@ from wavejax.physics import mjx as mjx_physics, mujoco_c
 TICKS = 25                 # physics ticks per policy step (500 Hz / 20 Hz)
 POLICY_DT = TICKS * controllers.DT
 GRIPPER_RATE = 0.2         # change of the normalised finger state per policy step (robosuite)
+#: matmul precision of the physics and the controller. A GPU's default for float32 is TF32 (10-bit
+#: mantissa), which made MJX's contact forces in Wipe's long presses large enough to end a third of the
+#: scripted episodes that mujoco C (and MJX on a CPU) finish (docs/performance.md); the policy keeps the
+#: default
+PRECISION = "highest"
 
 
 class TaskParams(NamedTuple):
@@ -51,6 +56,15 @@ class TaskState(NamedTuple):
     done: jax.Array        # () bool
     nan: jax.Array         # () bool: the physics produced a non-finite state; the episode ended there
     t: jax.Array           # () int32 policy steps taken
+
+
+def full_precision(fn: Callable) -> Callable:
+    """``fn`` traced with matmuls at :data:`PRECISION`."""
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision(PRECISION):
+            return fn(*args, **kwargs)
+    return wrapped
 
 
 def no_task_state(m: mjx.Model, d: mjx.Data, episode) -> tuple:
@@ -230,6 +244,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         raise ValueError(f"backend = {backend!r} is unknown; allowed: ['mjx', 'c']")
     m = phys.model
 
+    @full_precision
     def reset(params: TaskParams, key: jax.Array, sim=0) -> TaskState:
         """A new episode from ``key``; ``sim`` is the id of the simulation that holds it (mujoco C's backend:
         unique within a batch; ``rollout`` numbers them)."""
@@ -253,6 +268,7 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
                          reward=reward, success=success, done=jnp.bool_(False), nan=jnp.bool_(False),
                          t=jnp.int32(0))
 
+    @full_precision
     def advance(params: TaskParams, state: TaskState, gripper_cmd, source, source_state):
         """One policy step of 25 ticks, commands drawn per tick from ``source``.
 
