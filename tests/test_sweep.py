@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import controllers, evaluate, policy, rollout, sweep
+from wavejax import cli, controllers, evaluate, policy, rollout, sweep
 from wavejax.policy import PolicyConfig
 from wavejax.tasks.base import TICKS, TaskParams, hold_or_ramp
 
@@ -168,3 +168,17 @@ def test_a_sweep_reports_its_phases(lift_c, two_policies):
     res = sweep.run(lift_c, pcfg, pols[:1], cfg, progress=lambda *e: events.append(e))
     assert events[0][0] == "compiled" and {e[0] for e in events[1:]} == {"step"}
     assert max(e[1] for e in events[1:]) == 2 and len(res["rows"]) == 2
+
+
+@pytest.mark.slow  # the quickstart's MA training (about 3 minutes), then a latency sweep on each backend (about 5)
+def test_a_latency_sweep_gives_the_same_success_rates_on_both_backends(tmp_path):
+    """Parity of a sweep: a trained policy's success at 0 / 10 / 20 ticks of latency in MJX and in mujoco C
+    agree within two standard errors of the seeds' spread (the protocol's noise), and one episode's worth."""
+    assert cli.main(["quickstart", "--out", str(tmp_path), "--seeds", "1", "--envs", "2"]) == 0
+    seeds, envs = 4, 25
+    rows = {backend: sweep.sweep_checkpoints([tmp_path / "MA" / "last.ckpt"], sweep.SweepConfig(
+        axes=(("latency", (0, 10, 20)),), seeds=seeds, envs=envs), backend=backend)["rows"] for backend in ("mjx", "c")}
+    assert min(r["mean"] for r in rows["c"]) >= 0.5, rows["c"]  # a policy that succeeds: the check means something
+    for a, b in zip(rows["mjx"], rows["c"]):
+        noise = 2 * max(a["sd"], b["sd"]) / np.sqrt(seeds) + 1 / (seeds * envs)
+        assert abs(a["mean"] - b["mean"]) <= noise, (a, b)
