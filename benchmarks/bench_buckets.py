@@ -1,4 +1,4 @@
-"""Stream-attention training with the demonstrations grouped by length (``TrainConfig.length_buckets``)
+"""Stream-attention training with the demonstrations grouped by length (``TrainConfig.data.length_buckets``)
 against one group, on a real dataset, timed in turn in one process.
 
     python benchmarks/bench_buckets.py --dataset runs/wipe500c --task wipe --arch WA [--size cpu]
@@ -15,7 +15,6 @@ to the first count, and the compiling call's seconds.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -41,7 +40,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     # first: importing wavejax sets XLA's flags (wavejax.env), before jax
-    from wavejax import api, optim, parallel, policy, train
+    from wavejax import api, config, optim, parallel, policy, train
     import jax
     import numpy as np
 
@@ -53,10 +52,10 @@ def main(argv=None) -> int:
     params = policy.init(pcfg, jax.random.key(0), int(seq.obs.shape[-1]), norm)
     runs = []
     for k in args.buckets:
-        tcfg = dataclasses.replace(base, length_buckets=k)
+        tcfg = config.replace(base, length_buckets=k)
         plan = train.epoch_plan(tcfg, pcfg, seq)
         mesh = train.data_mesh(tcfg)
-        fn = train.make_epoch_fn(pcfg, tcfg, seq, plan, optim.AdamWConfig())
+        fn = train.make_epoch_fn(pcfg, tcfg, seq, plan)
         lengths = [int(seq.obs.shape[1]) if n is None else n for n in plan.lengths]
         positions = sum(s * args.batch * n for s, n in zip(plan.steps_per_group, lengths))
         runs.append({"buckets": k, "fn": fn, "state": parallel.replicate((params, optim.init(params)), mesh),

@@ -133,10 +133,10 @@ def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action
     import numpy as np
 
     from wavejax import data, optim, parallel, policy, train
-    from wavejax.config import TrainConfig
+    from wavejax import config
 
     pcfg = policy.PolicyConfig(dropout=dropout, action_dim=action_dim, **size)
-    tcfg = TrainConfig(batch=batch, devices=devices)
+    tcfg = config.replace(config.TrainConfig(), batch=batch, devices=devices)
     N, T = 64, 2 * pcfg.context  # demonstrations x steps; one window ends at every step
     rng = np.random.default_rng(0)
     steps_n, demos_n = np.meshgrid(np.arange(T), np.arange(N))
@@ -147,7 +147,7 @@ def bench_data_parallel(size: dict, batch: int, steps: int, obs_dim: int, action
     params = policy.init(pcfg, jax.random.key(0), obs_dim)
     opt = optim.init(params)
     params, opt = parallel.replicate((params, opt), train.data_mesh(tcfg))
-    fn = train.make_epoch_fn(pcfg, tcfg, seq, train.epoch_plan(tcfg, pcfg, seq, steps), optim.AdamWConfig())
+    fn = train.make_epoch_fn(pcfg, tcfg, seq, train.epoch_plan(tcfg, pcfg, seq, steps))
     t0 = time.perf_counter()
     params, opt, m = jax.block_until_ready(fn(params, opt, jax.random.key(1)))
     first = time.perf_counter() - t0

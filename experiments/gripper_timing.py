@@ -20,9 +20,8 @@ import numpy as np  # noqa: E402
 
 def main(path: str) -> None:
     tcfg, pcfg, params = load_policy(path)
-    arrays, _ = data.load(tcfg.dataset)
-    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
-    _, val = data.split_demos(len(arrays["length"]), split, tcfg.val_fraction)
+    arrays, _ = data.load(tcfg.data.dataset)
+    _, val = data.split_demos(len(arrays["length"]), tcfg.split, tcfg.data.val_fraction)
     seq = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, True, val)
 
     def predict(demo, t):

@@ -28,9 +28,9 @@ import time
 from pathlib import Path
 
 # first: importing wavejax sets XLA's flags (wavejax.env), before jax
-from wavejax import (api, architectures, checkpoint, collect, evaluate, io as wio, physics as physics_lib,
+from wavejax import (api, architectures, checkpoint, collect, config, evaluate, io as wio, physics as physics_lib,
                      rollout, tasks, train)
-from wavejax.config import TrainConfig, load_policy, parse_overrides
+from wavejax.config import TrainConfig, load_policy
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -54,9 +54,9 @@ DEFAULT_DEMOS = {name: max(e.paper_demos) for name, e in tasks.REGISTRY.items()}
 
 
 def parse_set(pairs) -> dict:
-    """``--set FIELD=VALUE`` pairs as TrainConfig fields (``wavejax.config.parse_overrides``)."""
+    """``--set FIELD=VALUE`` pairs as TrainConfig fields by path (``wavejax.config.parse_overrides``)."""
     try:
-        return parse_overrides(TrainConfig, TrainConfig(), pairs, "--set")
+        return config.parse_overrides(TrainConfig(), pairs, "--set")
     except ValueError as e:
         raise SystemExit(str(e)) from None
 
@@ -170,7 +170,8 @@ def main():
     ap.add_argument("--combine", nargs="+", metavar="DIR", help="join results.json of these runs into --out")
     ap.add_argument("--backend", default="auto", choices=physics_lib.CHOICES,
                     help="where the physics runs (wavejax.physics): auto (mujoco C on a CPU, MJX on a GPU), mjx or c")
-    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a TrainConfig field")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="override a TrainConfig field, by its name or path (weight_decay, optim.weight_decay)")
     args = ap.parse_args()
 
     out = Path(args.out or f"runs/table_{args.task}")
@@ -215,14 +216,15 @@ def main():
                 _, pcfg, params = load_policy(first)
                 compiled = (pcfg, *compile_eval(task, pcfg, params, cfg, keys))
             summary = wait_for_training(Path(args.from_run))
-            tcfg = TrainConfig(**summary["train"])
+            tcfg = config.from_dict(TrainConfig, summary["train"], f"{args.from_run}/trained.json train")
             if not architectures.same_training(tcfg.arch, arch):
                 raise ValueError(f"--from-run {args.from_run} trained arch = {tcfg.arch!r}, whose demonstrations, "
                                  f"observation or label differ from {arch!r}'s")
             train_s = summary["train_seconds"]
         else:
             ds = dataset_for(arch)
-            # training stops at the task's success threshold (TrainConfig.success_threshold None: tasks.REGISTRY)
+            # training stops at the task's success threshold (TrainConfig.evaluation.success_threshold None:
+            # tasks.REGISTRY)
             fields = dict(epochs=args.epochs, max_seconds=args.max_train_seconds) | overrides
             tcfg, pcfg = api.train_configs(args.task, ds, out / arch, arch, args.size, **fields)
             t_train, started = time.perf_counter(), time.time()
@@ -266,7 +268,7 @@ def main():
         manifests = {t: json.loads((d / "manifest.json").read_text()) for t, d in datasets.items()}
         if args.from_run:
             manifests[architectures.teleop_arch(tcfg.arch)] = json.loads(
-                (Path(tcfg.dataset) / "manifest.json").read_text())
+                (Path(tcfg.data.dataset) / "manifest.json").read_text())
         write_results(out, rows, runs, manifests, t0, args.task, demos, backend)
 
 

@@ -35,7 +35,7 @@ ERRORS = [
                               "'weight_decay', 'dropout']"),
     (["--hyper", "lr_max=fast"], "--hyper lr_max='fast': not a valid float"),
     (["--hyper", "seed=0,1", "--hyper", "seed=2"], "repeat a field"),
-    (["--hyper", "lr_min=1e-2"], "TrainConfig.lr_min = 0.01, lr_max = 0.003; need 0 < min <= max"),
+    (["--hyper", "lr_min=1e-2"], "TrainConfig.schedule.lr_min = 0.01, lr_max = 0.003; need 0 < min <= max"),
     (["--lr-min-ratio", "2"], "--lr-min-ratio = 2.0; allowed (0, 1]"),
     (["--set", "epochs=many"], "--set epochs='many': not a valid int"),
     (["--set", "colour=red"], "--set colour: unknown field of TrainConfig"),
@@ -175,7 +175,7 @@ def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_pa
     assert "scanning 2 WA member(s) on lift" in printed and "epoch     2/2  loss " in printed
 
     report = json.loads((out / "scan.json").read_text())
-    assert report["command"].startswith("wavejax scan --task lift") and report["train"]["epochs"] == 2
+    assert report["command"].startswith("wavejax scan --task lift") and report["train"]["schedule"]["epochs"] == 2
     assert report["policy"]["embed"] == 32 and report["evaluation"]["seeds"] == 2
     rows = report["members"]
     assert [r["seed"] for r in rows] == [0, 1] and len(report["history"]) == 2
@@ -244,7 +244,7 @@ def test_the_quickstart_collects_and_evaluates_in_c_on_a_cpu(tmp_path, capsys):
     manifest = json.loads((out / "data" / "manifest.json").read_text())
     assert manifest["backend"] == "c" and manifest["kept"] == 4 and manifest["nan"] == 0
     ckpt = checkpoint.load(out / "MA_stream" / "last.ckpt")
-    assert ckpt["config"]["policy"]["attention"] == "stream" and ckpt["config"]["train"]["batch"] == 8
+    assert ckpt["config"]["policy"]["attention"] == "stream" and ckpt["config"]["train"]["schedule"]["batch"] == 8
     result = json.loads((out / "eval_MA_stream.json").read_text())
     assert result["backend"] == "c" and result["rollouts"] == 2 and result["nan_episodes"] == 0
     assert result["successes"] + result["failures"] == 2

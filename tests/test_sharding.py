@@ -66,10 +66,10 @@ def rollouts() -> dict:
 
 def training(workdir: Path) -> dict:
     """Two epochs of 3 steps (batch 8, dropout 0.1) on a synthetic Lift dataset, data-parallel over every
-    local device (``TrainConfig.devices = 0``), and one epoch of a 2-member scan."""
+    local device (``TrainConfig.schedule.devices = 0``), and one epoch of a 2-member scan."""
     import jax
 
-    from wavejax import data, optim, parallel, policy, scan, train
+    from wavejax import config, data, optim, parallel, policy, scan, train
     from wavejax.policy import PolicyConfig
     from wavejax.train import TrainConfig
 
@@ -86,14 +86,14 @@ def training(workdir: Path) -> dict:
     arrays["length"] = np.full(N, T, np.int32)
     ds = data.save(workdir / "ds", arrays, {"task": "lift"})
 
-    tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out="", epochs=1, batch=8, passes=0.6,
-                       lr_max=3e-3, lr_min=3e-4, period_epochs=2, eval_envs=0, val_fraction=0.2, seed=0)
+    tcfg = config.replace(TrainConfig(), dataset=str(ds), out="", epochs=1, batch=8, passes=0.6,
+                          lr_max=3e-3, lr_min=3e-4, period_epochs=2, eval_envs=0, val_fraction=0.2, seed=0)
     pcfg = PolicyConfig(layers=1, heads=2, embed=16, hidden=32, context=4, dropout=0.1)
     _, _, pcfg, seq, _, norm, _ = train.prepare(tcfg, pcfg)
     params = policy.init(pcfg, jax.random.key(3), int(seq.obs.shape[-1]), norm)
     params, opt = parallel.replicate((params, optim.init(params)), train.data_mesh(tcfg))
     plan = train.epoch_plan(tcfg, pcfg, seq)
-    epoch = train.make_epoch_fn(pcfg, tcfg, seq, plan, optim.AdamWConfig(weight_decay=tcfg.weight_decay))
+    epoch = train.make_epoch_fn(pcfg, tcfg, seq, plan)
     losses = []
     for e in range(2):
         params, opt, m = epoch(params, opt, jax.random.key(e))

@@ -40,10 +40,10 @@ def test_split_is_by_demonstration():
 
 
 def _cfg(synthetic, tmp_path, **kw):
-    base = TrainConfig(task="lift", arch="WA", dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4,
-                       batch=32, passes=1.0, lr_max=3e-3, lr_min=3e-4, period_epochs=4, eval_every=2,
-                       eval_envs=0, seed=0)
-    return dataclasses.replace(base, **kw)
+    """The test run's TrainConfig, ``kw`` by field name (``config.replace``)."""
+    return config.replace(TrainConfig(), **dict(dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4, batch=32,
+                                                passes=1.0, lr_max=3e-3, lr_min=3e-4, period_epochs=4, eval_every=2,
+                                                eval_envs=0) | kw)
 
 
 def test_tiny_overfit(synthetic, tmp_path):
@@ -130,8 +130,7 @@ def test_length_buckets_cut_the_padding_and_not_the_loss(synthetic, tmp_path):
         for a, b in zip(jax.tree.leaves(cut[1]), jax.tree.leaves(whole[1])):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-7)
     # Which group a step draws from is not random, so a vmapped scan keeps one branch a step.
-    epoch = lambda p, o, k: train.epoch_step(pcfg, tcfg, seq, plan, optim.AdamWConfig(), p, o, k,
-                                             train.hyper(tcfg, pcfg))
+    epoch = lambda p, o, k: train.epoch_step(pcfg, tcfg, seq, plan, p, o, k, train.hyper(tcfg, pcfg))
     stacked = jax.tree.map(lambda x: jnp.stack([x, x]), (params, optim.init(params)))
     jaxpr = jax.make_jaxpr(jax.vmap(epoch))(*stacked, jax.random.split(jax.random.key(2), 2)).jaxpr
     assert _branch_counts(jaxpr).count(3) == 1
@@ -140,13 +139,13 @@ def test_length_buckets_cut_the_padding_and_not_the_loss(synthetic, tmp_path):
     losses = [r["loss"] for r in s["history"]]
     assert s["steps_per_epoch"] == plan.steps
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
-    assert checkpoint.load(s["checkpoint"])["config"]["train"]["length_buckets"] == 3
+    assert checkpoint.load(s["checkpoint"])["config"]["train"]["data"]["length_buckets"] == 3
     with pytest.raises(ValueError, match=r"length_buckets = 3 groups demonstrations by length for the stream"):
         train.epoch_plan(tcfg, dataclasses.replace(pcfg, attention="window"), seq)
     with pytest.raises(ValueError, match=r"length_buckets = 7 needs at least length_buckets × batch = 14"):
-        train.epoch_plan(dataclasses.replace(tcfg, length_buckets=7), pcfg, seq)
-    with pytest.raises(ValueError, match=r"TrainConfig.length_buckets = 0; must be >= 1"):
-        dataclasses.replace(tcfg, length_buckets=0)
+        train.epoch_plan(config.replace(tcfg, length_buckets=7), pcfg, seq)
+    with pytest.raises(ValueError, match=r"TrainConfig.data.length_buckets = 0; must be >= 1"):
+        config.replace(tcfg, length_buckets=0)
 
 
 def test_resume_continues_to_the_same_result(synthetic, tmp_path):
@@ -167,7 +166,7 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
         train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
     # The device count is not part of the match: results do not depend on it (test_sharding.py).
     assert train.train(_cfg(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
-    # The checkpoint holds every field (schema 3): a stream run is not taken for a window one.
+    # The checkpoint holds every field (since schema 3): a stream run is not taken for a window one.
     assert checkpoint.load(tmp_path / "run" / "last.ckpt")["config"]["policy"]["attention"] == "window"
     with pytest.raises(ValueError, match="policy.attention: expected 'stream', checkpoint has 'window'"):
         train.train(_cfg(synthetic, tmp_path, epochs=2), dataclasses.replace(SMALL, attention="stream"))
@@ -175,34 +174,54 @@ def test_resume_refuses_another_config(synthetic, tmp_path):
 
 def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(synthetic, tmp_path):
     """A dataset collected with ``physics`` trains (and its checkpoint evaluates) on the same solver settings,
-    unless TrainConfig.physics says otherwise; a bad value names the field."""
+    unless TrainConfig.evaluation.physics says otherwise; a bad value names the field."""
     arrays, manifest = data.load(synthetic)
     fast = data.save(tmp_path / "fast", arrays, {"task": "lift", "physics": {"iterations": 4, "ls_iterations": 4}})
     s = train.train(_cfg(synthetic, tmp_path / "a", dataset=str(fast), epochs=1, eval_every=1), SMALL)
     tcfg, _, _ = config.load_policy(s["checkpoint"])
-    assert tcfg.physics == "iterations=4,ls_iterations=4"
+    assert tcfg.evaluation.physics == "iterations=4,ls_iterations=4"
     m = train.task_for(tcfg).mj_model
     assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
     s = train.train(_cfg(synthetic, tmp_path / "b", dataset=str(fast), epochs=1, eval_every=1,
                          physics="iterations=5"), SMALL)
-    assert config.load_policy(s["checkpoint"])[0].physics == "iterations=5"
+    assert config.load_policy(s["checkpoint"])[0].evaluation.physics == "iterations=5"
     # a dataset without the field (all before it existed) keeps the scene's, and the config records none
     s = train.train(_cfg(synthetic, tmp_path / "c", epochs=1, eval_every=1), SMALL)
-    assert config.load_policy(s["checkpoint"])[0].physics == ""
-    assert checkpoint.load(s["checkpoint"])["config"]["train"]["physics"] == ""
-    with pytest.raises(ValueError, match=r"TrainConfig.physics = 'iterations=0'"):
-        TrainConfig(physics="iterations=0")
+    assert config.load_policy(s["checkpoint"])[0].evaluation.physics == ""
+    assert checkpoint.load(s["checkpoint"])["config"]["train"]["evaluation"]["physics"] == ""
+    with pytest.raises(ValueError, match=r"TrainConfig.evaluation.physics = 'iterations=0'"):
+        config.TrainEvalConfig(physics="iterations=0")
 
 
 def test_data_parallel_device_count():
-    n = jax.local_device_count()
-    assert train.data_devices(TrainConfig(batch=4 * n)) == n  # 0: all local devices that divide the batch
-    assert train.data_devices(TrainConfig(batch=1)) == 1
-    assert train.data_devices(TrainConfig(batch=4 * n, devices=1)) == 1 and train.data_mesh(TrainConfig(devices=1)) is None
-    with pytest.raises(ValueError, match=r"TrainConfig.batch = 301 is not divisible by TrainConfig.devices = 2"):
-        TrainConfig(batch=301, devices=2)
-    with pytest.raises(ValueError, match=f"TrainConfig.devices = {n + 1}, but there are {n} local devices"):
-        train.data_devices(TrainConfig(batch=n + 1, devices=n + 1))
+    n, cfg = jax.local_device_count(), lambda **kw: config.replace(TrainConfig(), **kw)
+    assert train.data_devices(cfg(batch=4 * n)) == n  # 0: all local devices that divide the batch
+    assert train.data_devices(cfg(batch=1)) == 1
+    assert train.data_devices(cfg(batch=4 * n, devices=1)) == 1 and train.data_mesh(cfg(devices=1)) is None
+    with pytest.raises(ValueError, match=r"TrainConfig.schedule.batch = 301 is not divisible by devices = 2"):
+        cfg(batch=301, devices=2)
+    with pytest.raises(ValueError, match=f"TrainConfig.schedule.devices = {n + 1}, but there are {n} local devices"):
+        train.data_devices(cfg(batch=n + 1, devices=n + 1))
+
+
+def test_every_field_has_one_home_and_is_named_by_path_or_name():
+    """The train config's leaf names are unique, so ``--set`` and ``config.replace`` take a field by its
+    dotted path or its name alone; the parts' checks see all of their changes at once; an unknown name is
+    one line listing the fields; the traced scan view is read from the configs."""
+    base = TrainConfig()
+    names = [p.rsplit(".", 1)[-1] for p in config.leaves(base)]
+    assert len(names) == len(set(names)) and "optim.weight_decay" in config.leaves(base)
+    a = config.override(base, ["weight_decay=0.02", "schedule.lr_max=1e-2", "lr_min=1e-3", "split_seed=None"],
+                        "--set")
+    assert a == config.replace(base, **{"optim.weight_decay": 0.02}, lr_max=1e-2, lr_min=1e-3)
+    assert (a.optim.weight_decay, a.schedule.lr_max, a.data.split_seed) == (0.02, 1e-2, None)
+    assert train.hyper(a, SMALL) == train.Hyper(1e-2, 1e-3, 0.02, 0.0)
+    with pytest.raises(ValueError, match=r"^--set colour: unknown field of TrainConfig; fields .*'optim.weight_decay'"):
+        config.override(base, ["colour=red"], "--set")
+    with pytest.raises(ValueError, match=r"--set optim.epochs: unknown field"):
+        config.override(base, ["optim.epochs=3"], "--set")
+    with pytest.raises(ValueError, match=r"TrainConfig.schedule.lr_min = 0.001, lr_max = 0.0001; need 0 < min"):
+        config.replace(base, lr_min=1e-3)
 
 
 def test_wave_labels_must_come_from_the_same_slave_controller(synthetic, tmp_path):
@@ -238,8 +257,8 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     _, (keys, ts, recs) = collected
     arrays = collect.demo_arrays(recs, np.flatnonzero(np.asarray(ts.success))[:6])
     ds = data.save(tmp_path / "ds", arrays, {"task": "lift"})
-    tcfg = TrainConfig(task="lift", arch="WA", dataset=str(ds), out=str(tmp_path / "run"), epochs=2, batch=16,
-                       passes=0.2, eval_every=2, eval_envs=2, seed=0)
+    tcfg = config.replace(TrainConfig(), dataset=str(ds), out=str(tmp_path / "run"), epochs=2, batch=16, passes=0.2,
+                          eval_every=2, eval_envs=2)
     s = train.train(tcfg, SMALL)
     assert "rollout_success" in s["history"][-1] and np.isfinite(s["history"][-1]["loss"])
     assert 0.0 <= s["history"][-1]["rollout_reward"] <= 1.0
@@ -268,13 +287,13 @@ def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
     s = scan.scan(base, pcfg, members)
     assert len(s["members"]) == 2 and len(s["history"]) == 2
     for i, (t, p) in enumerate(scan.scan_members(base, pcfg, members)):
-        alone = train.train(dataclasses.replace(t, out=str(tmp_path / f"alone{i}")), p, resume=False)
+        alone = train.train(config.replace(t, out=str(tmp_path / f"alone{i}")), p, resume=False)
         for a, b in zip(jax.tree.leaves(alone["params"]), jax.tree.leaves(s["params"])):
             np.testing.assert_allclose(b[i], a, rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(s["members"][i]["val_loss"], alone["history"][-1]["val_loss"], rtol=1e-4)
         # The member's own checkpoint rebuilds it alone.
         tc, pc, params = config.load_policy(s["members"][i]["checkpoint"])
-        assert (tc.seed, tc.lr_max, tc.weight_decay, pc.dropout) == (t.seed, t.lr_max, t.weight_decay, p.dropout)
+        assert tc == t and pc.dropout == p.dropout
     assert not np.allclose(s["members"][0]["val_loss"], s["members"][1]["val_loss"])
     with pytest.raises(ValueError, match="cannot be scanned"):
         scan.scan_members(base, pcfg, [{"embed": 64}])
@@ -285,7 +304,7 @@ def test_a_dataset_without_an_observation_the_policy_needs_is_refused_by_name(sy
     arrays, _ = data.load(synthetic)
     del arrays["obs/cube_yaw_error"]
     old = data.save(tmp_path / "old", arrays, {"task": "lift"})
-    tcfg = TrainConfig(task="lift", arch="WA", dataset=str(old), out=str(tmp_path / "run"), epochs=1, eval_envs=0)
+    tcfg = config.replace(TrainConfig(), dataset=str(old), out=str(tmp_path / "run"), epochs=1, eval_envs=0)
     with pytest.raises(data.DatasetError, match="no observation 'cube_yaw_error'.*collect it again"):
         train.prepare(tcfg, SMALL)
 

@@ -13,7 +13,6 @@ CPU and MJX on a GPU). Bad arguments are a ValueError naming the field before an
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Callable
 
@@ -66,11 +65,10 @@ def collect_demos(task: str, demos: int, out, arch: str = "WA", backend: str = "
 def train_configs(task: str, dataset, out, arch: str = "WA", size: str = "cpu", policy: dict | None = None,
                   physics: dict | None = None, **fields) -> tuple[TrainConfig, PolicyConfig]:
     """(TrainConfig, PolicyConfig) for training ``arch`` on ``task``: the model size preset ``size``
-    (``tasks.SIZES``) with ``policy``'s PolicyConfig fields over it, and ``fields`` of TrainConfig."""
+    (``tasks.SIZES``) with ``policy``'s PolicyConfig fields over it, and TrainConfig ``fields`` by name or path."""
     tasks.entry(task)
-    tcfg = TrainConfig(task=task, arch=arch, dataset=str(dataset), out=str(out), **fields)
-    if physics:
-        tcfg = dataclasses.replace(tcfg, physics=tasks.physics_text(physics))
+    tcfg = config_lib.replace(TrainConfig(task=task, arch=arch, out=str(out)), dataset=str(dataset),
+                              **fields | ({"physics": tasks.physics_text(physics)} if physics else {}))
     pcfg = PolicyConfig(**{**tasks.model_size(task, size), **(policy or {})})
     return tcfg, pcfg
 
@@ -96,7 +94,7 @@ def evaluate_checkpoint(checkpoint, seeds: int = 10, envs: int = 50, backend: st
         wio.check_output_file(json, "json")
     cfg = evaluate_lib.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)
     tcfg, pcfg, params = config_lib.load_policy(checkpoint)
-    physics = tasks.parse_physics(tcfg.physics) if physics is None else physics
+    physics = tasks.parse_physics(tcfg.evaluation.physics) if physics is None else physics
     task = tasks.make(tcfg.task, arch=arch or tcfg.arch, physics=physics, backend=backend)
     result = evaluate_lib.evaluate(task, pcfg, params, cfg, progress=progress)
     result["checkpoint"] = str(checkpoint)

@@ -2,7 +2,7 @@
 
 A checkpoint is one msgpack map::
 
-    {"format": "wavejax-checkpoint", "schema_version": 3, "config": {...}, "params": tree,
+    {"format": "wavejax-checkpoint", "schema_version": 4, "config": {...}, "params": tree,
      "opt_state": tree, "dataset": fingerprint, "metadata": {...}}
 
 Arrays are stored as {"__nd__": true, "dtype", "shape", "data": bytes}. Written to a temporary file and
@@ -20,8 +20,9 @@ import numpy as np
 from wavejax import io as wio
 
 FORMAT = "wavejax-checkpoint"
-#: 2: the policy's norm holds act_base (policy.action_base); 3: the config holds every field
-SCHEMA_VERSION = 3
+#: 2: the policy's norm holds act_base (policy.action_base); 3: the config holds every field; 4: the train
+#: config is nested by concern (``config.TrainConfig``)
+SCHEMA_VERSION = 4
 
 
 def _v2_to_v3(ckpt: dict) -> dict:
@@ -33,8 +34,20 @@ def _v2_to_v3(ckpt: dict) -> dict:
     return dict(ckpt, config=config, schema_version=3)
 
 
+def _v3_to_v4(ckpt: dict) -> dict:
+    """Schema 3 held the train config flat, and AdamW's betas and eps were constants: nest it by concern (task,
+    arch, out and seed stay at the top), with them at their values."""
+    train = {"b1": 0.9, "b2": 0.999, "eps": 1e-8, **ckpt["config"]["train"]}
+    parts = {"data": ("dataset", "val_fraction", "split_seed", "observe_force", "observe_gripper", "length_buckets"),
+             "optim": ("b1", "b2", "eps", "weight_decay", "clip_norm"),
+             "schedule": ("epochs", "batch", "passes", "lr_max", "lr_min", "period_epochs", "max_seconds", "devices"),
+             "evaluation": ("eval_every", "eval_envs", "success_threshold", "physics")}
+    nested = {part: {name: train.pop(name) for name in names} for part, names in parts.items()}
+    return dict(ckpt, config=dict(ckpt["config"], train=train | nested), schema_version=4)
+
+
 #: schema version -> the upgrade of a checkpoint of that version to the next
-MIGRATIONS = {2: _v2_to_v3}
+MIGRATIONS = {2: _v2_to_v3, 3: _v3_to_v4}
 
 
 def migrate(ckpt: dict) -> dict:

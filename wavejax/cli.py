@@ -96,8 +96,7 @@ def _train_configs(args) -> tuple[TrainConfig, PolicyConfig]:
     architectures.get(args.arch)
     tcfg, pcfg = api.train_configs(args.task, args.dataset, args.out, args.arch, args.size,
                                    physics=_physics(args))
-    return (config_lib.override(TrainConfig, tcfg, args.set, "--set"),
-            config_lib.override(PolicyConfig, pcfg, args.policy, "--policy"))
+    return config_lib.override(tcfg, args.set, "--set"), config_lib.override(pcfg, args.policy, "--policy")
 
 
 def _physics(args) -> dict | None:
@@ -146,9 +145,9 @@ def cmd_train(args) -> int:
     tcfg, pcfg = _train_configs(args)
     wio.check_output_dir(tcfg.out, "--out")
     n, local = train.data_devices(tcfg), len(jax.local_devices())
-    print(f"training {tcfg.arch} on {tcfg.task} from {tcfg.dataset} -> {tcfg.out}; batch {tcfg.batch} split over "
-          f"{n} of {local} local devices" + (" (the most that divide it; --set devices=N to choose)"
-                                             if n < local and not tcfg.devices else ""), flush=True)
+    hint = " (the most that divide it; --set devices=N to choose)" if n < local and not tcfg.schedule.devices else ""
+    print(f"training {tcfg.arch} on {tcfg.task} from {tcfg.data.dataset} -> {tcfg.out}; batch {tcfg.schedule.batch} "
+          f"split over {n} of {local} local devices{hint}", flush=True)
     summary = train.train(tcfg, pcfg, resume=not args.fresh, progress=_print_row, backend=args.backend)
     print(f"done after {summary['epochs']} epochs ({summary['steps_per_epoch']} steps each); "
           f"checkpoint {summary['checkpoint']}")
@@ -226,13 +225,11 @@ def cmd_quickstart(args) -> int:
             ckpt = trained[twin]
         else:
             stream = args.attention == "stream"
-            tcfg = TrainConfig(task="lift", arch=arch, dataset=str(ds), out=str(root / f"{arch}{tag}"),
-                               epochs=args.epochs, eval_every=args.epochs, eval_envs=0, lr_max=args.lr,
-                               lr_min=args.lr / 10, period_epochs=max(args.epochs, 1),
-                               batch=(8 if stream else 128) if args.batch is None else args.batch,
-                               passes=(10.0 if stream else 1.0) if args.passes is None else args.passes,
-                               seed=args.seed)
-            pcfg = PolicyConfig(**tasks.CPU_SIZE, attention=args.attention)
+            tcfg, pcfg = api.train_configs(
+                "lift", ds, root / f"{arch}{tag}", arch, "cpu", policy={"attention": args.attention},
+                epochs=args.epochs, eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
+                period_epochs=max(args.epochs, 1), batch=(8 if stream else 128) if args.batch is None else args.batch,
+                passes=(10.0 if stream else 1.0) if args.passes is None else args.passes, seed=args.seed)
             print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {tasks.CPU_SIZE}"
                   + (", stream attention" if stream else "") + "; the first epoch compiles first", flush=True)
             every = max(1, args.epochs // 10)
@@ -311,15 +308,15 @@ def cmd_scan(args) -> int:
     elif axes:
         raise ValueError("--axis needs rollouts: --envs >= 1")
     else:
-        tcfg = dataclasses.replace(tcfg, eval_envs=0)
-    print(f"scanning {len(members)} {tcfg.arch} member(s) on {tcfg.task} from {tcfg.dataset} -> {tcfg.out}: "
-          f"{tcfg.epochs} epochs on {_where()}, rollouts in {_backend_name(backend)}", flush=True)
+        tcfg = config_lib.replace(tcfg, eval_envs=0)
+    print(f"scanning {len(members)} {tcfg.arch} member(s) on {tcfg.task} from {tcfg.data.dataset} -> {tcfg.out}: "
+          f"{tcfg.schedule.epochs} epochs on {_where()}, rollouts in {_backend_name(backend)}", flush=True)
     t_start = time.perf_counter()
     clock = [t_start]
 
     def progress(row):
         now = time.perf_counter()
-        parts = [f"epoch {row['epoch']:5d}/{tcfg.epochs}", "loss " + " ".join(f"{x:.4f}" for x in row["loss"])]
+        parts = [f"epoch {row['epoch']:5d}/{tcfg.schedule.epochs}", "loss " + " ".join(f"{x:.4f}" for x in row["loss"])]
         if "val_loss" in row:
             parts.append("val " + " ".join(f"{x:.4f}" for x in row["val_loss"]))
         print("  ".join(parts + [f"{now - clock[0]:.2f} s"]), flush=True)
@@ -465,10 +462,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="behaviour cloning from a dataset", formatter_class=fmt)
     _add_train_args(p, "runs/lift")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="override a TrainConfig field (epochs, batch, lr_max, eval_every, eval_envs, ...)")
+                   help="override a TrainConfig field by its name or path (epochs, batch, lr_max, weight_decay, "
+                        "eval_envs, optim.clip_norm, ...)")
     p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint instead of resuming")
     _add_backend(p)
-    _add_physics(p, "for the training rollouts (None: the dataset's; sets TrainConfig.physics)")
+    _add_physics(p, "for the training rollouts (None: the dataset's; sets TrainConfig.evaluation.physics)")
     _add_common(p)
     p.set_defaults(func=cmd_train)
 
@@ -480,7 +478,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rollouts run at once (None: the backend's default)")
     p.add_argument("--json", default=None, help="also write the result to this file")
     _add_backend(p)
-    _add_physics(p, "to evaluate with (None: the checkpoint's TrainConfig.physics)")
+    _add_physics(p, "to evaluate with (None: the checkpoint's TrainConfig.evaluation.physics)")
     _add_common(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -510,7 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "write OUT/scan.json, OUT/scan.csv and OUT/member_<i>/last.ckpt.")
     _add_train_args(p, "runs/lift_scan")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="override a field of the base TrainConfig (a scan runs all its epochs: no early stop)")
+                   help="override a TrainConfig field by its name or path (epochs, batch, lr_max, weight_decay, "
+                        "eval_envs, optim.clip_norm, ...); a scan runs all its epochs: no early stop")
     p.add_argument("--hyper", action="append", metavar="FIELD=V1,V2",
                    help=f"a scanned hyperparameter ({', '.join(scan_lib.SCAN_FIELDS)}); the members are the "
                         "product of all --hyper axes")
@@ -526,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=_positive("--horizon"), default=None,
                    help="rollout policy steps (None: the task's)")
     _add_backend(p)
-    _add_physics(p, "for the rollouts (None: the dataset's; sets TrainConfig.physics)")
+    _add_physics(p, "for the rollouts (None: the dataset's; sets TrainConfig.evaluation.physics)")
     _add_common(p)
     p.set_defaults(func=cmd_scan)
     return parser

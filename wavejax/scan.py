@@ -21,27 +21,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import checkpoint, optim, parallel, policy, sweep, train
-from wavejax.config import TrainConfig, run_config
+from wavejax import checkpoint, config as config_lib, optim, parallel, policy, sweep, train
+from wavejax.config import TrainConfig
 from wavejax.policy import PolicyConfig
 
-SCAN_FIELDS = ("seed", "lr_max", "lr_min", "weight_decay", "dropout")
+SCAN_FIELDS = ("seed", *train.Hyper._fields)  # by name (``config.field_path``): the seed, then the traced ones
 
 
 def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> list[tuple]:
     """Each member's own (TrainConfig, PolicyConfig): the base configs with its overrides.
 
     A member is a dict over ``SCAN_FIELDS``; all share the base's train/validation split, recorded as
-    ``split_seed`` so that a member trained alone (``train``) sees the same split.
+    ``data.split_seed`` so that a member trained alone (``train``) sees the same split.
     """
-    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
     out = []
     for i, m in enumerate(members):
         bad = sorted(set(m) - set(SCAN_FIELDS))
         if bad:
             raise ValueError(f"scan member {i}: fields {bad} cannot be scanned; allowed: {list(SCAN_FIELDS)} "
                              "(sizes change shapes: loop over PolicyConfigs instead)")
-        t = dataclasses.replace(tcfg, split_seed=split, **{k: v for k, v in m.items() if k != "dropout"})
+        t = config_lib.replace(tcfg, split_seed=tcfg.split, **{k: v for k, v in m.items() if k != "dropout"})
         p = dataclasses.replace(pcfg, dropout=m.get("dropout", pcfg.dropout))
         out.append((t, p))
     return out
@@ -55,8 +54,8 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
     floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
     Each step's examples are split over :func:`data_devices` devices, as in ``train``.
-    Runs ``tcfg.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
-    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``tcfg.eval_envs`` fresh
+    Runs ``schedule.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
+    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``evaluation.eval_envs`` fresh
     environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
     checkpoint to ``out/member_<i>/last.ckpt``. The rollouts run on ``backend`` (``wavejax.physics``).
 
@@ -66,14 +65,11 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     """
     if not members:
         raise ValueError("scan: no members")
-    split = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
-    resolved, task, pcfg, seq_train, seq_val, norm, manifest = train.prepare(
-        dataclasses.replace(tcfg, split_seed=split), pcfg, backend)
-    tcfg = dataclasses.replace(tcfg, physics=resolved.physics)
+    tcfg, task, pcfg, seq_train, seq_val, norm, manifest = train.prepare(
+        config_lib.replace(tcfg, split_seed=tcfg.split), pcfg, backend)
     cfgs = scan_members(tcfg, pcfg, members)
     plan = train.epoch_plan(tcfg, pcfg, seq_train)
-    steps = plan.steps
-    adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
+    steps, epochs = plan.steps, tcfg.schedule.epochs
     obs_dim = int(seq_train.obs.shape[-1])
     roots = [jax.random.key(t.seed) for t, _ in cfgs]
     stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
@@ -82,12 +78,13 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     hp = train.Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[train.hyper(t, p) for t, p in cfgs])))
     mesh = train.data_mesh(tcfg)
     params, opt, hp = parallel.replicate((params, opt, hp), mesh)
-    epoch_fn = parallel.jit_on(jax.vmap(lambda p, o, k, h: train.epoch_step(pcfg, tcfg, seq_train, plan, adam, p, o, k, h, mesh)),
-                       mesh)
-    val_fn = jax.jit(jax.vmap(train.make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)))) if seq_val is not None else None
+    epoch_fn = parallel.jit_on(
+        jax.vmap(lambda p, o, k, h: train.epoch_step(pcfg, tcfg, seq_train, plan, p, o, k, h, mesh)), mesh)
+    val_fn = (jax.jit(jax.vmap(train.make_val_fn(pcfg, seq_val, min(tcfg.schedule.batch, 256))))
+              if seq_val is not None else None)
     history = []
     t0 = time.perf_counter()
-    for epoch in range(tcfg.epochs):
+    for epoch in range(epochs):
         keys = jnp.stack([jax.random.fold_in(r, epoch) for r in roots])
         params, opt, m = epoch_fn(params, opt, keys, hp)
         row = {"epoch": epoch + 1, "loss": np.asarray(m["loss"]).tolist()}
@@ -101,10 +98,10 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     unstack = lambda i: jax.tree.map(lambda x: x[i], params)
     out = []
     for i, (t, p) in enumerate(cfgs):
-        out.append({"hyper": {k: getattr(p if k == "dropout" else t, k) for k in SCAN_FIELDS},
+        out.append({"hyper": {"seed": t.seed, **train.hyper(t, p)._asdict()},
                     "loss": history[-1]["loss"][i], "val_loss": history[-1]["val_loss"][i] if val_fn else None})
-    if eval_cfg is None and tcfg.eval_envs:
-        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.eval_envs)
+    if eval_cfg is None and tcfg.evaluation.eval_envs:
+        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.evaluation.eval_envs)
     if eval_cfg is not None:
         res = sweep.run(task, pcfg, [unstack(i) for i in range(len(cfgs))], eval_cfg)
         for i, o in enumerate(out):
@@ -115,13 +112,13 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
         for i, (t, p) in enumerate(cfgs):
             path = Path(tcfg.out) / f"member_{i}" / "last.ckpt"
             opt_i = jax.tree.map(lambda x: x[i], opt)
-            meta = {"epoch": tcfg.epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
+            meta = {"epoch": epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
                                                       ({"val_loss": h["val_loss"][i]} if val_fn else {})
                                                       for h in history],
                     "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                     "device": str(jax.devices()[0])}
-            checkpoint.save(path, config=run_config(t, p), params=unstack(i), opt_state=train.opt_to_dict(opt_i),
-                            dataset=manifest["sha256"], metadata=meta)
+            checkpoint.save(path, config=config_lib.run_config(t, p), params=unstack(i),
+                            opt_state=train.opt_to_dict(opt_i), dataset=manifest["sha256"], metadata=meta)
             out[i]["checkpoint"] = str(path)
     return {"members": out, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
             "data_devices": train.data_devices(tcfg),
@@ -166,7 +163,7 @@ def grid_members(tcfg, hypers: list, lr_min_ratio: float | None = None) -> list[
     members = [dict(zip(names, combo)) for combo in itertools.product(*(v for _, v in hypers))]
     if lr_min_ratio is not None:
         for m in members:
-            m["lr_min"] = lr_min_ratio * m.get("lr_max", tcfg.lr_max)
+            m["lr_min"] = lr_min_ratio * m.get("lr_max", tcfg.schedule.lr_max)
     return members
 
 

@@ -314,7 +314,7 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
     for path in paths:
         tcfg, pcfg, params = config_lib.load_policy(path)
         # Dropout does not act in rollouts: members of a scan with different rates stack together.
-        groups.setdefault((tcfg.task, tcfg.arch, tcfg.physics, dataclasses.replace(pcfg, dropout=0.0)),
+        groups.setdefault((tcfg.task, tcfg.arch, tcfg.evaluation.physics, dataclasses.replace(pcfg, dropout=0.0)),
                           []).append((str(path), params))
     rows, runs = [], []
     for (task_name, arch, physics, pcfg), members in groups.items():

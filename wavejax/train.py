@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import architectures, checkpoint, data, evaluate, optim, parallel, policy, rollout, tasks
-from wavejax.config import TrainConfig, run_config
+from wavejax import architectures, checkpoint, config, data, evaluate, optim, parallel, policy, rollout, tasks
+from wavejax.config import TrainConfig
 from wavejax.policy import PolicyConfig
 
 
@@ -41,7 +41,8 @@ class Hyper(NamedTuple):
 
 
 def hyper(tcfg: TrainConfig, pcfg: PolicyConfig) -> Hyper:
-    return Hyper(lr_max=tcfg.lr_max, lr_min=tcfg.lr_min, weight_decay=tcfg.weight_decay, dropout=pcfg.dropout)
+    """The traced view of the configs' scanned values: the one place they are read for training."""
+    return Hyper(tcfg.schedule.lr_max, tcfg.schedule.lr_min, tcfg.optim.weight_decay, pcfg.dropout)
 
 
 def masked_mse(pred, target, mask, count=None):
@@ -105,14 +106,14 @@ DATA_AXIS = "data"
 
 
 def data_devices(tcfg: TrainConfig) -> int:
-    """How many local devices each step's batch is split over: ``tcfg.devices`` if set, else the most
-    local devices, up to all of them, that divide ``tcfg.batch`` (so every device takes an equal share:
+    """How many local devices each step's batch is split over: ``schedule.devices`` if set, else the most
+    local devices, up to all of them, that divide ``schedule.batch`` (so every device takes an equal share:
     ``batch = 300`` on 8 devices uses 6; a multiple of the device count uses all)."""
-    local = jax.local_device_count()
-    if tcfg.devices > local:
-        raise ValueError(f"TrainConfig.devices = {tcfg.devices}, but there are {local} local devices "
+    local, devices = jax.local_device_count(), tcfg.schedule.devices
+    if devices > local:
+        raise ValueError(f"TrainConfig.schedule.devices = {devices}, but there are {local} local devices "
                          "(on a CPU, WAVEJAX_CPU_DEVICES sets how many; see wavejax.env)")
-    return tcfg.devices or parallel.most_dividing(tcfg.batch)
+    return devices or parallel.most_dividing(tcfg.schedule.batch)
 
 
 def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
@@ -147,7 +148,7 @@ def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dro
 
 
 def steps_per_epoch(tcfg: TrainConfig, n_examples: int) -> int:
-    return max(1, math.ceil(tcfg.passes * n_examples / tcfg.batch))
+    return max(1, math.ceil(tcfg.schedule.passes * n_examples / tcfg.schedule.batch))
 
 
 def length_groups(lengths, groups: int, least: int) -> list[np.ndarray]:
@@ -216,40 +217,38 @@ def epoch_plan(tcfg: TrainConfig, pcfg: PolicyConfig, seq: data.Sequences, steps
     epoch's mean loss weights every position alike, as one group's does: otherwise a step of short
     demonstrations would weigh as much as a step of long ones.
     """
-    n = int(examples(pcfg, seq).shape[0])
-    k = tcfg.length_buckets
+    n, k, batch = int(examples(pcfg, seq).shape[0]), tcfg.data.length_buckets, tcfg.schedule.batch
     if k == 1:
         steps = steps_per_epoch(tcfg, n) if steps is None else steps
         return EpochPlan((np.arange(n),), (None,), (steps,), np.arange(steps), None)
     if pcfg.attention != "stream":
-        raise ValueError(f"TrainConfig.length_buckets = {k} groups demonstrations by length for the stream "
+        raise ValueError(f"TrainConfig.data.length_buckets = {k} groups demonstrations by length for the stream "
                          f"attention; attention = {pcfg.attention!r} trains on windows of one length: use 1")
     if steps is not None:
         raise ValueError(f"epoch_plan: steps = {steps} is for one group; length_buckets = {k} sets its own")
     lengths = np.asarray(seq.length)
-    if k * tcfg.batch > n:
-        raise ValueError(f"TrainConfig.length_buckets = {k} needs at least length_buckets × batch = "
-                         f"{k * tcfg.batch} training demonstrations (batch = {tcfg.batch}); there are {n}")
-    groups = length_groups(lengths, k, tcfg.batch)
-    per = tuple(max(1, math.ceil(tcfg.passes * len(g) / tcfg.batch)) for g in groups)
+    if k * batch > n:
+        raise ValueError(f"TrainConfig.data.length_buckets = {k} needs at least length_buckets × batch = "
+                         f"{k * batch} training demonstrations (batch = {batch}); there are {n}")
+    groups = length_groups(lengths, k, batch)
+    per = tuple(steps_per_epoch(tcfg, len(g)) for g in groups)
     position = np.concatenate([(np.arange(c) + 0.5) / c for c in per])
     rows = np.argsort(position, kind="stable")
     return EpochPlan(tuple(groups), tuple(int(lengths[g].max()) for g in groups), per, rows,
-                     float(tcfg.batch * lengths.mean()))
+                     float(batch * lengths.mean()))
 
 
-def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan,
-               adam: optim.AdamWConfig, params, opt, key, hp: Hyper, mesh=None):
+def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan, params, opt, key,
+               hp: Hyper, mesh=None):
     """One epoch of AdamW steps over shuffled examples, as ``plan`` lays them out:
     ``-> (params, opt_state, metrics)``.
 
-    Pure and written for one model; ``hp`` may be traced, so a scan vmaps this over models. With a
+    Pure and written for one model; ``hp`` (:func:`hyper`) may be traced, so a scan vmaps this over models. With a
     ``mesh`` (:func:`data_mesh`), each step's examples are split over its devices (:func:`loss_and_grad`).
     The group a step draws from does not depend on ``key``, so under vmap its ``lax.switch`` stays one
     branch a step.
     """
-    index = examples(pcfg, seq)
-    steps = plan.steps
+    index, steps, batch = examples(pcfg, seq), plan.steps, tcfg.schedule.batch
 
     # one branch a group, each cutting its examples to that group's length (a single group is called directly)
     branches = [functools.partial(loss_and_grad, pcfg, seq, dropout=hp.dropout, mesh=mesh, length=n, count=plan.count)
@@ -261,9 +260,9 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
         loss, grads = jax.lax.switch(group, branches, params, idx, key)
         # Normalisation statistics are data, not weights: never updated.
         grads["norm"] = jax.tree.map(jnp.zeros_like, grads["norm"])
-        lr = optim.cosine_warm_restarts(opt.step, steps, hp.lr_max, hp.lr_min, tcfg.period_epochs)
+        lr = optim.cosine_warm_restarts(opt.step, steps, hp.lr_max, hp.lr_min, tcfg.schedule.period_epochs)
         norm = params["norm"]
-        params, opt, gnorm = optim.update(adam, opt, params, grads, lr, hp.weight_decay)
+        params, opt, gnorm = optim.update(tcfg.optim, opt, params, grads, lr, hp.weight_decay)
         params["norm"] = norm
         return (params, opt), {"loss": loss, "lr": lr, "grad_norm": gnorm}
 
@@ -271,24 +270,21 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
     group_keys = [k_perm] if len(plan.groups) == 1 else jax.random.split(k_perm, len(plan.groups))
     batches = []
     for members, n_steps, group_key in zip(plan.groups, plan.steps_per_group, group_keys):
-        W, drawn = len(members), n_steps * tcfg.batch
+        W, drawn = len(members), n_steps * batch
         perms = jax.vmap(lambda k: jax.random.permutation(k, W))(jax.random.split(group_key, math.ceil(drawn / W)))
-        batches.append(jnp.asarray(members)[perms.reshape(-1)[:drawn].reshape(n_steps, tcfg.batch)])
+        batches.append(jnp.asarray(members)[perms.reshape(-1)[:drawn].reshape(n_steps, batch)])
     order = jnp.concatenate(batches)[plan.rows]
     (params, opt), m = jax.lax.scan(
         train_step, (params, opt), (index[order], jax.random.split(k_drop, steps), jnp.asarray(plan.step_group)))
     return params, opt, jax.tree.map(jnp.mean, m) | {"lr_last": m["lr"][-1]}
 
 
-def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan,
-                  adam: optim.AdamWConfig):
+def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan):
     """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch laid out by
     ``plan`` (:func:`epoch_plan`), data-parallel over :func:`data_devices` devices (params, optimiser state
     and metrics replicated on them)."""
-    hp = Hyper(tcfg.lr_max, tcfg.lr_min, adam.weight_decay, pcfg.dropout)
-    mesh = data_mesh(tcfg)
-    return parallel.jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, adam, params, opt, key, hp, mesh),
-                   mesh)
+    hp, mesh = hyper(tcfg, pcfg), data_mesh(tcfg)
+    return parallel.jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, params, opt, key, hp, mesh), mesh)
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
@@ -318,32 +314,32 @@ def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
 def task_for(tcfg: TrainConfig, backend: str = "auto"):
     """The task ``tcfg`` trains and evaluates on: its task and architecture, with its solver overrides, its
     physics on ``backend`` (``wavejax.physics``)."""
-    return tasks.make(tcfg.task, arch=tcfg.arch, physics=tasks.parse_physics(tcfg.physics), backend=backend)
+    return tasks.make(tcfg.task, arch=tcfg.arch, physics=tasks.parse_physics(tcfg.evaluation.physics), backend=backend)
 
 
 def prepare(tcfg: TrainConfig, pcfg: PolicyConfig, backend: str = "auto"):
     """Load the dataset, split it by demonstration, and complete the configs: the policy's for the task,
-    and ``tcfg.physics`` from the dataset's manifest where it is empty.
+    and ``evaluation.physics`` from the dataset's manifest where it is empty.
 
     Returns (tcfg, task, pcfg, seq_train, seq_val, norm, manifest).
     """
-    arrays, manifest = data.load(tcfg.dataset)
-    if not tcfg.physics:
-        tcfg = dataclasses.replace(tcfg, physics=tasks.physics_text(manifest.get("physics")))
+    dataset = tcfg.data.dataset
+    arrays, manifest = data.load(dataset)
+    if not tcfg.evaluation.physics:
+        tcfg = config.replace(tcfg, physics=tasks.physics_text(manifest.get("physics")))
     if manifest.get("task") != tcfg.task:
-        raise ValueError(f"dataset {tcfg.dataset} holds task {manifest.get('task')!r}, not task = {tcfg.task!r}")
+        raise ValueError(f"dataset {dataset} holds task {manifest.get('task')!r}, not task = {tcfg.task!r}")
     need, have = architectures.demo_controller(tcfg.arch), manifest.get("controller", "wave_impedance")
     if need is not None and need != have:
-        raise ValueError(f"dataset {tcfg.dataset} was collected with the slave controller {have!r}; arch = "
+        raise ValueError(f"dataset {dataset} was collected with the slave controller {have!r}; arch = "
                          f"{tcfg.arch!r} acts through {need!r}, so its waves would not mean the same. Collect "
                          f"with `wavejax collect {tcfg.task} --arch {tcfg.arch}`")
     task = task_for(tcfg, backend)
     pcfg = dataclasses.replace(pcfg, arch=tcfg.arch,
-                               obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.observe_force,
-                                                            tcfg.observe_gripper),
+                               obs_keys=policy.obs_keys_for(task, tcfg.arch, tcfg.data.observe_force,
+                                                            tcfg.data.observe_gripper),
                                action_dim=7 if task.has_gripper else 6)
-    split_seed = tcfg.seed if tcfg.split_seed is None else tcfg.split_seed
-    train_ids, val_ids = data.split_demos(len(arrays["length"]), split_seed, tcfg.val_fraction)
+    train_ids, val_ids = data.split_demos(len(arrays["length"]), tcfg.split, tcfg.data.val_fraction)
     seq_train = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, train_ids)
     seq_val = data.sequences(arrays, pcfg.obs_keys, tcfg.arch, task.has_gripper, val_ids) if len(val_ids) else None
     i = np.asarray(seq_train.index)
@@ -382,20 +378,19 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     (``wavejax.physics``), which each checkpoint's metadata records.
     """
     tcfg, task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg, backend)
-    config = run_config(tcfg, pcfg)
+    stored, sched, ev = config.run_config(tcfg, pcfg), tcfg.schedule, tcfg.evaluation
     out = Path(tcfg.out)
     last = out / "last.ckpt"
     plan = epoch_plan(tcfg, pcfg, seq_train)
     steps = plan.steps
-    adam = optim.AdamWConfig(weight_decay=tcfg.weight_decay, clip_norm=tcfg.clip_norm)
     root = jax.random.key(tcfg.seed)
     obs_dim = int(seq_train.obs.shape[-1])
 
     history, start = [], 0
     if resume and last.is_file():
         # A resumed run may be given more epochs, or other devices; anything else that differs is an error.
-        ckpt = checkpoint.load(last, expect_config=config,
-                               ignore=("train.epochs", "train.max_seconds", "train.devices"))
+        ckpt = checkpoint.load(last, expect_config=stored,
+                               ignore=("train.schedule.epochs", "train.schedule.max_seconds", "train.schedule.devices"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
         opt = opt_from_dict(ckpt["opt_state"])
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
@@ -403,23 +398,22 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
         opt = optim.init(params)
 
-    epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, plan, adam)
+    epoch_fn = make_epoch_fn(pcfg, tcfg, seq_train, plan)
     devices, mesh = data_devices(tcfg), data_mesh(tcfg)
     params, opt = parallel.replicate((params, opt), mesh)
-    val_fn = make_val_fn(pcfg, seq_val, min(tcfg.batch, 256)) if seq_val is not None else None
+    val_fn = make_val_fn(pcfg, seq_val, min(sched.batch, 256)) if seq_val is not None else None
     eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg,
-                                     rollout.default_chunk(task.backend, tcfg.eval_envs))
-               if tcfg.eval_envs else None)
+                                     rollout.default_chunk(task.backend, ev.eval_envs))
+               if ev.eval_envs else None)
     fingerprint = manifest["sha256"]
-    threshold = (tasks.entry(tcfg.task).success_threshold if tcfg.success_threshold is None
-                 else tcfg.success_threshold)
+    threshold = tasks.entry(tcfg.task).success_threshold if ev.success_threshold is None else ev.success_threshold
     stopped = out_of_time = False
     # The checkpoint whose rollouts did best so far is also best.ckpt: the highest success, then on ties the
     # highest mean reward (the task's progress: Wipe's proportion wiped, where success is all or nothing),
     # then the earliest.
     best = max((_rollout_score(r) for r in history if "rollout_success" in r), default=(-1.0, -np.inf))
     t_start = time.perf_counter()
-    for epoch in range(start, tcfg.epochs):
+    for epoch in range(start, sched.epochs):
         t0 = time.perf_counter()
         params, opt, m = epoch_fn(params, opt, jax.random.fold_in(root, epoch))
         row = {"epoch": epoch + 1, "loss": float(m["loss"]), "lr": float(m["lr_last"]),
@@ -427,15 +421,15 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         if val_fn is not None:
             row["val_loss"] = float(val_fn(params))
         row["seconds"] = round(time.perf_counter() - t0, 3)
-        out_of_time = bool(tcfg.max_seconds) and time.perf_counter() - t_start > tcfg.max_seconds
-        if (epoch + 1) % tcfg.eval_every == 0 or epoch + 1 == tcfg.epochs or out_of_time:
+        out_of_time = bool(sched.max_seconds) and time.perf_counter() - t_start > sched.max_seconds
+        if (epoch + 1) % ev.eval_every == 0 or epoch + 1 == sched.epochs or out_of_time:
             if eval_fn is not None:
-                keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), tcfg.eval_envs)
+                keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), ev.eval_envs)
                 success, nan, _, reward = eval_fn(keys, parallel.unreplicate(params, mesh))
                 row["rollout_success"] = float(np.mean(np.asarray(success)))
                 row["rollout_nan"] = int(np.sum(np.asarray(nan)))
                 row["rollout_reward"] = evaluate.summarize(np.asarray(success), np.asarray(nan), 1,
-                                                           tcfg.eval_envs, np.asarray(reward))["mean_reward"]
+                                                           ev.eval_envs, np.asarray(reward))["mean_reward"]
                 stopped = row["rollout_success"] >= threshold
             history.append(row)
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
@@ -446,7 +440,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                 best = _rollout_score(row)
                 paths.append(out / "best.ckpt")
             for path in paths:
-                checkpoint.save(path, config=config, params=params, opt_state=opt_to_dict(opt),
+                checkpoint.save(path, config=stored, params=params, opt_state=opt_to_dict(opt),
                                 dataset=fingerprint, metadata=meta)
         else:
             history.append(row)
