@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import signal
@@ -21,8 +20,6 @@ import jax
 import wavejax
 from wavejax import (api, architectures, collect as collect_lib, config as config_lib, data, env, evaluate,
                      io as wio, physics, scan as scan_lib, sweep as sweep_lib, tasks, train)
-from wavejax.config import TrainConfig
-from wavejax.policy import PolicyConfig
 
 #: how long an interrupted process waits for a file being written to be whole [s]
 INTERRUPT_GRACE = 1.0
@@ -31,14 +28,6 @@ _WAKEUP: list = []
 
 
 # --- printing -----------------------------------------------------------------------------------------
-
-def _collect_progress(target: int):
-    def show(kept, attempted, seconds):
-        bar = int(30 * kept / max(target, 1))
-        print(f"\r[{'#' * bar}{'.' * (30 - bar)}] kept {kept}/{target}  attempted {attempted}  {seconds:6.1f} s",
-              end="", flush=True)
-    return show
-
 
 def _print_row(row):
     parts = [f"epoch {row['epoch']:5d}", f"loss {row['loss']:.4f}"]
@@ -52,13 +41,12 @@ def _print_row(row):
 
 class EvalProgress:
     """Prints an evaluation's phases: when it compiled, then a line that updates (at most twice a second)
-    with the policy step reached, the episodes done and an estimate of the time left."""
+    with the policy step reached and an estimate of the time left."""
 
     def __init__(self, rollouts: int, horizon: int):
         self.rollouts, self.horizon = rollouts, horizon
         self.t0 = self.shown = time.perf_counter()
         self.lock = threading.Lock()
-        self.done: dict[int, int] = {}
 
     def __call__(self, event, *values):
         with self.lock:
@@ -67,8 +55,7 @@ class EvalProgress:
                 print(f"  compiled in {values[0]:.0f} s; running {self.rollouts} rollouts", flush=True)
                 self.t0 = self.shown = now
                 return
-            step, done, batch = values
-            self.done[batch] = max(self.done.get(batch, 0), done) if step > 1 else done
+            step = values[0]  # then the episodes done and the batch: not shown
             if now - self.shown < 0.5:
                 return
             self.shown = now
@@ -90,17 +77,47 @@ def _where() -> str:
     return f"{len(devices)} {devices[0].platform.upper()} device{'s' if len(devices) > 1 else ''}"
 
 
-# --- parsing helpers ----------------------------------------------------------------------------------
+# --- shared by the verbs ------------------------------------------------------------------------------
 
-def _train_configs(args) -> tuple[TrainConfig, PolicyConfig]:
-    architectures.get(args.arch)
-    tcfg, pcfg = api.train_configs(args.task, args.dataset, args.out, args.arch, args.size,
-                                   physics=_physics(args))
+def _train_configs(args):
+    """(TrainConfig, PolicyConfig) of the train and scan verbs' options."""
+    tcfg, pcfg = api.train_configs(args.task, args.dataset, args.out, args.arch, args.size, physics=args.physics)
     return config_lib.override(tcfg, args.set, "--set"), config_lib.override(pcfg, args.policy, "--policy")
 
 
-def _physics(args) -> dict | None:
-    return tasks.parse_physics(args.physics) if args.physics else None
+def _sweep_config(args) -> sweep_lib.SweepConfig:
+    """The evaluation grid of ``--axis``, ``--seeds``, ``--envs``, ``--chunk`` and ``--horizon``."""
+    return sweep_lib.SweepConfig(axes=tuple(sweep_lib.parse_axis(a) for a in args.axis or []), seeds=args.seeds,
+                                 envs=args.envs, chunk=args.chunk, horizon=args.horizon)
+
+
+def _provenance(args) -> dict:
+    """Where a written result came from: the command, the device, the physics backend and the time."""
+    return {"command": "wavejax " + " ".join(args.argv), "device": str(jax.devices()[0]), "backend": args.backend,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+def _collect(args, task: str, demos: int, out, arch: str, **kwargs):
+    """``api.collect_demos`` on the verb's backend and physics, with a bar of the demonstrations kept."""
+    def show(kept, attempted, seconds):
+        bar = int(30 * kept / max(demos, 1))
+        print(f"\r[{'#' * bar}{'.' * (30 - bar)}] kept {kept}/{demos}  attempted {attempted}  {seconds:6.1f} s",
+              end="", flush=True)
+
+    result = api.collect_demos(task, demos, out, arch=arch, backend=args.backend, physics=args.physics,
+                               progress=show, **kwargs)
+    print()
+    return result
+
+
+def _evaluate(args, checkpoint, task: str, arch: str, json) -> dict:
+    """The protocol on ``checkpoint`` executed as ``arch``, its phases printed as it goes, then its table."""
+    progress = EvalProgress(args.seeds * args.envs, tasks.make(task, arch=arch).horizon)
+    result = api.evaluate_checkpoint(checkpoint, args.seeds, args.envs, backend=args.backend, arch=arch,
+                                     physics=args.physics, chunk=args.chunk, json=json, progress=progress)
+    progress.close()
+    print(evaluate.format_table([result]), flush=True)
+    return result
 
 
 # --- the verbs ----------------------------------------------------------------------------------------
@@ -108,17 +125,12 @@ def _physics(args) -> dict | None:
 def cmd_collect(args) -> int:
     if args.chunk and args.batch % args.chunk:
         raise ValueError(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
-    tasks.entry(args.task, "task")
     api.check_dataset_out(args.out, args.force)
-    backend = physics.resolve(args.backend)
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation (slave "
-          f"{architectures.get(args.arch).controller}, batch {args.batch}, physics in {_backend_name(backend)}, "
+          f"{architectures.get(args.arch).controller}, batch {args.batch}, physics in {_backend_name(args.backend)}, "
           f"{_where()}); the first batch compiles first", flush=True)
-    manifest, stats = api.collect_demos(args.task, args.demos, args.out, arch=args.arch, backend=backend,
-                                        seed=args.seed, batch=args.batch, chunk=args.chunk, horizon=args.horizon,
-                                        physics=_physics(args), force=args.force,
-                                        progress=_collect_progress(args.demos))
-    print()
+    manifest, stats = _collect(args, args.task, args.demos, args.out, args.arch, seed=args.seed, batch=args.batch,
+                               chunk=args.chunk, horizon=args.horizon, force=args.force)
     if stats.kept == 0:
         print("no successful demonstration; nothing written", file=sys.stderr)
         return 1
@@ -158,15 +170,9 @@ def cmd_evaluate(args) -> int:
     if args.json:
         wio.check_output_file(args.json, "--json")
     tcfg, _, _ = api.load_policy(args.checkpoint)
-    backend = physics.resolve(args.backend)
     print(f"evaluating {args.checkpoint} ({tcfg.task} {tcfg.arch}): {args.seeds} seeds x {args.envs} environments, "
-          f"physics in {_backend_name(backend)}, {_where()}; compiling, then running", flush=True)
-    task = tasks.make(tcfg.task, arch=tcfg.arch)
-    progress = EvalProgress(args.seeds * args.envs, task.horizon)
-    result = api.evaluate_checkpoint(args.checkpoint, args.seeds, args.envs, backend=backend,
-                                     physics=_physics(args), chunk=args.chunk, json=args.json, progress=progress)
-    progress.close()
-    print(evaluate.format_table([result]))
+          f"physics in {_backend_name(args.backend)}, {_where()}; compiling, then running", flush=True)
+    _evaluate(args, args.checkpoint, tcfg.task, tcfg.arch, args.json)
     if args.json:
         print(f"wrote {args.json}")
     return 0
@@ -175,14 +181,13 @@ def cmd_evaluate(args) -> int:
 def _quickstart_config(args) -> dict:
     """What the quickstart's data and checkpoints depend on: reused only where it matches."""
     return {"demos": args.demos, "seed": args.seed, "epochs": args.epochs, "attention": args.attention,
-            "batch": args.batch, "passes": args.passes, "lr": args.lr, "physics": _physics(args) or {},
+            "batch": args.batch, "passes": args.passes, "lr": args.lr, "physics": args.physics or {},
             "demos_batch": args.demos_batch}
 
 
 def cmd_quickstart(args) -> int:
     """Collect a small Lift dataset, train a small policy, evaluate it with the paper's protocol."""
     root = wio.check_output_dir(args.out, "--out")
-    backend = physics.resolve(args.backend)
     config = _quickstart_config(args)
     stamp = root / "quickstart.json"
     if stamp.is_file() and not args.fresh:
@@ -197,11 +202,10 @@ def cmd_quickstart(args) -> int:
             (root / name).unlink(missing_ok=True)
     root.mkdir(parents=True, exist_ok=True)
     wio.write_json(stamp, {"config": config})
-    physics_opts = _physics(args)
     t_start = time.perf_counter()
     rows, datasets, trained, written = [], {}, {}, []
     tag = "" if args.attention == "window" else f"_{args.attention}"  # its own run folders in the same --out
-    print(f"quickstart on {_where()}, physics in {_backend_name(backend)}: results in {root}", flush=True)
+    print(f"quickstart on {_where()}, physics in {_backend_name(args.backend)}: results in {root}", flush=True)
     for arch in args.arch:
         # One dataset per slave controller: the impedance one serves MA, WA and WA_INT; WA_OSC gets its own.
         teleop_arch = architectures.teleop_arch(arch)
@@ -213,10 +217,7 @@ def cmd_quickstart(args) -> int:
         else:
             print(f"[1/3] collecting {args.demos} Lift demonstrations (slave "
                   f"{architectures.get(teleop_arch).controller}); the first batch compiles first", flush=True)
-            api.collect_demos("lift", args.demos, ds, arch=teleop_arch, backend=backend, seed=args.seed,
-                              batch=args.demos_batch, physics=physics_opts, force=True,
-                              progress=_collect_progress(args.demos))
-            print()
+            _collect(args, "lift", args.demos, ds, teleop_arch, seed=args.seed, batch=args.demos_batch, force=True)
         datasets[teleop_arch] = ds
         twin = next((a for a in trained if architectures.same_training(a, arch)), None)
         if twin is not None:  # WA_INT learns exactly what WA does: evaluate that training as this arch
@@ -224,43 +225,35 @@ def cmd_quickstart(args) -> int:
                   f"evaluating {twin}'s checkpoint executed as {arch}")
             ckpt = trained[twin]
         else:
-            stream = args.attention == "stream"
-            tcfg, pcfg = api.train_configs(
-                "lift", ds, root / f"{arch}{tag}", arch, "cpu", policy={"attention": args.attention},
-                epochs=args.epochs, eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
-                period_epochs=max(args.epochs, 1), batch=(8 if stream else 128) if args.batch is None else args.batch,
-                passes=(10.0 if stream else 1.0) if args.passes is None else args.passes, seed=args.seed)
+            stream, every = args.attention == "stream", max(1, args.epochs // 10)
             print(f"[2/3] training {arch}: {args.epochs} epochs, small transformer {tasks.CPU_SIZE}"
                   + (", stream attention" if stream else "") + "; the first epoch compiles first", flush=True)
-            every = max(1, args.epochs // 10)
-            summary = train.train(tcfg, pcfg, resume=not args.fresh, backend=backend,
-                                  progress=lambda r: _print_row(r) if r["epoch"] % every == 0 else None)
+            summary = api.train_policy(
+                "lift", ds, root / f"{arch}{tag}", arch, "cpu", backend=args.backend, resume=not args.fresh,
+                progress=lambda r: _print_row(r) if r["epoch"] % every == 0 else None,
+                policy={"attention": args.attention}, seed=args.seed,
+                epochs=args.epochs, eval_every=args.epochs, eval_envs=0, lr_max=args.lr, lr_min=args.lr / 10,
+                period_epochs=args.epochs, batch=(8 if stream else 128) if args.batch is None else args.batch,
+                passes=(10.0 if stream else 1.0) if args.passes is None else args.passes)
             ckpt = trained[arch] = summary["checkpoint"]
         out_json = root / f"eval_{arch}{tag}.json"
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments; compiling, then running",
               flush=True)
-        progress = EvalProgress(args.seeds * args.envs, tasks.make("lift", arch=arch).horizon)
-        result = api.evaluate_checkpoint(ckpt, args.seeds, args.envs, backend=backend, arch=arch,
-                                         physics=physics_opts, chunk=args.chunk, json=out_json, progress=progress)
-        progress.close()
-        rows.append(result)
+        rows.append(_evaluate(args, ckpt, "lift", arch, out_json))
         written += [ckpt, out_json]
-        print(evaluate.format_table([result]), flush=True)
     if len(rows) > 1:
         print()
         print(evaluate.format_table(rows))
-    print(f"total {time.perf_counter() - t_start:.0f} s on {_where()}, physics in {_backend_name(backend)}")
+    print(f"total {time.perf_counter() - t_start:.0f} s on {_where()}, physics in {_backend_name(args.backend)}")
     print("wrote: " + ", ".join(str(p) for p in [*datasets.values(), *written]))
     return 0
 
 
 def cmd_sweep(args) -> int:
     wio.check_output_dir(args.out, "--out")
-    backend = physics.resolve(args.backend)
-    cfg = sweep_lib.SweepConfig(axes=tuple(sweep_lib.parse_axis(a) for a in args.axis or []), seeds=args.seeds,
-                                envs=args.envs, chunk=args.chunk, horizon=args.horizon)
+    cfg = _sweep_config(args)
     print(f"sweeping {len(cfg.points)} grid points x {cfg.seeds} seeds x {cfg.envs} environments over "
-          f"{len(args.checkpoints)} checkpoint(s), physics in {_backend_name(backend)}, {_where()}", flush=True)
+          f"{len(args.checkpoints)} checkpoint(s), physics in {_backend_name(args.backend)}, {_where()}", flush=True)
     printers = []
 
     def step_progress(rollouts, horizon):
@@ -273,11 +266,9 @@ def cmd_sweep(args) -> int:
         print(f"  {r['arch']}: {r['points']} points, {r['rollouts']} rollouts, compile {r['compile_seconds']} s, "
               f"run {r['seconds']} s", flush=True)
 
-    result = sweep_lib.sweep_checkpoints(args.checkpoints, cfg, backend=backend, progress=group_done,
+    result = sweep_lib.sweep_checkpoints(args.checkpoints, cfg, backend=args.backend, progress=group_done,
                                          step_progress=step_progress)
-    meta = {"command": "wavejax " + " ".join(args.argv), "device": str(jax.devices()[0]), "backend": backend,
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    paths = sweep_lib.save(args.out, result, meta)
+    paths = sweep_lib.save(args.out, result, _provenance(args))
     print(sweep_lib.to_csv(result["rows"]), end="")
     if args.plot:
         paths["plot"] = sweep_lib.plot(result["rows"], result["axes"], Path(args.out) / "sweep.png", args.title)
@@ -289,28 +280,25 @@ def cmd_scan(args) -> int:
     """Train several members at once (one vmapped program), evaluate each, write the table."""
     tcfg, pcfg = _train_configs(args)
     wio.check_output_dir(args.out, "--out")
-    backend = physics.resolve(args.backend)
     members = scan_lib.grid_members(tcfg, [scan_lib.parse_hyper(h) for h in args.hyper or []], args.lr_min_ratio)
     scan_lib.scan_members(tcfg, pcfg, members)  # every member's configs are valid before anything runs
-    eval_cfg = None
-    axes = tuple(sweep_lib.parse_axis(a) for a in args.axis or [])
+    eval_cfg, total = None, 0
     if args.envs:
-        if "checkpoint" in (name for name, _ in axes):
+        eval_cfg = _sweep_config(args)
+        if "checkpoint" in eval_cfg.names:
             raise ValueError("--axis checkpoint: a scan's members are its checkpoint axis")
-        eval_cfg = sweep_lib.SweepConfig(axes=axes, seeds=args.seeds, envs=args.envs, chunk=args.chunk,
-                                         horizon=args.horizon)
         total = len(members) * len(eval_cfg.points) * eval_cfg.seeds * eval_cfg.envs
         if args.chunk and total % min(args.chunk, total):
             raise ValueError(f"--chunk = {args.chunk} must divide members x points x seeds x envs = "
                              f"{len(members)} x {len(eval_cfg.points)} x {eval_cfg.seeds} x {eval_cfg.envs} "
                              f"= {total}")
         sweep_lib.make_grid(tasks.make(tcfg.task, arch=tcfg.arch), eval_cfg, checkpoints=len(members))
-    elif axes:
+    elif args.axis:
         raise ValueError("--axis needs rollouts: --envs >= 1")
     else:
         tcfg = config_lib.replace(tcfg, eval_envs=0)
     print(f"scanning {len(members)} {tcfg.arch} member(s) on {tcfg.task} from {tcfg.data.dataset} -> {tcfg.out}: "
-          f"{tcfg.schedule.epochs} epochs on {_where()}, rollouts in {_backend_name(backend)}", flush=True)
+          f"{tcfg.schedule.epochs} epochs on {_where()}, rollouts in {_backend_name(args.backend)}", flush=True)
     t_start = time.perf_counter()
     clock = [t_start]
 
@@ -323,14 +311,11 @@ def cmd_scan(args) -> int:
         clock[0] = now
 
     if eval_cfg is not None:
-        print(f"then {len(members) * len(eval_cfg.points) * eval_cfg.seeds * eval_cfg.envs} rollouts: "
-              f"{len(eval_cfg.points)} grid point(s) x {eval_cfg.seeds} seeds x {eval_cfg.envs} environments "
-              "per member", flush=True)
-    result = scan_lib.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, progress=progress, backend=backend)
+        print(f"then {total} rollouts: {len(eval_cfg.points)} grid point(s) x {eval_cfg.seeds} seeds x "
+              f"{eval_cfg.envs} environments per member", flush=True)
+    result = scan_lib.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, progress=progress, backend=args.backend)
     rows = scan_lib.rows(result, eval_cfg)
-    report = {"command": "wavejax " + " ".join(args.argv), "device": str(jax.devices()[0]), "backend": backend,
-              "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "train": dataclasses.asdict(tcfg),
-              "policy": dataclasses.asdict(result["policy_config"]),
+    report = {**_provenance(args), **config_lib.run_config(tcfg, result["policy_config"]),
               "evaluation": sweep_lib.config_dict(eval_cfg) if eval_cfg else None, "members": rows,
               "history": result["history"], "steps_per_epoch": result["steps_per_epoch"],
               "train_seconds": result["seconds"], "total_seconds": round(time.perf_counter() - t_start, 2)}
@@ -345,7 +330,7 @@ def cmd_scan(args) -> int:
 
 # --- the parser ---------------------------------------------------------------------------------------
 
-def _int_at_least(name, low):
+def _count(name, low=1):
     """An argparse type: an integer >= ``low``, with an error naming the option, the value and the bound."""
     def parse(text):
         try:
@@ -358,33 +343,36 @@ def _int_at_least(name, low):
     return parse
 
 
-def _positive(name):
-    return _int_at_least(name, 1)
-
-
-def _nonnegative(name):
-    return _int_at_least(name, 0)
-
-
-def _add_physics(p, what: str) -> None:
-    p.add_argument("--physics", nargs="+", default=None, metavar="KEY=VALUE",
-                   help=f"constraint-solver overrides of the scene ({', '.join(tasks.PHYSICS_OPTIONS)}) {what}, "
-                        "e.g. iterations=4 ls_iterations=4 (docs/performance.md measures their accuracy)")
-
-
-def _add_backend(p) -> None:
+def _finish(p, func, physics_for: str | None = None) -> None:
+    """Every verb's last options: --backend, --physics (``physics_for``: what for), --no-cache; ``func`` runs it."""
     p.add_argument("--backend", default="auto", choices=physics.CHOICES,
                    help="where the physics runs: mjx (pure JAX, any device), c (mujoco C on the CPU's cores), or "
                         "auto: c where JAX's default device is a CPU, mjx on a GPU")
-
-
-def _add_common(p) -> None:
+    if physics_for:
+        p.add_argument("--physics", nargs="+", default=None, metavar="KEY=VALUE",
+                       help=f"constraint-solver overrides of the scene ({', '.join(tasks.PHYSICS_OPTIONS)}) "
+                            f"{physics_for}, e.g. iterations=4 ls_iterations=4 (docs/performance.md measures their "
+                            "accuracy)")
     p.add_argument("--no-cache", action="store_true",
                    help=f"do not use JAX's persistent compilation cache (${env.CACHE_ENV}, default "
                         "~/.cache/wavejax/jax), which lets a second run skip compiling")
+    p.set_defaults(func=func)
 
 
-def _add_train_args(p, out_default: str) -> None:
+def _add_rollouts(p, seeds: int, envs: int, least_envs: int = 1, horizon: str | None = None) -> None:
+    """An evaluation's options: --seeds x --envs rollouts, --chunk at once, and --horizon steps per ``horizon``."""
+    p.add_argument("--seeds", type=_count("--seeds"), default=seeds,
+                   help="evaluation seeds, each a set of fixed environments")
+    p.add_argument("--envs", type=_count("--envs", least_envs), default=envs,
+                   help="environments per seed" + (" (0: no rollouts)" if least_envs == 0 else ""))
+    p.add_argument("--chunk", type=_count("--chunk"), default=None,
+                   help="rollouts run at once (None: the backend's default)")
+    if horizon:
+        p.add_argument("--horizon", type=_count("--horizon"), default=None,
+                       help=f"policy steps per {horizon} (None: the task's)")
+
+
+def _add_train_args(p, out_default: str, set_note: str = "") -> None:
     p.add_argument("--task", default="lift", choices=sorted(tasks.REGISTRY), help="the task")
     p.add_argument("--arch", default="WA", choices=sorted(architectures.ARCHITECTURES), help="the architecture")
     p.add_argument("--dataset", default="data/lift", help="dataset folder written by `wavejax collect`")
@@ -393,123 +381,89 @@ def _add_train_args(p, out_default: str) -> None:
                    help="model size: cpu (trains on a laptop in minutes) or paper (the task's size in the paper)")
     p.add_argument("--policy", action="append", metavar="FIELD=VALUE",
                    help="override a PolicyConfig field (layers, heads, embed, hidden, context, attention, ...)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override a TrainConfig field by its name or path (epochs, batch, lr_max, weight_decay, "
+                        f"eval_envs, optim.clip_norm, ...){set_note}")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
     parser = argparse.ArgumentParser(prog="wavejax", description="Wave-variable imitation learning for the "
                                      "Franka Panda: collect, train, evaluate, sweep and scan.")
     parser.add_argument("--version", action="version", version=f"wavejax {wavejax.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="VERB")
+    verb = lambda name, **kw: sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter, **kw)
 
-    p = sub.add_parser("quickstart", help="collect, train and evaluate on Lift, small enough for a CPU",
-                       formatter_class=fmt)
+    p = verb("quickstart", help="collect, train and evaluate on Lift, small enough for a CPU")
     p.add_argument("--out", default="runs/quickstart", help="folder for the dataset, checkpoints and results")
     p.add_argument("--arch", nargs="+", default=["MA"], choices=sorted(architectures.ARCHITECTURES),
                    help="architectures to train and evaluate, in turn")
-    p.add_argument("--demos", type=_positive("--demos"), default=200, help="teleoperated demonstrations to keep")
-    p.add_argument("--demos-batch", type=_positive("--demos-batch"), default=64,
+    p.add_argument("--demos", type=_count("--demos"), default=200, help="teleoperated demonstrations to keep")
+    p.add_argument("--demos-batch", type=_count("--demos-batch"), default=64,
                    help="episodes collected per compiled call")
-    p.add_argument("--epochs", type=_positive("--epochs"), default=10, help="training epochs")
+    p.add_argument("--epochs", type=_count("--epochs"), default=10, help="training epochs")
     p.add_argument("--attention", default="window", choices=("window", "stream"),
                    help="the policy's attention: the paper's window, or the cached stream variant")
-    p.add_argument("--batch", type=_positive("--batch"), default=None,
+    p.add_argument("--batch", type=_count("--batch"), default=None,
                    help="training examples per step (None: 128 windows; 8 demonstrations with --attention stream)")
     p.add_argument("--passes", type=float, default=None,
                    help="passes over the training examples per epoch (None: 1; 10 with --attention stream)")
     p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (cosine to a tenth of it)")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=10, help="evaluation seeds")
-    p.add_argument("--envs", type=_positive("--envs"), default=50, help="fixed environments per seed")
-    p.add_argument("--chunk", type=_positive("--chunk"), default=None,
-                   help="evaluation rollouts run at once (None: the backend's default)")
+    _add_rollouts(p, 10, 50)
     p.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and of training")
     p.add_argument("--fresh", action="store_true",
                    help="start again: collect, train and evaluate anew instead of reusing what --out holds")
-    _add_backend(p)
-    _add_physics(p, "for collection, training and evaluation")
-    _add_common(p)
-    p.set_defaults(func=cmd_quickstart)
+    _finish(p, cmd_quickstart, "for collection, training and evaluation")
 
-    p = sub.add_parser("collect", help="collect wave-teleoperated demonstrations with a scripted operator",
-                       formatter_class=fmt)
+    p = verb("collect", help="collect wave-teleoperated demonstrations with a scripted operator")
     p.add_argument("task", choices=sorted(tasks.REGISTRY), help="the task")
     p.add_argument("--out", required=True, help="dataset folder to write")
-    p.add_argument("--demos", type=_positive("--demos"), default=200, help="successful demonstrations to keep")
+    p.add_argument("--demos", type=_count("--demos"), default=200, help="successful demonstrations to keep")
     p.add_argument("--force", action="store_true", help="replace a dataset that --out already holds")
     p.add_argument("--seed", type=int, default=0, help="episode i runs from fold_in(key(seed), i)")
-    p.add_argument("--batch", type=_positive("--batch"), default=64, help="episodes simulated per compiled call")
-    p.add_argument("--chunk", type=_positive("--chunk"), default=None,
+    p.add_argument("--batch", type=_count("--batch"), default=64, help="episodes simulated per compiled call")
+    p.add_argument("--chunk", type=_count("--chunk"), default=None,
                    help="episodes run at once inside a batch (None: the backend's default)")
-    p.add_argument("--horizon", type=_positive("--horizon"), default=None,
+    p.add_argument("--horizon", type=_count("--horizon"), default=None,
                    help="policy steps per episode (None: the task's)")
     p.add_argument("--arch", default="WA", choices=sorted(a for a, x in architectures.ARCHITECTURES.items()
                                                    if x.controller in architectures.WAVE_CONTROLLERS),
                    help="whose slave controller the robot runs while teleoperated: WA (impedance; its "
                         "demonstrations serve MA, WA and WA_INT), WA_OSC or WA_FORCE")
-    _add_backend(p)
-    _add_physics(p, "to collect with (recorded in the manifest; training takes it up)")
-    _add_common(p)
-    p.set_defaults(func=cmd_collect)
+    _finish(p, cmd_collect, "to collect with (recorded in the manifest; training takes it up)")
 
-    p = sub.add_parser("replay", help="replay a dataset's demonstrations open loop and report how they end",
-                       formatter_class=fmt)
+    p = verb("replay", help="replay a dataset's demonstrations open loop and report how they end")
     p.add_argument("dataset", help="dataset folder")
-    p.add_argument("--demos", type=_positive("--demos"), default=None, help="how many to replay (None: all)")
-    _add_backend(p)
-    _add_common(p)
-    p.set_defaults(func=cmd_replay)
+    p.add_argument("--demos", type=_count("--demos"), default=None, help="how many to replay (None: all)")
+    _finish(p, cmd_replay)
 
-    p = sub.add_parser("train", help="behaviour cloning from a dataset", formatter_class=fmt)
+    p = verb("train", help="behaviour cloning from a dataset")
     _add_train_args(p, "runs/lift")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="override a TrainConfig field by its name or path (epochs, batch, lr_max, weight_decay, "
-                        "eval_envs, optim.clip_norm, ...)")
     p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint instead of resuming")
-    _add_backend(p)
-    _add_physics(p, "for the training rollouts (None: the dataset's; sets TrainConfig.evaluation.physics)")
-    _add_common(p)
-    p.set_defaults(func=cmd_train)
+    _finish(p, cmd_train, "for the training rollouts (None: the dataset's; sets TrainConfig.evaluation.physics)")
 
-    p = sub.add_parser("evaluate", help="the paper's protocol: seeds x fixed environments", formatter_class=fmt)
+    p = verb("evaluate", help="the paper's protocol: seeds x fixed environments")
     p.add_argument("checkpoint", help="a checkpoint file written by `wavejax train`")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=10, help="seeds, each a set of fixed environments")
-    p.add_argument("--envs", type=_positive("--envs"), default=50, help="environments per seed")
-    p.add_argument("--chunk", type=_positive("--chunk"), default=None,
-                   help="rollouts run at once (None: the backend's default)")
+    _add_rollouts(p, 10, 50)
     p.add_argument("--json", default=None, help="also write the result to this file")
-    _add_backend(p)
-    _add_physics(p, "to evaluate with (None: the checkpoint's TrainConfig.evaluation.physics)")
-    _add_common(p)
-    p.set_defaults(func=cmd_evaluate)
+    _finish(p, cmd_evaluate, "to evaluate with (None: the checkpoint's TrainConfig.evaluation.physics)")
 
-    p = sub.add_parser("sweep", help="evaluate checkpoints over a grid of gains, ranges, latency, interpolation",
-                       formatter_class=fmt)
+    p = verb("sweep", help="evaluate checkpoints over a grid of gains, ranges, latency, interpolation")
     p.add_argument("checkpoints", nargs="+", help="checkpoint files (those of one arch and size are stacked)")
     p.add_argument("--axis", action="append", metavar="NAME=V1,V2",
                    help="a grid axis: gains.<field>|gains.b|gains.k, ranges.<field>, latency, interpolate; "
                         "vector values as a:b")
     p.add_argument("--out", required=True, help="folder for sweep.csv, sweep.json (and sweep.png)")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=10, help="seeds per grid point")
-    p.add_argument("--envs", type=_positive("--envs"), default=50, help="environments per seed")
-    p.add_argument("--chunk", type=_positive("--chunk"), default=None,
-                   help="rollouts run at once (None: the backend's default)")
-    p.add_argument("--horizon", type=_positive("--horizon"), default=None,
-                   help="policy steps per episode (None: the task's)")
+    _add_rollouts(p, 10, 50, horizon="episode")
     p.add_argument("--plot", action="store_true", help="also plot (needs matplotlib: the plot extra)")
     p.add_argument("--title", default=None, help="plot title")
-    _add_backend(p)
-    _add_common(p)
-    p.set_defaults(func=cmd_sweep)
+    _finish(p, cmd_sweep)
 
-    p = sub.add_parser("scan", help="train several members at once over seeds, learning rates, weight decay and "
-                                    "dropout; evaluate and tabulate them", formatter_class=fmt,
-                       description="Train the members of a hyperparameter scan as one vmapped program, evaluate "
-                                   "each member's rollout success with one sweep over the stacked members, and "
-                                   "write OUT/scan.json, OUT/scan.csv and OUT/member_<i>/last.ckpt.")
-    _add_train_args(p, "runs/lift_scan")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="override a TrainConfig field by its name or path (epochs, batch, lr_max, weight_decay, "
-                        "eval_envs, optim.clip_norm, ...); a scan runs all its epochs: no early stop")
+    p = verb("scan", help="train several members at once over seeds, learning rates, weight decay and dropout; "
+                          "evaluate and tabulate them",
+             description="Train the members of a hyperparameter scan as one vmapped program, evaluate each member's "
+                         "rollout success with one sweep over the stacked members, and write OUT/scan.json, "
+                         "OUT/scan.csv and OUT/member_<i>/last.ckpt.")
+    _add_train_args(p, "runs/lift_scan", "; a scan runs all its epochs: no early stop")
     p.add_argument("--hyper", action="append", metavar="FIELD=V1,V2",
                    help=f"a scanned hyperparameter ({', '.join(scan_lib.SCAN_FIELDS)}); the members are the "
                         "product of all --hyper axes")
@@ -517,17 +471,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="each member's lr_min = R x its lr_max")
     p.add_argument("--axis", action="append", metavar="NAME=V1,V2",
                    help="an evaluation grid axis, as for `wavejax sweep`; success is then also reported per point")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=1, help="evaluation seeds")
-    p.add_argument("--envs", type=_nonnegative("--envs"), default=10,
-                   help="evaluation environments per seed (0: no rollouts)")
-    p.add_argument("--chunk", type=_positive("--chunk"), default=None,
-                   help="rollouts run at once (None: the backend's default)")
-    p.add_argument("--horizon", type=_positive("--horizon"), default=None,
-                   help="rollout policy steps (None: the task's)")
-    _add_backend(p)
-    _add_physics(p, "for the rollouts (None: the dataset's; sets TrainConfig.evaluation.physics)")
-    _add_common(p)
-    p.set_defaults(func=cmd_scan)
+    _add_rollouts(p, 1, 10, least_envs=0, horizon="rollout")
+    _finish(p, cmd_scan, "for the rollouts (None: the dataset's; sets TrainConfig.evaluation.physics)")
     return parser
 
 
@@ -579,7 +524,10 @@ def main(argv=None) -> int:
     args.argv = argv
     if not args.no_cache:
         env.enable_cache()
+    args.backend = physics.resolve(args.backend)  # auto: the one the verb's physics runs on, printed as such
     try:
+        if getattr(args, "physics", None):  # the verbs that take --physics
+            args.physics = tasks.parse_physics(args.physics)
         return args.func(args)
     except ValueError as e:  # configuration, dataset and checkpoint errors name the bad field
         print(f"wavejax: error: {e}", file=sys.stderr)
