@@ -37,7 +37,8 @@ def toy_actor(scale, stop):
     def init(key, bias):
         return jax.random.normal(key, (2,)) * 0.01 + bias
 
-    def step(astate, ts, key):
+    def step(bias, astate, ts, key):
+        del bias  # init's, remembered in the state
         x = ts.x + scale * jax.random.normal(key, (2,)) + astate
         t = ts.t + 1
         success = x[0] > 1.0

@@ -245,8 +245,8 @@ def test_policy_observes_its_own_previous_action():
 
     # One compiled policy step called twice, not two inlined in one program: half the compile.
     step, key = jax.jit(actor.step), jax.random.key(2)
-    ts1, a, _, _ = step(jax.jit(actor.init)(key, pparams), jax.jit(task.reset)(p, key), key)
-    ts2, a, _, ticks2 = step(a, ts1, key)
+    ts1, a, _, _ = step(pparams, jax.jit(actor.init)(key, pparams), jax.jit(task.reset)(p, key), key)
+    ts2, a, _, ticks2 = step(pparams, a, ts1, key)
     np.testing.assert_allclose(ts2.obs["prev_xd_r"], ts2.command, rtol=1e-6)  # the new command, reached at the end
     np.testing.assert_allclose(ticks2["command"][0], ts1.command + (ts2.command - ts1.command) / 25, rtol=1e-5)
     assert np.abs(ts2.command - ts1.command).max() > 1e-4                   # the ramp is not trivial

@@ -28,8 +28,14 @@ from wavejax.tasks.base import Task, TaskParams, TaskState, hold_or_ramp
 
 
 class Actor(NamedTuple):
-    init: Callable      # (key, actor input) -> actor state
-    step: Callable      # (actor state, task state, key) -> (task state, actor state, gripper cmd, ticks)
+    """``init(key, actor input) -> actor state``; ``step(actor input, actor state, task state, key) -> (task
+    state, actor state, gripper cmd, ticks)``. The input (a policy's params, a replay's script) is handed
+    to every step, not kept in the state: under ``vmap`` an input shared by the batch then stays one array
+    (one matmul for the batch), where a copy in each environment's state would be a per-environment
+    copy of the weights, copied again at every step (docs/performance.md, "C backend tick")."""
+
+    init: Callable
+    step: Callable
 
 
 class Script(NamedTuple):
@@ -46,12 +52,10 @@ class Script(NamedTuple):
 
 def empty_script(horizon: int) -> Script:
     """The script of a live (not replayed) episode."""
-    return Script(jnp.zeros((horizon, 25, 6), jnp.float32), jnp.zeros((horizon,), jnp.float32),
-                  jnp.bool_(False))
+    return Script(jnp.zeros((horizon, 25, 6), jnp.float32), jnp.zeros((horizon,), jnp.float32), jnp.bool_(False))
 
 
-def teleop_actor(task: Task, params: TaskParams, operator,
-                 master: teleop.MasterConfig | None = None) -> Actor:
+def teleop_actor(task: Task, params: TaskParams, operator, master: teleop.MasterConfig | None = None) -> Actor:
     """A scripted operator drives the master device; the waves that reach the robot are the labels.
 
     The actor input is a :class:`Script`; when active, its recorded waves and gripper commands reach the
@@ -61,10 +65,11 @@ def teleop_actor(task: Task, params: TaskParams, operator,
     mp = (master or teleop.MasterConfig()).arrays()
 
     def init(key, script: Script):
-        return operator.init(key), teleop.init_master(), script
+        del script
+        return operator.init(key), teleop.init_master()
 
-    def step(astate, ts: TaskState, key):
-        op_state, ms, script = astate
+    def step(script: Script, astate, ts: TaskState, key):
+        op_state, ms = astate
         # The operator sees the scene as a person does (the blobs left on the table, say): the observation
         # plus the episode and the task state, under keys no policy or dataset reads.
         view = dict(ts.obs, _episode=ts.episode, _task=ts.task)
@@ -78,7 +83,7 @@ def teleop_actor(task: Task, params: TaskParams, operator,
             return jnp.where(script.active, script.u_ticks[i, k.astype(jnp.int32)], u_m), ms
 
         ts, ms, ticks = task.advance(params, ts, grip, source, ms)
-        return ts, (op_state, ms, script), grip, ticks
+        return ts, (op_state, ms), grip, ticks
 
     return Actor(init, step)
 
@@ -88,22 +93,19 @@ def episode_keys(key: jax.Array):
     return tuple(jax.random.split(key, 3))
 
 
-def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input, sim=0):
-    """An episode's reset task state, actor state, and the key its steps' keys come from."""
+def _start(task: Task, key: jax.Array, sim, params: TaskParams, actor: Actor, actor_input):
+    """An episode's reset task state (in simulation ``sim``), actor state, and the key its steps' keys come
+    from."""
     k_reset, k_actor, k_steps = episode_keys(key)
     return task.reset(params, k_reset, sim), actor.init(k_actor, actor_input), k_steps
 
 
-def _step(actor: Actor, ts: TaskState, astate, key: jax.Array):
+def _step(actor: Actor, actor_input, ts: TaskState, astate, key: jax.Array):
     """One policy step and what it records: (task state, actor state, records)."""
-    new, astate, grip, ticks = actor.step(astate, ts, key)
-    rec = {
-        "obs": ts.obs,
-        "u": jnp.mean(ticks["u"], 0), "v": jnp.mean(ticks["v"], 0), "xd_r": jnp.mean(ticks["xd_r"], 0),
-        "xd_e": jnp.mean(ticks["xd_e"], 0),
-        "u_ticks": ticks["command"], "gripper": jnp.asarray(grip, jnp.float32),
-        "valid": ~ts.done, "success": new.success, "nan": new.nan,
-    }
+    new, astate, grip, ticks = actor.step(actor_input, astate, ts, key)
+    rec = {k: jnp.mean(ticks[k], 0) for k in ("u", "v", "xd_r", "xd_e")}
+    rec.update(obs=ts.obs, u_ticks=ticks["command"], gripper=jnp.asarray(grip, jnp.float32), valid=~ts.done,
+               success=new.success, nan=new.nan)
     return new, astate, rec
 
 
@@ -111,8 +113,7 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
                 horizon: int | None = None):
     """Reset and run one episode for ``horizon`` policy steps (the task's by default).
 
-    ``actor_input`` is handed to ``actor.init`` (a :class:`Script` for teleoperation). For a batch, use
-    :func:`run_episodes`, which computes the same as ``vmap`` of this and traces several times faster.
+    ``actor_input`` is handed to ``actor.init`` and every step (a :class:`Script` for teleoperation).
 
     Returns:
       (final task state, records) where records are stacked over steps (T, ...):
@@ -121,10 +122,10 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
       running when the step began), ``success`` and ``nan`` after the step.
     """
     horizon = horizon or task.horizon
-    ts, astate, k_steps = _start(task, params, actor, key, actor_input)
+    ts, astate, k_steps = _start(task, key, 0, params, actor, actor_input)
 
     def body(carry, k):
-        ts, astate, rec = _step(actor, *carry, k)
+        ts, astate, rec = _step(actor, actor_input, *carry, k)
         return (ts, astate), rec
 
     (ts, _), recs = jax.lax.scan(body, (ts, astate), jax.random.split(k_steps, horizon))
@@ -147,12 +148,9 @@ Setup = Callable[[object], tuple]
 
 
 def _batch_start(task: Task, setup: Setup, keys, xs, sims):
-    def one(key, x, sim):
-        params, actor, actor_input = setup(x)
-        return _start(task, params, actor, key, actor_input, sim)
-
+    """:func:`_start` of every environment of a batch (simulation ids ``0, 1, ...`` if ``sims`` is None)."""
     sims = jnp.arange(keys.shape[0], dtype=jnp.int32) if sims is None else sims
-    return jax.vmap(one)(keys, xs, sims)
+    return jax.vmap(lambda key, x, sim: _start(task, key, sim, *setup(x)))(keys, xs, sims)
 
 
 def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None, sims=None):
@@ -162,11 +160,8 @@ def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: in
     horizon = horizon or task.horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
-    def one(x, ts, astate, k):
-        return _step(setup(x)[1], ts, astate, k)
-
     def body(carry, k):
-        ts, astate, rec = jax.vmap(one)(xs, *carry, k)
+        ts, astate, rec = jax.vmap(lambda x, ts, astate, k: _step(*setup(x)[1:], ts, astate, k))(xs, *carry, k)
         return (ts, astate), rec
 
     step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
@@ -190,9 +185,9 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
     horizon = task.horizon if horizon is None else horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
-    def one(x, ts, astate, k_steps, i):
-        ts, astate, _, _ = setup(x)[1].step(astate, ts, jax.random.fold_in(k_steps, i))
-        return ts, astate
+    def one(x, ts, astate, k_steps, i):  # one environment's step: (task state, actor state)
+        _, actor, actor_input = setup(x)
+        return actor.step(actor_input, astate, ts, jax.random.fold_in(k_steps, i))[:2]
 
     running = lambda c: (c[2] < horizon) & ~c[0].done  # noqa: E731
 
@@ -244,11 +239,9 @@ def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False, backend: str 
 
     Each device runs whole chunks of exactly ``chunk`` environments, so an environment is computed with
     the same vmap width (and the same program) whatever the device count: the results do not depend on
-    how many devices there are. On CPU, ``--xla_force_host_platform_device_count`` (see
-    ``wavejax.env``) makes one device per core. With ``n // chunk`` chunks, the device count used is the
-    largest one up to ``jax.local_device_count()`` that divides it (see :func:`shard_count`).
-    Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped MJX scans. The leading
-    size must be a multiple of ``chunk``.
+    how many devices there are (:func:`shard_count` says how many are used; on CPU, ``wavejax.env`` makes
+    one per core). Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped MJX scans.
+    The leading size must be a multiple of ``chunk``.
 
     ``fn`` may close over arrays (even tracers of an enclosing ``jit``); they are replicated on every device.
     """
@@ -287,12 +280,11 @@ def memory_actor(task: Task, params: TaskParams, memory: policy.Memory, obs_keys
     obs_dim = sum(task.obs_spec()[k].shape[-1] for k in obs_keys)
 
     def init(key, act_input):
-        del key
-        return memory.init(obs_dim), act_input
+        del key, act_input
+        return memory.init(obs_dim)
 
-    def step(astate, ts: TaskState, key):
+    def step(act_input, mstate, ts: TaskState, key):
         del key
-        mstate, act_input = astate
         with jax.named_scope("policy"):
             action, mstate = memory.step(act_input, mstate, policy.flatten_obs(ts.obs, obs_keys))
         if action.shape[0] == 6:
@@ -304,19 +296,14 @@ def memory_actor(task: Task, params: TaskParams, memory: policy.Memory, obs_keys
         # rollout the tick-mean would be the midpoint of the old and new commands: half a step stale.
         prev = jnp.where(new.done & ts.done, new.obs[prev_key], action[:6])
         new = new._replace(obs={**new.obs, prev_key: prev})
-        return new, (mstate, act_input), action[6], ticks
+        return new, mstate, action[6], ticks
 
     return Actor(init, step)
 
 
 def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
-    """A learned policy (``wavejax.policy``) acting at 20 Hz (:func:`memory_actor` over ``policy.memory``).
-
-    The actor input is the policy's params. The actor state is what the policy remembers: for the paper's
-    window attention, a rolling window of the last ``config.context`` observations, oldest first, with a
-    mask for steps before the episode's start (the layout of the training windows); for the stream
-    attention, its keys and values.
-    """
+    """A learned policy (``wavejax.policy``) acting at 20 Hz: :func:`memory_actor` over what
+    ``policy.memory(config)`` remembers (its window, or its stream's keys and values), given its params."""
     return memory_actor(task, params, policy.memory(config), config.obs_keys, interpolate, latency)
 
 
@@ -325,11 +312,10 @@ def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array,
     """Reset and run one episode until it is done (or ``horizon``), recording nothing.
 
     A ``while_loop``: under vmap a batch stops once every episode in it is done, which is what makes
-    evaluation cheaper than running every episode to the horizon. For a batch, use
-    :func:`run_until_done_batch`, which computes the same and traces several times faster.
+    evaluation cheaper than running every episode to the horizon.
     """
     horizon = horizon or task.horizon
-    ts, astate, k_steps = _start(task, params, actor, key, actor_input)
+    ts, astate, k_steps = _start(task, key, 0, params, actor, actor_input)
 
     def cond(carry):
         ts, _, i = carry
@@ -337,7 +323,7 @@ def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array,
 
     def body(carry):
         ts, astate, i = carry
-        ts, astate, _, _ = actor.step(astate, ts, jax.random.fold_in(k_steps, i))
+        ts, astate, _, _ = actor.step(actor_input, astate, ts, jax.random.fold_in(k_steps, i))
         return ts, astate, i + 1
 
     ts, _, _ = jax.lax.while_loop(cond, body, (ts, astate, jnp.int32(0)))
