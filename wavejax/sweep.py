@@ -44,23 +44,18 @@ SPECIAL_AXES = ("latency", "interpolate", "checkpoint")
 
 
 @dataclasses.dataclass(frozen=True)
-class SweepConfig:
-    """Attributes:
+class SweepConfig(evaluate.EvalConfig):
+    """The evaluation protocol (``seeds``, ``envs``, ``chunk``, ``horizon``: :class:`~wavejax.evaluate.EvalConfig`)
+    run at every point of a grid; ``chunk`` must divide points x seeds x envs.
+
+    Attributes:
       axes: ``((name, (value, ...)), ...)``; the grid is their product, the first axis slowest.
-      seeds, envs: the protocol (``evaluate.EvalConfig``); every grid point runs seeds x envs rollouts.
-      chunk: rollouts vmapped at once (``rollout.batched``); must divide points x seeds x envs; the
-        backend's default if None (``rollout.default_chunk``).
-      horizon: policy steps per episode; the task's if None.
     """
 
     axes: tuple = ()
-    seeds: int = 10
-    envs: int = 50
-    chunk: int | None = None
-    horizon: int | None = None
 
     def __post_init__(self):
-        evaluate.EvalConfig(seeds=self.seeds, envs=self.envs, chunk=self.chunk, horizon=self.horizon)
+        super().__post_init__()
         names = [a[0] for a in self.axes]
         if len(set(names)) != len(names):
             raise ValueError(f"SweepConfig.axes names {names} repeat an axis")
@@ -139,15 +134,15 @@ def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerC
     for name in cfg.names:
         _check_axis(name, base_ranges._fields)
     interp0 = task.arch.interpolate if arch_interpolate is None else arch_interpolate
-    gains, ranges, latency, interp, ckpt = [], [], [], [], []
-    for point in cfg.points:
+
+    def settings(point: dict) -> Grid:
+        """One grid point's settings (unstacked)."""
         cc_changes, r_changes = {}, {}
         lat, itp, ck = 0, interp0, 0
         for name, value in point.items():
             group, _, field = name.partition(".")
             if group == "gains":
-                for f in GAIN_ALIASES.get(field, (field,)):
-                    cc_changes[f] = float(value)
+                cc_changes.update(dict.fromkeys(GAIN_ALIASES.get(field, (field,)), float(value)))
             elif group == "ranges":
                 default = getattr(base_ranges, field)
                 try:
@@ -167,14 +162,10 @@ def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerC
                 if int(value) != value or not 0 <= value < checkpoints:
                     raise ValueError(f"sweep axis 'checkpoint': value {value!r}; allowed 0..{checkpoints - 1}")
                 ck = int(value)
-        gains.append(dataclasses.replace(base_cc, **cc_changes).gains())
-        ranges.append(base_ranges._replace(**r_changes))
-        latency.append(lat)
-        interp.append(itp)
-        ckpt.append(ck)
-    stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-    return Grid(gains=stack(gains), ranges=stack(ranges), latency=jnp.asarray(latency, jnp.float32),
-                interpolate=jnp.asarray(interp, bool), checkpoint=jnp.asarray(ckpt, jnp.int32))
+        return Grid(gains=dataclasses.replace(base_cc, **cc_changes).gains(), ranges=base_ranges._replace(**r_changes),
+                    latency=jnp.float32(lat), interpolate=jnp.bool_(itp), checkpoint=jnp.int32(ck))
+
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *[settings(p) for p in cfg.points])
 
 
 def outcome(ts) -> tuple:
@@ -197,23 +188,20 @@ def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, s
     ``progress``: see ``rollout.run_until_done_batch``.
     """
 
-    def setup(g, grid: Grid, pparams):
-        """Point ``g``'s params, actor and policy."""
-        pick = lambda tree: jax.tree.map(lambda a: a[g], tree)
-        params = TaskParams(gains=pick(grid.gains), ranges=pick(grid.ranges))
-        pp = jax.tree.map(lambda a: a[grid.checkpoint[g]], pparams) if stacked else pparams
-        actor = rollout.policy_actor(task, params, policy_config, interpolate=grid.interpolate[g],
-                                     latency=grid.latency[g])
-        return params, actor, pp
+    def fn(grid: Grid, idx, keys, pparams):
+        def setup(g):
+            """Point ``g``'s params, actor and policy."""
+            pick = lambda tree: jax.tree.map(lambda a: a[g], tree)
+            params = TaskParams(gains=pick(grid.gains), ranges=pick(grid.ranges))
+            pp = jax.tree.map(lambda a: a[grid.checkpoint[g]], pparams) if stacked else pparams
+            actor = rollout.policy_actor(task, params, policy_config, interpolate=grid.interpolate[g],
+                                         latency=grid.latency[g])
+            return params, actor, pp
 
-    def run(idx, keys, sims, grid, pparams):
-        ts = rollout.run_until_done_batch(task, lambda g: setup(g, grid, pparams), keys, idx, horizon, sims,
-                                          progress)
-        return jax.vmap(measure)(ts)
+        def run(x, sims):
+            return jax.vmap(measure)(rollout.run_until_done_batch(task, setup, x[1], x[0], horizon, sims, progress))
 
-    def fn(grid, idx, keys, pparams):
-        return rollout.batched(lambda x, sims: run(x[0], x[1], sims, grid, pparams), (idx, keys), chunk,
-                               per_chunk=True, backend=task.backend)
+        return rollout.batched(run, (idx, keys), chunk, per_chunk=True, backend=task.backend)
 
     return jax.jit(fn)
 
@@ -255,7 +243,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     if n_ckpt > 1 and "checkpoint" not in cfg.names:
         cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(n_ckpt))),) + tuple(cfg.axes))
     grid = make_grid(task, cfg, controller_config, checkpoints=n_ckpt)
-    G, N = len(cfg.points), cfg.seeds * cfg.envs
+    G, N = len(cfg.points), cfg.rollouts
     chunk = rollout.default_chunk(task.backend, G * N, cfg.chunk)
     if (G * N) % chunk:
         raise ValueError(f"points x seeds x envs = {G} x {cfg.seeds} x {cfg.envs} is not a multiple of "
@@ -277,13 +265,11 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     labels = labels or list(range(n_ckpt))
     rows = []
     for g, point in enumerate(cfg.points):
-        row = {"task": task.name, "arch": task.arch.name}
-        for name, value in point.items():
-            row[name] = labels[value] if name == "checkpoint" else plain(value)
         s = evaluate.summarize(success[g], nan[g], cfg.seeds, cfg.envs)
-        s.pop("per_env_success")
-        row.update(s, rollouts=N, mean_steps=float(steps[g].mean()))
-        rows.append(row)
+        del s["per_env_success"]
+        rows.append({"task": task.name, "arch": task.arch.name,
+                     **{k: labels[v] if k == "checkpoint" else plain(v) for k, v in point.items()},
+                     **s, "rollouts": N, "mean_steps": float(steps[g].mean())})
     out = {"rows": rows, "axes": list(cfg.names), "seeds": cfg.seeds, "envs": cfg.envs,
            "horizon": cfg.horizon or task.horizon, "chunk": chunk, "points": G, "rollouts": G * N,
            "compile_seconds": round(t1 - t0, 2), "seconds": round(t2 - t1, 2),
@@ -356,9 +342,13 @@ def to_csv(rows: list[dict]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     for r in rows:
-        cells = [":".join(f"{x:g}" for x in r[c]) if isinstance(r[c], list) else r[c] for c in axis_cols]
-        w.writerow(cells + [r[c] for c in TABLE_COLUMNS] + list(r["per_seed"]))
+        w.writerow([axis_text(r[c]) for c in axis_cols] + [r[c] for c in TABLE_COLUMNS] + list(r["per_seed"]))
     return buf.getvalue()
+
+
+def axis_text(value) -> str:
+    """An axis value as a table cell or tick label: a vector as ``a:b``."""
+    return ":".join(f"{x:g}" for x in value) if isinstance(value, (list, tuple)) else str(value)
 
 
 def save(out_dir, result: dict, meta: dict | None = None) -> dict:
@@ -384,26 +374,21 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
     except ImportError:
         raise ImportError("sweep plots need matplotlib: pip install 'wavejax[plot]'") from None
     key = lambda v: tuple(v) if isinstance(v, list) else v
-    label = lambda v: ":".join(f"{x:g}" for x in v) if isinstance(v, (list, tuple)) else str(v)
     varying = [a for a in axes if len({key(r[a]) for r in rows}) > 1] or axes[-1:]
     fig = Figure(figsize=(6, 4.5))
     ax = fig.subplots()
     if len(varying) == 2:
         ya, xa = varying
-        xs = list(dict.fromkeys(key(r[xa]) for r in rows))
-        ys = list(dict.fromkeys(key(r[ya]) for r in rows))
-        mean = np.full((len(ys), len(xs)), np.nan)
-        sd = np.full_like(mean, np.nan)
-        for r in rows:
-            i, j = ys.index(key(r[ya])), xs.index(key(r[xa]))
-            mean[i, j], sd[i, j] = r["mean"], r["sd"]
+        cells = {(key(r[ya]), key(r[xa])): r for r in rows}
+        ys, xs = (list(dict.fromkeys(c[i] for c in cells)) for i in (0, 1))
+        mean, sd = (np.array([[cells[y, x][stat] if (y, x) in cells else np.nan for x in xs] for y in ys])
+                    for stat in ("mean", "sd"))
         im = ax.imshow(mean, origin="lower", vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
-        for i in range(len(ys)):
-            for j in range(len(xs)):
-                ax.text(j, i, f"{mean[i, j]:.2f}\n± {sd[i, j]:.2f}", ha="center", va="center", fontsize=8,
-                        color="white" if mean[i, j] < 0.6 else "black")
-        ax.set_xticks(range(len(xs)), [label(x) for x in xs])
-        ax.set_yticks(range(len(ys)), [label(y) for y in ys])
+        for (i, j), m in np.ndenumerate(mean):
+            ax.text(j, i, f"{m:.2f}\n± {sd[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                    color="white" if m < 0.6 else "black")
+        ax.set_xticks(range(len(xs)), [axis_text(x) for x in xs])
+        ax.set_yticks(range(len(ys)), [axis_text(y) for y in ys])
         ax.set_xlabel(xa)
         ax.set_ylabel(ya)
         fig.colorbar(im, ax=ax, label="success rate (mean over seeds)")
@@ -413,10 +398,10 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
         for r in rows:
             series.setdefault(tuple(key(r[a]) for a in rest), []).append(r)
         for name, rs in series.items():
-            xs = [label(r[xa]) if isinstance(r[xa], (list, str, bool)) else r[xa] for r in rs]
+            xs = [axis_text(r[xa]) if isinstance(r[xa], (list, str, bool)) else r[xa] for r in rs]
             ax.errorbar(xs, [r["mean"] for r in rs], yerr=[0 if np.isnan(r["sd"]) else r["sd"] for r in rs],
                         marker="o", capsize=3,
-                        label=", ".join(f"{a}={label(v)}" for a, v in zip(rest, name)) or None)
+                        label=", ".join(f"{a}={axis_text(v)}" for a, v in zip(rest, name)) or None)
         if rest:
             ax.legend(fontsize=8)
         ax.set_xlabel(xa)
