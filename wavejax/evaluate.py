@@ -92,14 +92,12 @@ def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn
     if eval_fn is None:
         step = (lambda t, done, n: progress("step", int(t), int(done), int(n))) if progress else None
         t0 = time.perf_counter()
-        fn = make_eval_fn(task, params, policy_config, chunk, cfg.horizon, step).lower(keys, pparams).compile()
+        eval_fn = make_eval_fn(task, params, policy_config, chunk, cfg.horizon, step).lower(keys, pparams).compile()
         compile_s = time.perf_counter() - t0
         if progress:
             progress("compiled", compile_s)
-    else:
-        fn = eval_fn
     t0 = time.perf_counter()
-    success, nan, steps, reward = jax.block_until_ready(fn(keys, pparams))
+    success, nan, steps, reward = jax.block_until_ready(eval_fn(keys, pparams))
     seconds = time.perf_counter() - t0
     out = summarize(np.asarray(success), np.asarray(nan), cfg.seeds, cfg.envs, np.asarray(reward))
     out.update(seconds=round(seconds, 2), mean_steps=float(np.asarray(steps).mean()), rollouts=cfg.rollouts,
