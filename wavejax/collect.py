@@ -95,17 +95,14 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
     max_attempts = max_attempts or 4 * n_demos + batch
     batch_fn = collect_batch_fn(task, params, operator, rollout.default_chunk(task.backend, batch, chunk))
     scripts = live_scripts(batch, task.horizon)
-
-    def fn(keys):
-        ts, recs = batch_fn(keys, scripts)
-        return np.asarray(ts.success), np.asarray(ts.nan), recs
     root = jax.random.key(seed)
     parts, attempted, nan, kept, succeeded = [], 0, 0, 0, 0
     t0 = time.perf_counter()
     while kept < n_demos and attempted < max_attempts:
         idx = np.arange(attempted, attempted + batch)
         keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(idx))
-        success, nans, recs = fn(keys)
+        ts, recs = batch_fn(keys, scripts)
+        success, nans = np.asarray(ts.success), np.asarray(ts.nan)
         nan += int(nans.sum())
         succeeded += int(success.sum())
         keep = np.flatnonzero(success)[: n_demos - kept]
@@ -171,39 +168,27 @@ def replay(task, arrays: dict, n: int | None = None, batch: int = 64, fn=None) -
         fn = collect_batch_fn(task, task.default_params(), tasks.operator(task.name),
                               rollout.default_chunk(task.backend, batch))
     keys_all = jax.random.wrap_key_data(jnp.asarray(arrays["key"][:n]))
-    succeeded = nan = 0
-    err = 0.0
+    succeeded, nan, err = 0, 0, 0.0
     for start in range(0, n, batch):
         idx = np.arange(start, min(start + batch, n))
         pad = np.concatenate([idx, np.full(batch - len(idx), idx[-1])])   # a full batch: one program
         scripts = replay_scripts(arrays["u_ticks"][pad], arrays["gripper"][pad], task.horizon)
         ts, recs = fn(keys_all[pad], scripts)
-        real = slice(0, len(idx))
-        ok = np.asarray(recs["success"])[real].any(1)
-        succeeded += int(ok.sum())
-        nan += int(np.asarray(ts.nan)[real].sum())
-        length = arrays["length"][idx]
-        got, want = np.asarray(recs["obs"]["ee_pos"])[real], arrays["obs/ee_pos"][idx]
-        for i, L in enumerate(length):
+        m = len(idx)  # the real episodes (the rest pad the batch)
+        succeeded += int(np.asarray(recs["success"])[:m].any(1).sum())
+        nan += int(np.asarray(ts.nan)[:m].sum())
+        got, want = np.asarray(recs["obs"]["ee_pos"])[:m], arrays["obs/ee_pos"][idx]
+        for i, L in enumerate(arrays["length"][idx]):
             err = max(err, float(np.linalg.norm(got[i, :L] - want[i, :L], axis=-1).max()))
     return {"replayed": n, "succeeded": succeeded, "nan": nan, "max_ee_error": err, "backend": task.backend}
 
 
 def _concat_padded(parts: list[dict]) -> dict:
-    if not parts:
-        return {}
-    T = max(p["u"].shape[1] for p in parts)
-    out = {}
-    for name in parts[0]:
-        vals = []
-        for p in parts:
-            v = p[name]
-            if name not in data.PER_DEMO:
-                pad = [(0, 0), (0, T - v.shape[1])] + [(0, 0)] * (v.ndim - 2)
-                v = np.pad(v, pad)
-            vals.append(v)
-        out[name] = np.concatenate(vals, axis=0)
-    return out
+    """The batches' :func:`demo_arrays` as one set, the time axes padded with zeros to the longest."""
+    T = max((p["u"].shape[1] for p in parts), default=0)
+    pad = lambda v: np.pad(v, [(0, 0), (0, T - v.shape[1])] + [(0, 0)] * (v.ndim - 2))  # noqa: E731
+    return {name: np.concatenate([p[name] if name in data.PER_DEMO else pad(p[name]) for p in parts])
+            for name in (parts[0] if parts else ())}
 
 
 def training_subset(src, out, task_name: str, archs) -> dict:

@@ -104,13 +104,11 @@ def sequences(arrays: dict, obs_keys: tuple, arch: str, has_gripper: bool, demos
                                f"{sorted(n[4:] for n in arrays if n.startswith('obs/'))}; collect it again with "
                                "this wavejax (`wavejax collect`), whose task observes it")
     obs = np.concatenate([arrays[f"obs/{k}"][demos] for k in obs_keys], axis=-1)
-    labels = []
-    for ch in label_channels(arch, has_gripper):
-        v = arrays[ch][demos]
-        labels.append(v[..., None] if v.ndim == 2 else v)
+    labels = [arrays[ch][demos] for ch in label_channels(arch, has_gripper)]
+    act = np.concatenate([v[..., None] if v.ndim == 2 else v for v in labels], -1)  # the gripper (N, T) too
     length = arrays["length"][demos]
     index = np.concatenate([np.stack([np.full(L, i), np.arange(L)], 1) for i, L in enumerate(length)])
-    return Sequences(jnp.asarray(obs, jnp.float32), jnp.asarray(np.concatenate(labels, -1), jnp.float32),
+    return Sequences(jnp.asarray(obs, jnp.float32), jnp.asarray(act, jnp.float32),
                      jnp.asarray(length, jnp.int32), jnp.asarray(index, jnp.int32))
 
 
@@ -147,8 +145,3 @@ def split_demos(n: int, seed: int, val_fraction: float = 0.1):
     perm = np.random.default_rng(seed).permutation(n)
     n_val = min(max(1, int(round(val_fraction * n))), n - 1) if n > 1 and val_fraction > 0 else 0
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
-
-
-def fingerprint(directory) -> str:
-    """The dataset's identity: the sha256 recorded in its manifest."""
-    return json.loads((Path(directory) / "manifest.json").read_text())["sha256"]
