@@ -242,22 +242,19 @@ class Memory(NamedTuple):
     step: Callable
 
 
-def push_window(buf, mask, obs):
-    """The context window ``(buf (T, O), mask (T,))``, oldest first, with ``obs`` (O,) appended and the
-    oldest dropped: the layout of the training windows, steps before the episode's start masked out."""
-    return (jnp.concatenate([buf[1:], obs[None]], axis=0),
-            jnp.concatenate([mask[1:], jnp.ones((1,), bool)]))
-
-
 def window_memory(context: int, act_fn: Callable) -> Memory:
     """A rolling window of the last ``context`` observations, acted on by ``act_fn(params, window (T, O),
-    mask (T,)) -> action``: how the paper's policy acts, and how a scripted actor can read its history."""
+    mask (T,)) -> action``: how the paper's policy acts, and how a scripted actor can read its history.
+
+    The window is laid out as the training windows are: oldest first, steps before the episode's start
+    masked out."""
 
     def init(obs_dim):
         return jnp.zeros((context, obs_dim), jnp.float32), jnp.zeros((context,), bool)
 
     def step(params, state, obs):
-        buf, mask = push_window(*state, obs)
+        buf, mask = state  # the new observation (O,) in, the oldest out
+        buf, mask = jnp.concatenate([buf[1:], obs[None]]), jnp.concatenate([mask[1:], jnp.ones((1,), bool)])
         return act_fn(params, buf, mask), (buf, mask)
 
     return Memory(init, step)

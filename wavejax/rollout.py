@@ -97,13 +97,9 @@ def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_i
 def _step(actor: Actor, ts: TaskState, astate, key: jax.Array):
     """One policy step and what it records: (task state, actor state, records)."""
     new, astate, grip, ticks = actor.step(astate, ts, key)
-    rec = {
-        "obs": ts.obs,
-        "u": jnp.mean(ticks["u"], 0), "v": jnp.mean(ticks["v"], 0), "xd_r": jnp.mean(ticks["xd_r"], 0),
-        "xd_e": jnp.mean(ticks["xd_e"], 0),
-        "u_ticks": ticks["command"], "gripper": jnp.asarray(grip, jnp.float32),
-        "valid": ~ts.done, "success": new.success, "nan": new.nan,
-    }
+    rec = {k: jnp.mean(ticks[k], 0) for k in ("u", "v", "xd_r", "xd_e")}
+    rec.update(obs=ts.obs, u_ticks=ticks["command"], gripper=jnp.asarray(grip, jnp.float32), valid=~ts.done,
+               success=new.success, nan=new.nan)
     return new, astate, rec
 
 
@@ -111,8 +107,7 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
                 horizon: int | None = None):
     """Reset and run one episode for ``horizon`` policy steps (the task's by default).
 
-    ``actor_input`` is handed to ``actor.init`` (a :class:`Script` for teleoperation). For a batch, use
-    :func:`run_episodes`, which computes the same as ``vmap`` of this and traces several times faster.
+    ``actor_input`` is handed to ``actor.init`` (a :class:`Script` for teleoperation).
 
     Returns:
       (final task state, records) where records are stacked over steps (T, ...):
@@ -244,11 +239,9 @@ def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False, backend: str 
 
     Each device runs whole chunks of exactly ``chunk`` environments, so an environment is computed with
     the same vmap width (and the same program) whatever the device count: the results do not depend on
-    how many devices there are. On CPU, ``--xla_force_host_platform_device_count`` (see
-    ``wavejax.env``) makes one device per core. With ``n // chunk`` chunks, the device count used is the
-    largest one up to ``jax.local_device_count()`` that divides it (see :func:`shard_count`).
-    Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped MJX scans. The leading
-    size must be a multiple of ``chunk``.
+    how many devices there are (:func:`shard_count` says how many are used; on CPU, ``wavejax.env`` makes
+    one per core). Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped MJX scans.
+    The leading size must be a multiple of ``chunk``.
 
     ``fn`` may close over arrays (even tracers of an enclosing ``jit``); they are replicated on every device.
     """
@@ -310,13 +303,8 @@ def memory_actor(task: Task, params: TaskParams, memory: policy.Memory, obs_keys
 
 
 def policy_actor(task: Task, params: TaskParams, config, interpolate=None, latency=0) -> Actor:
-    """A learned policy (``wavejax.policy``) acting at 20 Hz (:func:`memory_actor` over ``policy.memory``).
-
-    The actor input is the policy's params. The actor state is what the policy remembers: for the paper's
-    window attention, a rolling window of the last ``config.context`` observations, oldest first, with a
-    mask for steps before the episode's start (the layout of the training windows); for the stream
-    attention, its keys and values.
-    """
+    """A learned policy (``wavejax.policy``) acting at 20 Hz: :func:`memory_actor` over what
+    ``policy.memory(config)`` remembers (its window, or its stream's keys and values), given its params."""
     return memory_actor(task, params, policy.memory(config), config.obs_keys, interpolate, latency)
 
 
@@ -325,8 +313,7 @@ def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array,
     """Reset and run one episode until it is done (or ``horizon``), recording nothing.
 
     A ``while_loop``: under vmap a batch stops once every episode in it is done, which is what makes
-    evaluation cheaper than running every episode to the horizon. For a batch, use
-    :func:`run_until_done_batch`, which computes the same and traces several times faster.
+    evaluation cheaper than running every episode to the horizon.
     """
     horizon = horizon or task.horizon
     ts, astate, k_steps = _start(task, params, actor, key, actor_input)
