@@ -20,7 +20,6 @@ from wavejax.physics import mjx as mjx_physics
 
 #: robosuite's initial arm configuration [rad]; each episode adds N(0, 0.02) per joint.
 Q_INIT = np.array([0.0, np.pi / 16, 0.0, -np.pi / 2 - np.pi / 3, 0.0, np.pi - 0.2, np.pi / 4])
-ARM_DOFS = 7
 FINGER_OPEN = 0.04  # finger slide at fully open [m]
 
 
@@ -116,22 +115,19 @@ class Robot(NamedTuple):
 
 def make_robot(mj_model: mujoco.MjModel) -> Robot:
     """Resolve the Panda's ids in a compiled scene."""
-    joint = lambda n: mj_model.joint(n)
-    arm = [joint(f"joint{i}") for i in range(1, 8)]
+    arm = [mj_model.joint(f"joint{i}") for i in range(1, 8)]
     # A tool scene (see tool_spec) has no fingers: their id arrays are empty.
     has_gripper = all(mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0
                       for n in ("finger_joint1", "finger_joint2"))
-    fingers = [joint("finger_joint1"), joint("finger_joint2")] if has_gripper else []
+    fingers = [mj_model.joint("finger_joint1"), mj_model.joint("finger_joint2")] if has_gripper else []
     finger_ctrl = ([mj_model.actuator(n).id for n in GRIPPER_ACTUATORS] if has_gripper else [])
     arm_ctrl = np.array([mj_model.actuator(f"motor{i}").id for i in range(1, 8)])
     hand = mj_model.body("hand").id
     # Every body in the hand's subtree (hand and fingers, or the tool) counts as the end effector for contact wrenches.
-    in_hand = np.zeros(mj_model.nbody, bool)
-    for b in range(mj_model.nbody):
-        p = b
-        while p > 0 and p != hand:
-            p = mj_model.body_parentid[p]
-        in_hand[b] = p == hand
+    # (MuJoCo numbers a body after its parent.)
+    in_hand = np.arange(mj_model.nbody) == hand
+    for b in range(hand + 1, mj_model.nbody):
+        in_hand[b] = in_hand[mj_model.body_parentid[b]]
     return Robot(
         tcp_site=mj_model.site("tcp").id,
         hand_body=hand,

@@ -48,11 +48,6 @@ def entry(name: str, field: str = "task") -> Entry:
         raise ValueError(f"{field} = {name!r} is unknown; allowed: {sorted(REGISTRY)}") from None
 
 
-def get(name: str, field: str = "task"):
-    """The registered task module ``name`` (see :func:`entry`)."""
-    return entry(name, field).module
-
-
 def operator(name: str) -> operators.Operator:
     """The scripted teleoperator of task ``name``."""
     return entry(name).operator()
@@ -120,7 +115,7 @@ def parse_physics(items) -> dict:
                                                       else float(value))
         except ValueError:
             raise ValueError(f"physics option {item!r}: {value!r} is not a number") from None
-    set_physics(load_model(get("lift").SCENE), out)  # validate now, with the offending name
+    set_physics(load_model(lift.SCENE), out)  # validate now, with the offending name
     return out
 
 
@@ -138,7 +133,7 @@ def mj_model(name: str, physics: dict | None = None, hand_wrench: bool = False):
     """The task's ``mujoco.MjModel``: its scene, with its tool in place of the gripper where it has one,
     and the solver options ``physics`` overridden (:func:`set_physics`); with the hand's contact sensor if
     ``hand_wrench`` (``robot.load_model``, for mujoco C)."""
-    module = get(name)
+    module = entry(name).module
     return set_physics(load_model(module.SCENE, tool=getattr(module, "TOOL", None), hand_wrench=hand_wrench),
                        physics or {})
 
@@ -160,12 +155,10 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
         (mujoco C on a CPU, MJX elsewhere).
     """
     backend = physics_lib.resolve(backend)
-    module = get(name)
     model = mj_model(name, physics)
-    kwargs = {} if horizon is None else {"horizon": int(horizon)}
     if horizon is not None and horizon < 1:
         raise ValueError(f"horizon = {horizon}; must be >= 1")
-    spec = module.make_spec(model, **kwargs)
+    spec = entry(name).module.make_spec(model, **({} if horizon is None else {"horizon": int(horizon)}))
     config = controller_config or controllers.ControllerConfig()
     if loop is not None:
         config = dataclasses.replace(config, loop=loop)
@@ -174,5 +167,5 @@ def make(name: str, arch: str = "WA", loop: str | None = None, horizon: int | No
 
 
 __all__ = ["CPU_SIZE", "Entry", "PHYSICS_OPTIONS", "REGISTRY", "SIZES", "SOLVERS", "TICKS", "Task", "TaskParams",
-           "TaskState", "entry", "get", "make", "mj_model", "model_size", "operator", "parse_physics", "physics_text",
+           "TaskState", "entry", "make", "mj_model", "model_size", "operator", "parse_physics", "physics_text",
            "set_physics"]

@@ -30,7 +30,6 @@ SCENE = "door.xml"
 PADDLE_HALF = 0.006          # half thickness of the paddle the fingertips push on [m]
 SUCCESS_ANGLE = 0.3          # hinge angle for success [rad]
 LATCH_CLEAR = 1.25           # latch angle beyond which the tongue clears the stop (measured in tests) [rad]
-LATCH_LIMIT = 1.57           # [rad]
 HINGE_LIMIT = 0.4            # [rad]
 
 # Geometry a person sees, in the door body's frame (x: door normal, pointing away from the robot when
@@ -74,17 +73,15 @@ def _check_geometry(mj_model: mujoco.MjModel) -> None:
     m = mj_model
     door, latch = m.body("door"), m.body("latch")
     site_door, site_handle = m.site("door"), m.site("handle")
-    got = {
+    checks = {  # name: (the constant, the scene's value)
         # the hinge axis is vertical: only where it meets the door site's height matters
-        "HINGE_FROM_DOOR": (m.jnt_pos[m.joint("hinge").id] - site_door.pos) * [1, 1, 0],
-        "LATCH_FROM_DOOR": latch.pos - site_door.pos,
-        "HANDLE_FROM_LATCH": site_handle.pos,
+        "HINGE_FROM_DOOR": (HINGE_FROM_DOOR, (m.jnt_pos[m.joint("hinge").id] - site_door.pos) * [1, 1, 0]),
+        "LATCH_FROM_DOOR": (LATCH_FROM_DOOR, latch.pos - site_door.pos),
+        "HANDLE_FROM_LATCH": (HANDLE_FROM_LATCH, site_handle.pos),
     }
-    want = {"HINGE_FROM_DOOR": HINGE_FROM_DOOR, "LATCH_FROM_DOOR": LATCH_FROM_DOOR,
-            "HANDLE_FROM_LATCH": HANDLE_FROM_LATCH}
-    for k in got:
-        if not np.allclose(got[k], want[k], atol=1e-6):
-            raise ValueError(f"door.{k} = {want[k]} but {SCENE} has {got[k]}")
+    for k, (want, got) in checks.items():
+        if not np.allclose(got, want, atol=1e-6):
+            raise ValueError(f"door.{k} = {want} but {SCENE} has {got}")
     if not (np.allclose(m.jnt_axis[m.joint("latch").id], [-1, 0, 0]) and np.allclose(door.quat, [1, 0, 0, 0])
             and np.allclose(latch.quat, [1, 0, 0, 0]) and HANDLE_FROM_LATCH[2] == 0.0):
         raise ValueError(f"{SCENE}: the latch axis, door frame or handle site moved; update tasks/door.py")

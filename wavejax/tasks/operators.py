@@ -22,7 +22,6 @@ from wavejax.tasks.base import POLICY_DT
 from wavejax.tasks.lift import Q_DOWN, TABLE_TOP, grasp_yaw_error
 
 
-
 class Operator(NamedTuple):
     init: Callable[[jax.Array], NamedTuple]                    # key -> operator state
     step: Callable[[NamedTuple, dict, jax.Array], tuple]       # (state, obs, key) -> (vel6, grip, state)
@@ -50,7 +49,6 @@ class LiftOperatorState(NamedTuple):
     dwell: jax.Array       # steps holding still while the fingers close
     tremor: jax.Array      # sd of the hand tremor [m/s]
     turn_tremor: jax.Array  # sd of the wrist tremor [rad/s]
-    attempts: jax.Array    # grasp attempts so far
     prev_ee: jax.Array     # (3,) end-effector position seen last step, to judge how fast it moves [m]
     prev_quat: jax.Array   # (4,) end-effector orientation seen last step, to judge how fast it turns
     lead: jax.Array        # how far ahead the operator anticipates the arm's motion [s]
@@ -102,7 +100,6 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
             dwell=jax.random.randint(ks[4], (), 4, 7),
             tremor=jax.random.uniform(ks[5], (), minval=tremor[0], maxval=tremor[1]),
             turn_tremor=jax.random.uniform(ks[6], (), minval=turn_tremor[0], maxval=turn_tremor[1]),
-            attempts=jnp.int32(0),
             prev_ee=jnp.full((3,), jnp.nan),
             prev_quat=jnp.full((4,), jnp.nan),
             lead=jax.random.uniform(ks[7], (), minval=0.9, maxval=1.2),
@@ -138,8 +135,7 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
         phase = jnp.select(
             [(s.phase == 0) & at_grasp, (s.phase == 1) & (s.timer >= s.dwell), (s.phase == 2) & slipped],
             [1, 2, 0], s.phase).astype(jnp.int32)
-        changed = phase != s.phase
-        timer = jnp.where(changed, 0, s.timer + 1)
+        timer = jnp.where(phase != s.phase, 0, s.timer + 1)
         # Hesitations only while moving freely; a person pauses, looks, then carries on.
         start_pause = (s.pause == 0) & (phase == 0) & (jax.random.uniform(k_hes) < hesitation)
         pause = jnp.where(start_pause, jax.random.randint(k_len, (), 2, 6), jnp.maximum(s.pause - 1, 0))
@@ -151,8 +147,7 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
                + s.turn_tremor * jax.random.normal(k_ang, (3,)))
         vel = jnp.where(pause > 0, jnp.zeros(6), jnp.concatenate([lin, ang]))
         grip = jnp.where(phase >= 1, 1.0, -1.0)
-        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, prev_quat=quat,
-                         attempts=s.attempts + ((phase == 1) & changed).astype(jnp.int32))
+        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, prev_quat=quat)
         return vel, grip, new
 
     return Operator(init=init, step=step)
@@ -269,9 +264,8 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
              (s.phase == 3) & ~touching & (ee[2] > top + 0.5 * s.hover)],
             [1, 3, 2, 3, 0], s.phase).astype(jnp.int32)
         hop = s.hop | stuck
-        changed = phase != s.phase
         # A press is timed from the first contact.
-        timer = jnp.where(changed, 0, jnp.where((s.phase == 1) & ~touching, 0, s.timer + 1))
+        timer = jnp.where(phase != s.phase, 0, jnp.where((s.phase == 1) & ~touching, 0, s.timer + 1))
         freeze = (phase == 1) & (s.phase != 1)
         goal = jnp.where(freeze, stamp, s.goal)
         goal_last = jnp.where(freeze, stamp_last, s.goal_last)
@@ -318,7 +312,6 @@ class DoorOperatorState(NamedTuple):
     turn_to: jax.Array     # latch angle the operator pushes the lever to and holds [rad]
     turn_speed: jax.Array  # device speed along the lever's arc while pushing it down [m/s]
     pull_speed: jax.Array  # device speed along the door's arc while pulling [m/s]
-    attempts: jax.Array    # grasps so far
     prev_ee: jax.Array     # (3,) end-effector position seen last step [m]
     lead: jax.Array        # how far ahead the operator anticipates the arm's motion [s]
     ahead: jax.Array       # (3,) how far the device has run ahead of the hand since the grasp [m]
@@ -357,7 +350,6 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
             turn_to=jax.random.uniform(ks[6], (), minval=1.42, maxval=1.52),
             turn_speed=jax.random.uniform(ks[7], (), minval=0.08, maxval=0.13),
             pull_speed=jax.random.uniform(ks[8], (), minval=0.05, maxval=0.08),
-            attempts=jnp.int32(0),
             prev_ee=jnp.full((3,), jnp.nan),
             lead=jax.random.uniform(ks[9], (), minval=0.9, maxval=1.2),
             ahead=jnp.zeros(3),
@@ -411,8 +403,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
              (s.phase == 3) & (latch > s.turn_to - 0.08),
              (s.phase == 4) & (latch < door_task.LATCH_CLEAR) & (hinge < 0.03)],
             [1, 2, 3, 0, 4, 3], s.phase).astype(jnp.int32)
-        changed = phase != s.phase
-        timer = jnp.where(changed, 0, s.timer + 1)
+        timer = jnp.where(phase != s.phase, 0, s.timer + 1)
         start_pause = (s.pause == 0) & (phase <= 1) & (jax.random.uniform(k_hes) < hesitation)
         pause = jnp.where(start_pause, jax.random.randint(k_len, (), 2, 6), jnp.maximum(s.pause - 1, 0))
 
@@ -434,8 +425,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
         grip = jnp.where(phase >= 1, 1.0, -1.0)
         moved = jnp.where(jnp.isnan(s.prev_ee), 0.0, ee - s.prev_ee)
         ahead = jnp.where(phase >= 3, s.ahead + vel[:3] * POLICY_DT - moved, jnp.zeros(3))
-        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, ahead=ahead,
-                         attempts=s.attempts + ((phase == 2) & changed).astype(jnp.int32))
+        new = s._replace(phase=phase, timer=timer, pause=pause, prev_ee=ee, ahead=ahead)
         return vel, grip, new
 
     return Operator(init=init, step=step)

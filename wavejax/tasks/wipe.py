@@ -191,9 +191,6 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 1000) -> TaskSpec:
         over = jnp.all(jnp.abs(pos[:, :2]) <= jnp.asarray(TABLE_HALF), axis=-1)
         return jnp.any(over & (pos[:, 2] - drop <= TABLE_TOP))
 
-    def tool_force(m, d) -> jax.Array:
-        return jnp.linalg.norm(robot_lib.contact_wrench(m, rb, d)[:3])
-
     def sample_episode(r: Ranges, key) -> Episode:
         k_path, k_fric = jax.random.split(key)
         return Episode(blobs=sample_path(r, k_path), friction=sample_friction(r, k_fric, rolling))
@@ -205,13 +202,11 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 1000) -> TaskSpec:
         return qpos0.at[:7].set(q_arm)
 
     def init_task(m, d, ep: Episode) -> WipeState:
-        false = jnp.bool_(False)
-        zero = jnp.float32(0.0)
-        return WipeState(wiped=jnp.zeros(N_BLOBS, bool), contact=false, arm_touch=arm_on_table(d),
-                         force=zero, overforce=false, max_force=zero)
+        return WipeState(wiped=jnp.zeros(N_BLOBS, bool), contact=jnp.bool_(False), arm_touch=arm_on_table(d),
+                         force=jnp.float32(0.0), overforce=jnp.bool_(False), max_force=jnp.float32(0.0))
 
     def update_task(m, d, ep: Episode, s: WipeState) -> WipeState:
-        force = tool_force(m, d)
+        force = jnp.linalg.norm(robot_lib.contact_wrench(m, rb, d)[:3])  # on the tool [N]
         contact = force > CONTACT_FORCE
         pressed = contact & under_face(ep.blobs, d.site_xpos[tcp], d.site_xmat[tcp].reshape(3, 3), half)
         smooth = s.force + (force - s.force) * (DT / FORCE_TAU)
