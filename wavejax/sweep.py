@@ -137,8 +137,7 @@ def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerC
 
     def settings(point: dict) -> Grid:
         """One grid point's settings (unstacked)."""
-        cc_changes, r_changes = {}, {}
-        lat, itp, ck = 0, interp0, 0
+        cc_changes, r_changes, special = {}, {}, {"latency": 0, "interpolate": interp0, "checkpoint": 0}
         for name, value in point.items():
             group, _, field = name.partition(".")
             if group == "gains":
@@ -150,20 +149,18 @@ def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerC
                 except ValueError:
                     raise ValueError(f"sweep axis {name!r}: value {value!r} does not broadcast to the "
                                      f"field's shape {tuple(default.shape)}") from None
-            elif name == "latency":
-                if int(value) != value or not 0 <= value < TICKS:
-                    raise ValueError(f"sweep axis 'latency': value {value!r}; allowed integers 0..{TICKS - 1}")
-                lat = int(value)
             elif name == "interpolate":
                 if value not in (True, False, 0, 1):
                     raise ValueError(f"sweep axis 'interpolate': value {value!r}; allowed True/False")
-                itp = bool(value)
-            elif name == "checkpoint":
-                if int(value) != value or not 0 <= value < checkpoints:
-                    raise ValueError(f"sweep axis 'checkpoint': value {value!r}; allowed 0..{checkpoints - 1}")
-                ck = int(value)
+                special[name] = bool(value)
+            else:  # latency [ticks] or checkpoint: an integer below its limit
+                limit = TICKS if name == "latency" else checkpoints
+                if int(value) != value or not 0 <= value < limit:
+                    raise ValueError(f"sweep axis {name!r}: value {value!r}; allowed integers 0..{limit - 1}")
+                special[name] = int(value)
         return Grid(gains=dataclasses.replace(base_cc, **cc_changes).gains(), ranges=base_ranges._replace(**r_changes),
-                    latency=jnp.float32(lat), interpolate=jnp.bool_(itp), checkpoint=jnp.int32(ck))
+                    latency=jnp.float32(special["latency"]), interpolate=jnp.bool_(special["interpolate"]),
+                    checkpoint=jnp.int32(special["checkpoint"]))
 
     return jax.tree.map(lambda *xs: jnp.stack(xs), *[settings(p) for p in cfg.points])
 
@@ -311,9 +308,8 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
         for r in res["rows"]:
             r.setdefault("checkpoint", members[0][0])
         rows += res["rows"]
-        runs.append({k: v for k, v in res.items() if k != "rows"} | {"task": task_name, "arch": arch,
-                                                                    "physics": physics,
-                                                                    "checkpoints": [n for n, _ in members]})
+        runs.append({k: v for k, v in res.items() if k != "rows"}
+                    | {"task": task_name, "arch": arch, "physics": physics, "checkpoints": [n for n, _ in members]})
         if progress:
             progress(runs[-1])
     axes = ["checkpoint"] + [a for a in cfg.names if a != "checkpoint"]
