@@ -46,12 +46,10 @@ class Script(NamedTuple):
 
 def empty_script(horizon: int) -> Script:
     """The script of a live (not replayed) episode."""
-    return Script(jnp.zeros((horizon, 25, 6), jnp.float32), jnp.zeros((horizon,), jnp.float32),
-                  jnp.bool_(False))
+    return Script(jnp.zeros((horizon, 25, 6), jnp.float32), jnp.zeros((horizon,), jnp.float32), jnp.bool_(False))
 
 
-def teleop_actor(task: Task, params: TaskParams, operator,
-                 master: teleop.MasterConfig | None = None) -> Actor:
+def teleop_actor(task: Task, params: TaskParams, operator, master: teleop.MasterConfig | None = None) -> Actor:
     """A scripted operator drives the master device; the waves that reach the robot are the labels.
 
     The actor input is a :class:`Script`; when active, its recorded waves and gripper commands reach the
@@ -88,8 +86,9 @@ def episode_keys(key: jax.Array):
     return tuple(jax.random.split(key, 3))
 
 
-def _start(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input, sim=0):
-    """An episode's reset task state, actor state, and the key its steps' keys come from."""
+def _start(task: Task, key: jax.Array, sim, params: TaskParams, actor: Actor, actor_input):
+    """An episode's reset task state (in simulation ``sim``), actor state, and the key its steps' keys come
+    from."""
     k_reset, k_actor, k_steps = episode_keys(key)
     return task.reset(params, k_reset, sim), actor.init(k_actor, actor_input), k_steps
 
@@ -116,7 +115,7 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
       running when the step began), ``success`` and ``nan`` after the step.
     """
     horizon = horizon or task.horizon
-    ts, astate, k_steps = _start(task, params, actor, key, actor_input)
+    ts, astate, k_steps = _start(task, key, 0, params, actor, actor_input)
 
     def body(carry, k):
         ts, astate, rec = _step(actor, *carry, k)
@@ -142,12 +141,9 @@ Setup = Callable[[object], tuple]
 
 
 def _batch_start(task: Task, setup: Setup, keys, xs, sims):
-    def one(key, x, sim):
-        params, actor, actor_input = setup(x)
-        return _start(task, params, actor, key, actor_input, sim)
-
+    """:func:`_start` of every environment of a batch (simulation ids ``0, 1, ...`` if ``sims`` is None)."""
     sims = jnp.arange(keys.shape[0], dtype=jnp.int32) if sims is None else sims
-    return jax.vmap(one)(keys, xs, sims)
+    return jax.vmap(lambda key, x, sim: _start(task, key, sim, *setup(x)))(keys, xs, sims)
 
 
 def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None, sims=None):
@@ -157,11 +153,8 @@ def run_episodes(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: in
     horizon = horizon or task.horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
-    def one(x, ts, astate, k):
-        return _step(setup(x)[1], ts, astate, k)
-
     def body(carry, k):
-        ts, astate, rec = jax.vmap(one)(xs, *carry, k)
+        ts, astate, rec = jax.vmap(lambda x, ts, astate, k: _step(setup(x)[1], ts, astate, k))(xs, *carry, k)
         return (ts, astate), rec
 
     step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
@@ -185,9 +178,8 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
     horizon = task.horizon if horizon is None else horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
-    def one(x, ts, astate, k_steps, i):
-        ts, astate, _, _ = setup(x)[1].step(astate, ts, jax.random.fold_in(k_steps, i))
-        return ts, astate
+    def one(x, ts, astate, k_steps, i):  # one environment's step: (task state, actor state)
+        return setup(x)[1].step(astate, ts, jax.random.fold_in(k_steps, i))[:2]
 
     running = lambda c: (c[2] < horizon) & ~c[0].done  # noqa: E731
 
@@ -316,7 +308,7 @@ def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array,
     evaluation cheaper than running every episode to the horizon.
     """
     horizon = horizon or task.horizon
-    ts, astate, k_steps = _start(task, params, actor, key, actor_input)
+    ts, astate, k_steps = _start(task, key, 0, params, actor, actor_input)
 
     def cond(carry):
         ts, _, i = carry

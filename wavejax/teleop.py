@@ -52,8 +52,7 @@ def init_master() -> MasterState:
     return MasterState(z, z, z, z, z, z)
 
 
-def master_tick(p: MasterParams, b: jax.Array, s: MasterState, disp: jax.Array, v_m: jax.Array,
-                dt: float = DT):
+def master_tick(p: MasterParams, b: jax.Array, s: MasterState, disp: jax.Array, v_m: jax.Array, dt: float = DT):
     """One 2 ms master step.
 
     The device moves by the operator's displacement, pushed back by the force it felt last tick::
