@@ -36,11 +36,8 @@ class CollectStats:
 
 
 def collect_batch_fn(task, params, operator, chunk: int):
-    """Jitted ``(keys (B,), scripts) -> (final states, records)`` of teleoperated episodes, chunked.
-
-    Pass ``live_scripts(B, task.horizon)`` to collect; pass recorded scripts (``active`` true) to replay
-    demonstrations through the same compiled program, which reproduces them bitwise in the same layout.
-    """
+    """Jitted ``(keys (B,), scripts) -> (final states, records)`` of teleoperated episodes, chunked: given
+    ``live_scripts(B, task.horizon)`` it collects, given :func:`replay_scripts` it replays."""
     actor = rollout.teleop_actor(task, params, operator)
     setup = lambda script: (params, actor, script)  # noqa: E731
     episodes = lambda args, sims: rollout.run_episodes(task, setup, *args, sims=sims)  # noqa: E731

@@ -87,13 +87,12 @@ def make(mj_model: mujoco.MjModel, spec=None, robot=None) -> Backend:
     m = put_model(mj_model)
     template = mjx.make_data(m)
 
-    def start(m_ep, qpos, ctrl, sim=0):
-        del sim
-        d = template.replace(qpos=qpos, ctrl=ctrl)
-        return mjx.fwd_velocity(m_ep, mjx.fwd_position(m_ep, d))
-
     def sense(m_ep, d):
         return mjx.fwd_velocity(m_ep, mjx.fwd_position(m_ep, d))
+
+    def start(m_ep, qpos, ctrl, sim=0):
+        del sim
+        return sense(m_ep, template.replace(qpos=qpos, ctrl=ctrl))
 
     def advance(m_ep, d, ctrl, active=True):
         del active  # a finished episode's state is frozen by the caller
