@@ -82,14 +82,9 @@ def tool_spec(scene: str, tool: str) -> mujoco.MjSpec:
     """
     spec = mujoco.MjSpec.from_file(asset_path(scene))
     hand = spec.body("hand")
-    for name in GRIPPER_ACTUATORS:
-        spec.delete(spec.actuator(name))
-    for name in GRIPPER_BODIES:
-        spec.delete(spec.body(name))
-    for geom in list(hand.geoms):
-        spec.delete(geom)
-    for site in list(hand.sites):
-        spec.delete(site)
+    gripper = [spec.actuator(n) for n in GRIPPER_ACTUATORS] + [spec.body(n) for n in GRIPPER_BODIES]
+    for element in gripper + list(hand.geoms) + list(hand.sites):
+        spec.delete(element)
     hand.mass, hand.inertia, hand.ipos = 0.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
     tool_file = mujoco.MjSpec.from_file(asset_path(tool))
     hand.add_frame().attach_body(tool_file.body("body"), "tool_", "")
@@ -106,7 +101,6 @@ class Robot(NamedTuple):
     arm_qpos: np.ndarray     # (7,) qpos addresses of the arm joints
     arm_dof: np.ndarray      # (7,) dof addresses
     finger_qpos: np.ndarray  # (2,), or (0,) in a tool scene
-    finger_dof: np.ndarray   # (2,), or (0,)
     arm_ctrl: np.ndarray     # (7,) actuator ids of the joint motors
     finger_ctrl: np.ndarray  # (2,) actuator ids of the finger position servos, or (0,)
     tau_limit: np.ndarray    # (7,) [N·m]
@@ -120,7 +114,7 @@ def make_robot(mj_model: mujoco.MjModel) -> Robot:
     has_gripper = all(mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0
                       for n in ("finger_joint1", "finger_joint2"))
     fingers = [mj_model.joint("finger_joint1"), mj_model.joint("finger_joint2")] if has_gripper else []
-    finger_ctrl = ([mj_model.actuator(n).id for n in GRIPPER_ACTUATORS] if has_gripper else [])
+    finger_ctrl = [mj_model.actuator(n).id for n in GRIPPER_ACTUATORS] if has_gripper else []
     arm_ctrl = np.array([mj_model.actuator(f"motor{i}").id for i in range(1, 8)])
     hand = mj_model.body("hand").id
     # Every body in the hand's subtree (hand and fingers, or the tool) counts as the end effector for contact wrenches.
@@ -135,7 +129,6 @@ def make_robot(mj_model: mujoco.MjModel) -> Robot:
         arm_qpos=np.array([j.qposadr[0] for j in arm]),
         arm_dof=np.array([j.dofadr[0] for j in arm]),
         finger_qpos=np.array([j.qposadr[0] for j in fingers], int),
-        finger_dof=np.array([j.dofadr[0] for j in fingers], int),
         arm_ctrl=arm_ctrl,
         finger_ctrl=np.array(finger_ctrl, int),
         tau_limit=mj_model.actuator_ctrlrange[arm_ctrl, 1].copy(),

@@ -124,18 +124,6 @@ def sample_path(r: Ranges, key) -> jax.Array:
     return jnp.concatenate([start[None], rest], axis=0)
 
 
-def sample_friction(r: Ranges, key, rolling: jax.Array) -> jax.Array:
-    """(5,) pair friction: sliding base + max(0, N(0, sd)) twice, torsional likewise, then ``rolling`` (2,)."""
-    slide, torsion = r.friction_base + jnp.maximum(0.0, r.friction_sd * jax.random.normal(key, (2,)))
-    return jnp.concatenate([jnp.stack([slide, slide, torsion]), rolling])
-
-
-def blob_positions(blobs: jax.Array) -> jax.Array:
-    """(N, 3) blob centres in 3-D (half the thickness over the table top) [m]."""
-    z = jnp.full(blobs.shape[:-1] + (1,), TABLE_TOP + BLOB_THICKNESS / 2, blobs.dtype)
-    return jnp.concatenate([blobs, z], axis=-1)
-
-
 def under_face(blobs: jax.Array, face_pos: jax.Array, face_mat: jax.Array, half: jax.Array) -> jax.Array:
     """(N,) bool: the blob's centre lies in the tool's footprint and its top is at or above the face there.
 
@@ -153,12 +141,12 @@ def under_face(blobs: jax.Array, face_pos: jax.Array, face_mat: jax.Array, half:
 
 
 def _arm_geoms(mj_model: mujoco.MjModel, rb: robot_lib.Robot):
-    """Ids, types and sizes of the arm's geoms that are not part of the tool (for the table test)."""
+    """Ids and types of the arm's geoms that are not part of the tool (for the table test)."""
     in_robot = mj_model.body_rootid[mj_model.geom_bodyid] == rb.root_body
     ids = np.flatnonzero(in_robot & ~rb.robot_geoms)
     types = mj_model.geom_type[ids]
-    known = tuple(int(t) for t in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_BOX,
-             mujoco.mjtGeom.mjGEOM_SPHERE))
+    g = mujoco.mjtGeom
+    known = {int(t) for t in (g.mjGEOM_CAPSULE, g.mjGEOM_CYLINDER, g.mjGEOM_BOX, g.mjGEOM_SPHERE)}
     bad = [int(t) for t in types if int(t) not in known]
     if bad:
         raise ValueError(f"arm geom types {bad} have no table test; allowed: capsule, cylinder, box, sphere")
@@ -193,7 +181,10 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 1000) -> TaskSpec:
 
     def sample_episode(r: Ranges, key) -> Episode:
         k_path, k_fric = jax.random.split(key)
-        return Episode(blobs=sample_path(r, k_path), friction=sample_friction(r, k_fric, rolling))
+        # (5,) pair friction: sliding base + max(0, N(0, sd)) twice, torsional likewise, then the scene's rolling
+        slide, torsion = r.friction_base + jnp.maximum(0.0, r.friction_sd * jax.random.normal(k_fric, (2,)))
+        friction = jnp.concatenate([jnp.stack([slide, slide, torsion]), rolling])
+        return Episode(blobs=sample_path(r, k_path), friction=friction)
 
     def episode_model(m, ep: Episode):
         return m.replace(pair_friction=m.pair_friction.at[pair].set(ep.friction))
@@ -217,7 +208,8 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 1000) -> TaskSpec:
     def observe(m, d, ep: Episode, s: WipeState):
         remaining = ~s.wiped
         n = jnp.sum(remaining)
-        pos = blob_positions(ep.blobs)
+        # (N_BLOBS, 3) blob centres, half the thickness over the table top [m]
+        pos = jnp.concatenate([ep.blobs, jnp.full((N_BLOBS, 1), TABLE_TOP + BLOB_THICKNESS / 2)], -1)
         centroid = jnp.sum(pos * remaining[:, None], 0) / jnp.maximum(n, 1)
         radius = jnp.max(jnp.where(remaining, jnp.linalg.norm(pos - centroid, axis=-1), 0.0))
         return {
