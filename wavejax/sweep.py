@@ -118,26 +118,23 @@ def parse_axis(text: str):
 
 
 def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerConfig | None = None,
-              checkpoints: int = 1, arch_interpolate: bool | None = None) -> Grid:
+              checkpoints: int = 1) -> Grid:
     """The traced settings of every grid point of ``cfg`` for ``task``.
 
     Args:
-      task: a built Task (its default ranges are the base of ``ranges.*`` axes).
+      task: a built Task (its default ranges are the base of ``ranges.*`` axes; its architecture holds or
+        ramps where ``interpolate`` is not swept).
       cfg: the sweep.
       controller_config: the base gains (the published ones if None); ``loop`` must match the task's.
       checkpoints: how many policies a ``checkpoint`` axis may index.
-      arch_interpolate: the interpolation used where ``interpolate`` is not swept (the task's
-        architecture's if None).
     """
     base_cc = controller_config or controllers.ControllerConfig(loop=task.loop)
     base_ranges = task.spec.default_ranges()
     for name in cfg.names:
         _check_axis(name, base_ranges._fields)
-    interp0 = task.arch.interpolate if arch_interpolate is None else arch_interpolate
-
     def settings(point: dict) -> Grid:
         """One grid point's settings (unstacked)."""
-        cc_changes, r_changes, special = {}, {}, {"latency": 0, "interpolate": interp0, "checkpoint": 0}
+        cc_changes, r_changes, special = {}, {}, {"latency": 0, "interpolate": task.arch.interpolate, "checkpoint": 0}
         for name, value in point.items():
             group, _, field = name.partition(".")
             if group == "gains":
