@@ -250,9 +250,11 @@ def joint_torques(gains: Gains, state: ControllerState, kin: Kinematics, wrench:
     return jnp.clip(tau, -tau_limit, tau_limit)
 
 
-def _record_port(state: ControllerState, gains: Gains, xd_port, f_port, wrench) -> ControllerState:
+def _finish(gains: Gains, state: ControllerState, kin: Kinematics, xd_port, f_port, wrench, tau_limit):
+    """(joint torques of ``wrench``, ``state`` with the port's velocity, force, their waves and the wrench)."""
     u, v = wave.to_waves(xd_port, f_port, gains.b)
-    return state._replace(u=u, v=v, xd_port=xd_port, f_port=f_port, wrench=wrench)
+    state = state._replace(u=u, v=v, xd_port=xd_port, f_port=f_port, wrench=wrench)
+    return joint_torques(gains, state, kin, wrench, tau_limit), state
 
 
 # --- the four controllers ------------------------------------------------------------------------
@@ -311,8 +313,7 @@ def wave_impedance(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Ki
     stiff_fn = lambda st: gains.k * pose_error(st, kin) - gains.c * xd_e
     state, f_port = wave_reference(gains, state, u_r, kin, stiff_fn, gains.c + gains.d, loop, dt)
     wrench = -gains.damping * xd_e + gains.c * (state.xd_r - xd_e) + gains.k * pose_error(state, kin)
-    state = _record_port(state, gains, state.xd_r, f_port, wrench)
-    return joint_torques(gains, state, kin, wrench, tau_limit), state
+    return _finish(gains, state, kin, state.xd_r, f_port, wrench, tau_limit)
 
 
 def wave_osc(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
@@ -326,8 +327,7 @@ def wave_osc(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinemati
     stiff_fn = lambda st: lam @ (gains.osc_kp * pose_error(st, kin))
     state, f_port = wave_reference(gains, state, u_r, kin, stiff_fn, gains.osc_companion * gains.b, loop, dt)
     wrench = lam @ (gains.osc_kp * pose_error(state, kin) - gains.osc_kv * kin.twist)
-    state = _record_port(state, gains, state.xd_r, f_port, wrench)
-    return joint_torques(gains, state, kin, wrench, tau_limit), state
+    return _finish(gains, state, kin, state.xd_r, f_port, wrench, tau_limit)
 
 
 def force_input(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinematics, *,
@@ -340,8 +340,7 @@ def force_input(gains: Gains, state: ControllerState, u_r: jax.Array, kin: Kinem
     del loop
     f_r = jnp.sqrt(2.0 * gains.b) * u_r - gains.b * kin.twist
     state = state._replace(pos_r=kin.pos, quat_r=kin.quat, xd_r=kin.twist, f_r=f_r)
-    state = _record_port(state, gains, kin.twist, f_r, f_r)
-    return joint_torques(gains, state, kin, f_r, tau_limit), state
+    return _finish(gains, state, kin, kin.twist, f_r, f_r, tau_limit)
 
 
 def motion_impedance(gains: Gains, state: ControllerState, xd_r: jax.Array, kin: Kinematics, *,
@@ -357,8 +356,7 @@ def motion_impedance(gains: Gains, state: ControllerState, xd_r: jax.Array, kin:
     e = pose_error(state, kin)
     f_r = gains.c * (xd_r - xd_e) + gains.k * e + gains.d * xd_r
     wrench = -gains.damping * xd_e + gains.c * (xd_r - xd_e) + gains.k * e
-    state = _record_port(state._replace(xd_r=xd_r, f_r=f_r), gains, xd_r, f_r, wrench)
-    return joint_torques(gains, state, kin, wrench, tau_limit), state
+    return _finish(gains, state._replace(xd_r=xd_r, f_r=f_r), kin, xd_r, f_r, wrench, tau_limit)
 
 
 Controller = Callable[..., tuple]
