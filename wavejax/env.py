@@ -37,10 +37,6 @@ def cpu_devices() -> int:
     return value
 
 
-def _has_cuda() -> bool:
-    return any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13))
-
-
 def set_xla_flags(devices: int | None = None) -> bool:
     """Add the CPU flags MJX needs to XLA_FLAGS; returns whether they are in force.
 
@@ -53,7 +49,7 @@ def set_xla_flags(devices: int | None = None) -> bool:
     (jaxlib 0.11.2) rejects the fusion flag as unknown, fatally. Where jax was imported already it is too
     late: a RuntimeWarning says so, loudly, unless the flags are there.
     """
-    if _has_cuda():
+    if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):  # a CUDA plugin is installed
         return True
     flags = os.environ.get("XLA_FLAGS", "")
     if "jax" in sys.modules:

@@ -15,12 +15,6 @@ MODE = 0o644
 IN_PROGRESS: set[str] = set()
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def atomic_write(path, write: Callable) -> None:
     """Write ``path`` through ``write(binary file)`` into a temporary file beside it, then rename it into
     place: a reader sees the old file or the new one, never a part; an error (Ctrl-C included) leaves the
@@ -34,7 +28,9 @@ def atomic_write(path, write: Callable) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, MODE & ~_umask())
+        umask = os.umask(0)  # the process's umask can only be read by setting it: put it back
+        os.umask(umask)
+        os.chmod(tmp, MODE & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
