@@ -243,11 +243,9 @@ class Memory(NamedTuple):
 
 
 def window_memory(context: int, act_fn: Callable) -> Memory:
-    """A rolling window of the last ``context`` observations, acted on by ``act_fn(params, window (T, O),
-    mask (T,)) -> action``: how the paper's policy acts, and how a scripted actor can read its history.
-
-    The window is laid out as the training windows are: oldest first, steps before the episode's start
-    masked out."""
+    """A rolling window of the last ``context`` observations (oldest first, steps before the episode's start
+    masked out: the training windows' layout), acted on by ``act_fn(params, window (T, O), mask (T,)) ->
+    action``: how the paper's policy acts, and how a scripted actor can read its history."""
 
     def init(obs_dim):
         return jnp.zeros((context, obs_dim), jnp.float32), jnp.zeros((context,), bool)

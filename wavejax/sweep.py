@@ -346,12 +346,10 @@ def axis_text(value) -> str:
 
 def save(out_dir, result: dict, meta: dict | None = None) -> dict:
     """Write ``sweep.csv`` and ``sweep.json`` (result plus ``meta``) into ``out_dir``; returns the paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir)  # (the writes make it)
     paths = {"csv": out / "sweep.csv", "json": out / "sweep.json"}
-    kept = {k: v for k, v in result.items() if k != "recorded"}
     wio.write_text(paths["csv"], to_csv(result["rows"]))
-    wio.write_json(paths["json"], kept | {"meta": meta or {}})
+    wio.write_json(paths["json"], {k: v for k, v in result.items() if k != "recorded"} | {"meta": meta or {}})
     return paths
 
 
