@@ -145,13 +145,17 @@ def _umask():
 def test_ctrl_c_exits_within_two_seconds_with_one_line(tmp_path):
     """Interrupted while XLA compiles (a long call into C++, during which Python runs no handler), the
     command still ends at once: one line, exit code 130, no temporary files left."""
-    proc = subprocess.Popen([sys.executable, "-m", "wavejax", "collect", "lift", "--out", str(tmp_path / "ds"),
-                             "--demos", "2", "--batch", "2", "--no-cache", "--backend", "mjx"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    # the outputs go to files, not pipes: a pipe nobody reads fills and blocks the writer, which then cannot exit
+    out, err_path = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
+    with open(out, "w") as stdout, open(err_path, "w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-m", "wavejax", "collect", "lift", "--out", str(tmp_path / "ds"),
+                                 "--demos", "2", "--batch", "2", "--no-cache", "--backend", "mjx"],
+                                stdout=stdout, stderr=stderr, text=True, cwd=tmp_path)
     try:
-        for line in proc.stdout:       # the collection has started: it compiles now
-            if line.startswith("collecting"):
-                break
+        deadline = time.monotonic() + 120
+        while "collecting" not in out.read_text() and time.monotonic() < deadline:  # it compiles now
+            assert proc.poll() is None, err_path.read_text()
+            time.sleep(0.1)
         time.sleep(3.0)
         assert proc.poll() is None
         t0 = time.perf_counter()
@@ -160,7 +164,7 @@ def test_ctrl_c_exits_within_two_seconds_with_one_line(tmp_path):
         seconds = time.perf_counter() - t0
     finally:
         proc.kill()
-    err = proc.stderr.read()
+    err = err_path.read_text()
     assert proc.returncode == 130 and seconds < 2.0, (proc.returncode, seconds, err)
     assert err.strip().splitlines()[-1] == "wavejax: interrupted" and "Traceback" not in err, err
     assert not list(tmp_path.rglob("*.tmp"))
