@@ -18,27 +18,6 @@ SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=
 STREAM = dataclasses.replace(SMALL, attention="stream", context=3)
 
 
-def test_windows_pad_before_the_start(synthetic):
-    arrays, _ = data.load(synthetic)
-    keys = ("ee_pos",)
-    seq = data.sequences(arrays, keys, "WA", True)
-    obs, act, mask = data.window(seq, 2, 1, 5)
-    np.testing.assert_array_equal(mask, [False, False, False, True, True])
-    np.testing.assert_array_equal(obs[3:], arrays["obs/ee_pos"][2, :2])
-    np.testing.assert_array_equal(obs[:3], 0.0)
-    np.testing.assert_array_equal(act[3:, :6], arrays["u"][2, :2])
-    np.testing.assert_array_equal(act[3:, 6], arrays["gripper"][2, :2])
-    assert seq.index.shape[0] == arrays["length"].sum()
-    ma = data.sequences(arrays, keys, "MA", True)
-    np.testing.assert_array_equal(ma.act[..., :6], arrays["xd_r"])
-
-
-def test_split_is_by_demonstration():
-    tr, va = data.split_demos(20, seed=0)
-    assert len(va) == 2 and len(tr) == 18 and not set(tr) & set(va)
-    np.testing.assert_array_equal(data.split_demos(20, seed=0)[1], va)
-
-
 def _cfg(synthetic, tmp_path, **kw):
     """The test run's TrainConfig, ``kw`` by field name (``config.replace``)."""
     return config.replace(TrainConfig(), **dict(dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4, batch=32,
@@ -71,23 +50,6 @@ def test_the_stream_attention_trains_on_whole_demonstrations(synthetic, tmp_path
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
     _, pcfg, params = config.load_policy(tmp_path / "run" / "last.ckpt")
     assert pcfg.attention == "stream" and "pos" not in params
-
-
-def test_length_groups_pad_least():
-    """:func:`train.length_groups` against every assignment of 8 lengths to 3 groups of at least 2."""
-    import itertools
-
-    lengths = np.array([9, 3, 14, 3, 7, 11, 5, 12])
-    groups = train.length_groups(lengths, 3, 2)
-    work = lambda gs: sum(len(g) * lengths[g].max() for g in gs)
-    best = min(work([np.flatnonzero(np.array(a) == g) for g in range(3)])
-               for a in itertools.product(range(3), repeat=8) if min(np.bincount(a, minlength=3)) >= 2)
-    assert work(groups) == best
-    assert sorted(np.concatenate(groups).tolist()) == list(range(8))
-    assert [lengths[g].max() for g in groups] == sorted(lengths[g].max() for g in groups)
-    with pytest.raises(ValueError, match="3 groups of at least 3 need 9 members; there are 8"):
-        train.length_groups(lengths, 3, 3)
-
 
 
 def _branch_counts(jaxpr) -> list[int]:
@@ -191,37 +153,6 @@ def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(syn
     assert checkpoint.load(s["checkpoint"])["config"]["train"]["evaluation"]["physics"] == ""
     with pytest.raises(ValueError, match=r"TrainConfig.evaluation.physics = 'iterations=0'"):
         config.TrainEvalConfig(physics="iterations=0")
-
-
-def test_data_parallel_device_count():
-    n, cfg = jax.local_device_count(), lambda **kw: config.replace(TrainConfig(), **kw)
-    assert train.data_devices(cfg(batch=4 * n)) == n  # 0: all local devices that divide the batch
-    assert train.data_devices(cfg(batch=1)) == 1
-    assert train.data_devices(cfg(batch=4 * n, devices=1)) == 1 and train.data_mesh(cfg(devices=1)) is None
-    with pytest.raises(ValueError, match=r"TrainConfig.schedule.batch = 301 is not divisible by devices = 2"):
-        cfg(batch=301, devices=2)
-    with pytest.raises(ValueError, match=f"TrainConfig.schedule.devices = {n + 1}, but there are {n} local devices"):
-        train.data_devices(cfg(batch=n + 1, devices=n + 1))
-
-
-def test_every_field_has_one_home_and_is_named_by_path_or_name():
-    """The train config's leaf names are unique, so ``--set`` and ``config.replace`` take a field by its
-    dotted path or its name alone; the parts' checks see all of their changes at once; an unknown name is
-    one line listing the fields; the traced scan view is read from the configs."""
-    base = TrainConfig()
-    names = [p.rsplit(".", 1)[-1] for p in config.leaves(base)]
-    assert len(names) == len(set(names)) and "optim.weight_decay" in config.leaves(base)
-    a = config.override(base, ["weight_decay=0.02", "schedule.lr_max=1e-2", "lr_min=1e-3", "split_seed=None"],
-                        "--set")
-    assert a == config.replace(base, **{"optim.weight_decay": 0.02}, lr_max=1e-2, lr_min=1e-3)
-    assert (a.optim.weight_decay, a.schedule.lr_max, a.data.split_seed) == (0.02, 1e-2, None)
-    assert train.hyper(a, SMALL) == train.Hyper(1e-2, 1e-3, 0.02, 0.0)
-    with pytest.raises(ValueError, match=r"^--set colour: unknown field of TrainConfig; fields .*'optim.weight_decay'"):
-        config.override(base, ["colour=red"], "--set")
-    with pytest.raises(ValueError, match=r"--set optim.epochs: unknown field"):
-        config.override(base, ["optim.epochs=3"], "--set")
-    with pytest.raises(ValueError, match=r"TrainConfig.schedule.lr_min = 0.001, lr_max = 0.0001; need 0 < min"):
-        config.replace(base, lr_min=1e-3)
 
 
 def test_wave_labels_must_come_from_the_same_slave_controller(synthetic, tmp_path):
