@@ -12,33 +12,29 @@ program that would not fit a card can be sized on the CPU first.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import subprocess
+import os
 import sys
 import time
 from pathlib import Path
 
-import wavejax  # noqa: F401  (first: the XLA flags)
-import jax
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # run.py
 
-from wavejax import evaluate, policy, tasks
+import wavejax  # noqa: F401,E402  (first: the XLA flags)
+import jax  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+from run import code_version, untrained_policy  # noqa: E402
+from wavejax import evaluate, policy, tasks  # noqa: E402
+
 GIB = 2 ** 30
 
 
 def analyse(name: str, backend: str, batch: int, size: str, attention: str) -> dict:
     task = tasks.make(name, arch="WA", backend=backend)
-    p = task.default_params()
-    keys_obs = policy.obs_keys_for(task, "WA")
-    pcfg = dataclasses.replace(policy.PolicyConfig(**tasks.model_size(name, size)), attention=attention, arch="WA",
-                               obs_keys=keys_obs, action_dim=6)
-    obs = task.obs_spec()
-    pp = jax.eval_shape(lambda: policy.init(pcfg, jax.random.key(1), sum(obs[k].shape[-1] for k in keys_obs)))
+    pcfg, pp = untrained_policy(task, size, attention)
     keys = jax.eval_shape(lambda: evaluate.env_keys(1, batch))
     t0 = time.perf_counter()
-    ma = evaluate.make_eval_fn(task, p, pcfg, batch).lower(keys, pp).compile().memory_analysis()
+    ma = evaluate.make_eval_fn(task, task.default_params(), pcfg, batch).lower(keys, pp).compile().memory_analysis()
     return {"task": name, "backend": backend, "batch": batch, "size": size, "attention": attention,
             "params": sum(x.size for x in jax.tree.leaves(pp)), "temp_gib": ma.temp_size_in_bytes / GIB,
             "argument_gib": ma.argument_size_in_bytes / GIB, "output_gib": ma.output_size_in_bytes / GIB,
@@ -60,8 +56,7 @@ def main(argv=None) -> int:
               f"{r['params'] / 1e6:.1f}M; temp {r['temp_gib']:.2f} GiB, arguments {r['argument_gib']:.2f} GiB "
               f"(compiled in {r['compile_s']} s)")
     if args.json:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-        args.json.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "commit": commit.stdout.strip(),
+        args.json.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "code": code_version(),
                                          "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
                                          "rows": rows}, indent=1) + "\n")
     return 0
