@@ -193,23 +193,28 @@ class Layout:
 
 
 class Group:
-    """The simulations one batched ``start`` made: a ``Batch`` and its bookkeeping."""
+    """The simulations one batched ``start`` made: a ``Batch`` and its bookkeeping. A later start of the same
+    ids restarts it (:meth:`restart`) rather than allocating a new ``Batch``, the larger part of a start."""
 
-    def __init__(self, sims: "Simulations", ids: np.ndarray, gen: int, model_values: dict, qpos, ctrl):
+    def __init__(self, sims: "Simulations", ids: np.ndarray):
         s = self.owner = sims
-        self.ids, self.gen, n = ids, gen, len(ids)
-        self.batch = b = mj_batch.Batch(s.model, nsim=n, nthread=s.nthread(), persistent=True)
+        self.ids = ids
+        self.batch = b = mj_batch.Batch(s.model, nsim=len(ids), nthread=s.nthread(), persistent=True)
+        self.ctrl = b.bind("ctrl")
+        self.views = {k: b.bind(k) for k in set(s.layout.names) - {CONTACT, MASS} | {"qpos", "qvel", "M"}}
+        self.views["sensordata"] = b.bind("sensordata")
+
+    def restart(self, gen: int, model_values: dict, qpos, ctrl) -> None:
+        """Start the simulations again from ``qpos`` at rest, with their model arrays set to ``model_values``."""
+        b, self.gen = self.batch, gen
         for name, value in model_values.items():
             b.expand(name)[...] = value
         b.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         b.qpos = np.asarray(qpos, np.float64)
         b.qvel = 0.0
-        self.ctrl = b.bind("ctrl")
         self.ctrl[:] = np.asarray(ctrl, np.float64)
         b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        self.views = {k: b.bind(k) for k in set(s.layout.names) - {CONTACT, MASS} | {"qpos", "qvel", "M"}}
-        self.views["sensordata"] = b.bind("sensordata")
-        self.bad = np.zeros(n, bool)
+        self.bad = np.zeros(len(self.ids), bool)
         self.warned = self._unstable()
 
     def _unstable(self) -> np.ndarray:
@@ -289,12 +294,15 @@ class Simulations:
                 ids = len(self.owner) + np.arange(len(ids))
             if ids.max() >= len(self.owner):
                 self.owner = np.concatenate([self.owner, np.full(ids.max() + 1 - len(self.owner), -1)])
-            for key in set(self.owner[ids].tolist()) - {-1}:   # groups that lose a simulation end
-                self.owner[self.owner == key] = -1
-                self.groups.pop(key, None)
-            group = Group(self, ids, gen, values, qpos, ctrl)
-            self.owner[ids] = ids[0]
-            self.groups[int(ids[0])] = group
+            group = self.groups.get(int(ids[0]))
+            if group is None or len(group.ids) != len(ids) or (group.ids != ids).any():
+                for key in set(self.owner[ids].tolist()) - {-1}:   # groups that lose a simulation end
+                    self.owner[self.owner == key] = -1
+                    self.groups.pop(key, None)
+                group = Group(self, ids)
+                self.owner[ids] = ids[0]
+                self.groups[int(ids[0])] = group
+            group.restart(gen, values, qpos, ctrl)
             while len(self.groups) > MAX_GROUPS:  # the oldest go: a state of theirs is refused, by name
                 key = min(self.groups, key=lambda k: self.groups[k].gen)
                 self.owner[self.owner == key] = -1
