@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -142,18 +143,30 @@ def _umask():
     return mask
 
 
-# slow tier for now: in the whole default tier (two workers) the command twice did not exit within 10 s of the
-# signal, while alone, in its module, under xdist and beside CPU load it ends in under 2 s; the cause is not
-# found yet (docs/testing.md)
-@pytest.mark.slow
+#: ``python -m wavejax`` with SIGINT handled by Python's default and not blocked, whatever the disposition and
+#: mask this test's process passes on through exec (an ignored or blocked signal is inherited)
+AS_A_TERMINAL_STARTS_IT = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                           "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+                           "sys.argv[0] = 'wavejax'; runpy.run_module('wavejax', run_name='__main__')")
+
+
+def _signal_state(pid: int) -> str:
+    """The process's signal masks and its threads' states, from /proc (for a failure's message)."""
+    status = Path(f"/proc/{pid}/status").read_text().splitlines()
+    threads = [(Path(t, "comm").read_text().strip(), Path(t, "stat").read_text().split(")")[1].split()[0])
+               for t in sorted(Path(f"/proc/{pid}/task").iterdir())]
+    return f"{[line for line in status if line.startswith('Sig')]}, threads {threads}"
+
+
 def test_ctrl_c_exits_within_two_seconds_with_one_line(tmp_path):
     """Interrupted while XLA compiles (a long call into C++, during which Python runs no handler), the
     command still ends at once: one line, exit code 130, no temporary files left."""
     # the outputs go to files, not pipes: a pipe nobody reads fills and blocks the writer, which then cannot exit
     out, err_path = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
     with open(out, "w") as stdout, open(err_path, "w") as stderr:
-        proc = subprocess.Popen([sys.executable, "-m", "wavejax", "collect", "lift", "--out", str(tmp_path / "ds"),
-                                 "--demos", "2", "--batch", "2", "--no-cache", "--backend", "mjx"],
+        proc = subprocess.Popen([sys.executable, "-c", AS_A_TERMINAL_STARTS_IT, "collect", "lift", "--out",
+                                 str(tmp_path / "ds"), "--demos", "2", "--batch", "2", "--no-cache",
+                                 "--backend", "mjx"],
                                 stdout=stdout, stderr=stderr, text=True, cwd=tmp_path)
     try:
         deadline = time.monotonic() + 120
@@ -164,7 +177,10 @@ def test_ctrl_c_exits_within_two_seconds_with_one_line(tmp_path):
         assert proc.poll() is None
         t0 = time.perf_counter()
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"no exit 10 s after SIGINT; {_signal_state(proc.pid)}; stderr: {err_path.read_text()[-2000:]}")
         seconds = time.perf_counter() - t0
     finally:
         proc.kill()
