@@ -1,7 +1,7 @@
 """Throughput of wavejax's batched rollouts next to mujoco C's own rollout, for any registered task.
 
     python benchmarks/run.py [--tasks lift ...] [--batches 1 64 500] [--devices 1 2]
-                             [--modes teleop policy] [--json out.json] [--plot out.png]
+                             [--modes teleop policy] [--repeats 3] [--json out.json] [--plot out.png]
                              [--robosuite-python PATH] [--robosuite-steps 200]
 
 Prints ONE table: task, backend, device, batch, physics steps/s, env steps/s, ratio to the baseline measured
@@ -92,7 +92,20 @@ def code_version() -> dict:
     return {"wavejax": where, "commit": head.stdout.strip() + ("-dirty" if dirty else "")}
 
 
-def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None = None) -> tuple[float, float]:
+def timed(fn, repeats: int):
+    """(wall seconds, CPU seconds, result) of the fastest of ``repeats`` calls of ``fn()``: on a shared
+    machine the other load only ever slows a call down, so the fastest is the least disturbed."""
+    best = None
+    for _ in range(max(1, repeats)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        run = (time.perf_counter() - t0, time.process_time() - c0, out)
+        best = run if best is None or run[0] < best[0] else best
+    return best
+
+
+def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None = None,
+                   repeats: int = 1) -> tuple[float, float]:
     """(physics steps per wall second, per CPU second) of mujoco C stepping the task's model from its keyframe-free initial state, zero
     control, on ``os.cpu_count()`` threads."""
     import mujoco
@@ -112,9 +125,7 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None 
     ctrl = np.zeros((batch, nstep, mj_model.nu))
     with mj_rollout.Rollout(nthread=nthread) as r:
         r.rollout(mj_model, data, state0, ctrl)  # warm up
-        t0, c0 = time.perf_counter(), time.process_time()
-        r.rollout(mj_model, data, state0, ctrl)
-        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        dt, cpu, _ = timed(lambda: r.rollout(mj_model, data, state0, ctrl), repeats)
     return batch * nstep / dt, batch * nstep / cpu
 
 
@@ -196,7 +207,7 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu", attention:
 
 
 def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu",
-                  attention: str = "window"):
+                  attention: str = "window", repeats: int = 1):
     import jax
     import numpy as np
 
@@ -209,9 +220,7 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys))
     first = time.perf_counter() - t0
-    t0, c0 = time.perf_counter(), time.process_time()
-    qpos = jax.block_until_ready(fn(keys))
-    run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    run_s, cpu_s, qpos = timed(lambda: jax.block_until_ready(fn(keys)), repeats)
     assert fn._cache_size() == 1, "recompiled on a repeated call"
     nan = int(np.sum(~np.all(np.isfinite(np.asarray(qpos)), axis=-1)))
     if nan:
@@ -224,7 +233,8 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
             "nan_rollouts": nan}
 
 
-def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", attention: str = "window"):
+def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", attention: str = "window",
+                   repeats: int = 1):
     """The ``c-policy`` mode: up to ``steps`` policy steps of an untrained policy on ``task`` (built with the
     mujoco C backend), through evaluation's loop: ``rollout.run_until_done_batch`` under
     ``rollout.batched``, chunked by ``rollout.default_chunk``."""
@@ -248,9 +258,7 @@ def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", atten
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys, pparams))
     first = time.perf_counter() - t0
-    t0, c0 = time.perf_counter(), time.process_time()
-    ran_steps, nans = jax.block_until_ready(fn(keys, pparams))
-    run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    run_s, cpu_s, (ran_steps, nans) = timed(lambda: jax.block_until_ready(fn(keys, pparams)), repeats)
     assert fn._cache_size() == 1, "recompiled on a repeated call"
     nan = int(np.sum(np.asarray(nans)))
     if nan:
@@ -292,9 +300,10 @@ def worker(args) -> list[dict]:
                 continue
             for batch in args.batches:
                 if mode == "c-policy":
-                    r = bench_c_policy(task, batch, args.steps, args.policy_size, args.attention)
+                    r = bench_c_policy(task, batch, args.steps, args.policy_size, args.attention, args.repeats)
                 else:
-                    r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size, args.attention)
+                    r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size, args.attention,
+                                      args.repeats)
                 net = args.policy_size + ("" if args.attention == "window" else f" {args.attention}")
                 r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size, attention=args.attention,
                          precision=args.precision,
@@ -315,7 +324,8 @@ def run_workers(args) -> list[dict]:
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", out, "--tasks", *args.tasks,
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
                    "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size,
-                   "--attention", args.attention, "--precision", args.precision, "--physics", *args.physics]
+                   "--attention", args.attention, "--precision", args.precision, "--repeats", str(args.repeats),
+                   "--physics", *args.physics]
             cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
             if XLA_FLAGS_AT_START is None:  # not this process's flags, set by its import of wavejax
@@ -374,6 +384,8 @@ def main(argv=None):
     ap.add_argument("--precision", default="highest", choices=["highest", "default"],
                     help="matmul precision of the physics and controller (wavejax.tasks.base.PRECISION); "
                          "'default' is the platform's (TF32 on a recent GPU), to measure what full float32 costs")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="timed calls of each row and of the baseline; the fastest is reported")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
     ap.add_argument("--cache", action="store_true",
@@ -403,7 +415,7 @@ def main(argv=None):
     nthread = os.cpu_count() or 1
     baselines = {}
     for name in args.tasks:
-        rate, per_cpu = bench_mujoco_c(name, 64, 500, tasks.parse_physics(args.physics))
+        rate, per_cpu = bench_mujoco_c(name, 64, 500, tasks.parse_physics(args.physics), args.repeats)
         baselines[name] = rate
         rows.append({"task": name, "mode": "physics", "backend": f"mujoco C rollout {nthread}t, physics only",
                      "device": "cpu", "batch": 64, "devices": 1, "shards": 1, "physics_steps_per_s": rate,
@@ -424,7 +436,7 @@ def main(argv=None):
 
     machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "mujoco": mujoco.__version__,
                "date": time.strftime("%Y-%m-%d"), "load_avg_1m_at_end": os.getloadavg()[0],
-               "steps_per_call": args.steps, "chunk": args.chunk, "arch": args.arch,
+               "steps_per_call": args.steps, "repeats": args.repeats, "chunk": args.chunk, "arch": args.arch,
                "physics": tasks.parse_physics(args.physics), "code": code_version()}
     print(f"machine: {machine}")
 
