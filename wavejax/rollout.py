@@ -133,15 +133,9 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
 
 
 # --- batches -----------------------------------------------------------------------------------------
-# run_episodes and run_until_done_batch compute vmap of run_episode and run_until_done, with the loop
-# written over the vmapped policy step rather than vmapped itself. Under vmap, a scan or while_loop is
-# batched by finding which parts of its carry the batch reaches, a fixpoint that batches the whole body
-# (25 ticks of MJX, its solver's loops inside) several times over. A Lift evaluation traced in 48 s
-# that way and in 19 s written batch-first, a collection in 44 s and 18 s (docs/performance.md#tracing). It
-# is the same computation: JAX's batched while_loop also steps every environment and keeps the finished
-# ones' state, and it also batches the whole carry once the loop's condition is batched. The programs are
-# compiled apart, though, so their float rounding may differ: in those runs the collections were
-# bitwise equal and the evaluations ended alike, with final states apart by up to about 1e-4.
+# run_episodes and run_until_done_batch compute vmap of run_episode and run_until_done, with the loop written
+# over the vmapped step: a vmapped loop batches its whole body several times over, and tracing took 2-3x as
+# long (docs/performance.md#tracing). Compiled apart, their rounding may differ (final states within ~1e-4).
 
 #: ``setup(x) -> (params, actor, actor input)`` of one environment, from its entry of the batch's ``xs``
 Setup = Callable[[object], tuple]

@@ -80,10 +80,8 @@ def contact_wrench(m: mjx.Model, robot, d: mjx.Data) -> jax.Array:
     return jnp.concatenate([jnp.sum(f_world * valid, 0), jnp.sum(torque * valid, 0)])
 
 
-def make(mj_model: mujoco.MjModel, spec=None, robot=None) -> Backend:
-    """The MJX backend of ``mj_model`` (``spec`` and ``robot`` are unused: MJX needs no tracing of the
-    task's hooks)."""
-    del spec, robot
+def make(mj_model: mujoco.MjModel) -> Backend:
+    """The MJX backend of ``mj_model``."""
     m = put_model(mj_model)
     template = mjx.make_data(m)
 

@@ -412,9 +412,6 @@ def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Calla
         view = {**d.view, "qpos": f["qpos"], "qvel": f["qvel"], CONTACT: f[CONTACT]}
         return CData(view, f, d.sim, d.gen, bad)
 
-    def settle(m_ep, d):
-        return sense(m_ep, d)
-
     def finite(d):
         return ~d.bad & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
 
@@ -422,4 +419,4 @@ def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Calla
         del m_ep, robot
         return d.view[MASS]
 
-    return Backend(NAME, m, start, sense, advance, settle, finite, arm_mass, sims, read)
+    return Backend(NAME, m, start, sense, advance, sense, finite, arm_mass, sims, read)  # settle: sense

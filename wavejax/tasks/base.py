@@ -119,8 +119,6 @@ class Task(NamedTuple):
     reset: Callable[[TaskParams, jax.Array], TaskState]
     step: Callable[[TaskParams, TaskState, jax.Array], TaskState]
     advance: Callable[..., tuple]
-    observe: Callable[..., dict]
-    move_gripper: Callable[[jax.Array, jax.Array], jax.Array]
     finger_target: Callable[[jax.Array], jax.Array]
     obs_spec: Callable[[], dict]   # () -> {key: jax.ShapeDtypeStruct} of one environment's observation
 
@@ -326,5 +324,5 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
 
     return Task(name=spec.name, arch=arch_, loop=loop, horizon=spec.horizon, has_gripper=spec.has_gripper,
                 mj_model=mj_model, model=m, robot=rb, backend=backend, physics=phys, spec=spec,
-                default_params=default_params, reset=reset, step=step, advance=advance, observe=observe,
-                move_gripper=move_gripper, finger_target=finger_target, obs_spec=obs_spec)
+                default_params=default_params, reset=reset, step=step, advance=advance,
+                finger_target=finger_target, obs_spec=obs_spec)
