@@ -100,7 +100,7 @@ def evaluate_checkpoint(checkpoint, seeds: int = 10, envs: int = 50, backend: st
     result["checkpoint"] = str(checkpoint)
     result["physics"] = tasks.physics_text(physics)
     if json is not None:
-        evaluate_lib.save_json(Path(json), result)
+        wio.write_json(json, result)
     return result
 
 

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import io as wio, rollout
+from wavejax import rollout
 
 EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> environment
 
@@ -111,10 +111,7 @@ def format_table(rows: list[dict]) -> str:
     lines = [f"{'task':6} {'arch':8} {'success mean':>12} {'sd':>7} {'reward':>7} {'NaN':>4} {'rollouts':>8} "
              f"{'seconds':>8}"]
     for r in rows:
-        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {r.get('mean_reward', float('nan')):>7.3f} "
+        reward = r.get("mean_reward", np.nan)
+        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {reward:>7.3f} "
                      f"{r['nan_episodes']:>4} {r['rollouts']:>8} {r['seconds']:>8.1f}")
     return "\n".join(lines)
-
-
-def save_json(path, result: dict) -> None:
-    wio.write_json(path, result)
