@@ -271,7 +271,7 @@ def test_evaluation_reports_its_phases_as_it_goes(capsys):
     steps = [e[1] for e in events[1:]]   # each device's chunk reports its own steps, interleaved
     assert all(e[0] == "step" for e in events[1:]) and min(steps) == 1 and max(steps) == result["mean_steps"]
     assert result["compile_seconds"] > 0 and result["rollouts"] == 2
-    printer = cli.EvalProgress(2, 250)
-    printer("compiled", 3.0)
+    printer = cli.EvalProgress()
+    printer("compiled", 3.0, 2, 250)
     printer("step", 250, 2, 2)
     assert "compiled in 3 s; running 2 rollouts" in capsys.readouterr().out

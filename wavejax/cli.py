@@ -40,19 +40,19 @@ def _print_row(row):
 
 
 class EvalProgress:
-    """Prints an evaluation's phases: when it compiled, then a line that updates (at most twice a second)
-    with the policy step reached and an estimate of the time left."""
+    """Prints an evaluation's phases (``evaluate.evaluate``'s, or each of a sweep's groups): when it compiled,
+    then a line that updates (at most twice a second) with the policy step reached and an estimate of the
+    time left."""
 
-    def __init__(self, rollouts: int, horizon: int):
-        self.rollouts, self.horizon = rollouts, horizon
-        self.t0 = self.shown = time.perf_counter()
+    def __init__(self):
         self.lock = threading.Lock()
 
     def __call__(self, event, *values):
         with self.lock:
             now = time.perf_counter()
             if event == "compiled":
-                print(f"  compiled in {values[0]:.0f} s; running {self.rollouts} rollouts", flush=True)
+                seconds, rollouts, self.horizon = values
+                print(f"  compiled in {seconds:.0f} s; running {rollouts} rollouts", flush=True)
                 self.t0 = self.shown = now
                 return
             step = values[0]  # then the episodes done and the batch: not shown
@@ -110,9 +110,9 @@ def _collect(args, task: str, demos: int, out, arch: str, **kwargs):
     return result
 
 
-def _evaluate(args, checkpoint, task: str, arch: str, json) -> dict:
+def _evaluate(args, checkpoint, arch: str, json) -> dict:
     """The protocol on ``checkpoint`` executed as ``arch``, its phases printed as it goes, then its table."""
-    progress = EvalProgress(args.seeds * args.envs, tasks.make(task, arch=arch).horizon)
+    progress = EvalProgress()
     result = api.evaluate_checkpoint(checkpoint, args.seeds, args.envs, backend=args.backend, arch=arch,
                                      physics=args.physics, chunk=args.chunk, json=json, progress=progress)
     progress.close()
@@ -172,7 +172,7 @@ def cmd_evaluate(args) -> int:
     tcfg, _, _ = api.load_policy(args.checkpoint)
     print(f"evaluating {args.checkpoint} ({tcfg.task} {tcfg.arch}): {args.seeds} seeds x {args.envs} environments, "
           f"physics in {_backend_name(args.backend)}, {_where()}; compiling, then running", flush=True)
-    _evaluate(args, args.checkpoint, tcfg.task, tcfg.arch, args.json)
+    _evaluate(args, args.checkpoint, tcfg.arch, args.json)
     if args.json:
         print(f"wrote {args.json}")
     return 0
@@ -239,7 +239,7 @@ def cmd_quickstart(args) -> int:
         out_json = root / f"eval_{arch}{tag}.json"
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments; compiling, then running",
               flush=True)
-        rows.append(_evaluate(args, ckpt, "lift", arch, out_json))
+        rows.append(_evaluate(args, ckpt, arch, out_json))
         written += [ckpt, out_json]
     if len(rows) > 1:
         print()
@@ -254,20 +254,15 @@ def cmd_sweep(args) -> int:
     cfg = _sweep_config(args)
     print(f"sweeping {len(cfg.points)} grid points x {cfg.seeds} seeds x {cfg.envs} environments over "
           f"{len(args.checkpoints)} checkpoint(s), physics in {_backend_name(args.backend)}, {_where()}", flush=True)
-    printers = []
-
-    def step_progress(rollouts, horizon):
-        printers.append(EvalProgress(rollouts, horizon))
-        return printers[-1]
+    printer = EvalProgress()
 
     def group_done(r):
-        if printers:
-            printers[-1].close()
+        printer.close()
         print(f"  {r['arch']}: {r['points']} points, {r['rollouts']} rollouts, compile {r['compile_seconds']} s, "
               f"run {r['seconds']} s", flush=True)
 
     result = sweep_lib.sweep_checkpoints(args.checkpoints, cfg, backend=args.backend, progress=group_done,
-                                         step_progress=step_progress)
+                                         step_progress=printer)
     paths = sweep_lib.save(args.out, result, _provenance(args))
     print(sweep_lib.to_csv(result["rows"]), end="")
     if args.plot:

@@ -81,8 +81,8 @@ def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, rewar
 def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None, progress=None) -> dict:
     """Run the protocol; returns the summary with timing (compile time reported apart).
 
-    ``progress``, if given, hears of the phases: ``progress("compiled", seconds)`` once the program is
-    compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
+    ``progress``, if given, hears of the phases: ``progress("compiled", seconds, rollouts, horizon)`` once the
+    program is compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
     params = params or task.default_params()
     chunk = rollout.default_chunk(task.backend, cfg.rollouts, cfg.chunk)
     if cfg.rollouts % chunk:
@@ -95,7 +95,7 @@ def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn
         eval_fn = make_eval_fn(task, params, policy_config, chunk, cfg.horizon, step).lower(keys, pparams).compile()
         compile_s = time.perf_counter() - t0
         if progress:
-            progress("compiled", compile_s)
+            progress("compiled", compile_s, cfg.rollouts, cfg.horizon or task.horizon)
     t0 = time.perf_counter()
     success, nan, steps, reward = jax.block_until_ready(eval_fn(keys, pparams))
     seconds = time.perf_counter() - t0

@@ -225,6 +225,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
       record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
       sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and
         ``with_record(record)``): sweeps of the same grid size then skip tracing and compiling again.
+      progress: hears of the phases, as ``evaluate.evaluate``'s does.
 
     Returns:
       ``{"rows": [...], "axes": [...], "compile_seconds", "seconds", ...}``; one row per grid point with
@@ -252,7 +253,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     compiled = fn.lower(grid, idx, keys, pparams).compile()
     t1 = time.perf_counter()
     if progress:
-        progress("compiled", t1 - t0)
+        progress("compiled", t1 - t0, G * N, cfg.horizon or task.horizon)
     (success, nan, steps), recorded = jax.block_until_ready(compiled(grid, idx, keys, pparams))
     t2 = time.perf_counter()
     success, nan, steps = (np.asarray(x).reshape(G, N) for x in (success, nan, steps))
@@ -289,7 +290,7 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
     """Sweep checkpoint files: those of one task, architecture and network shape are stacked on the
     ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache). The
     physics runs on ``backend`` (``wavejax.physics``). ``progress(run summary)`` hears of each group done;
-    ``step_progress`` (a callable of a group's size, returning ``run``'s ``progress``) of the steps within."""
+    ``step_progress`` (:func:`run`'s ``progress``) of each group's phases."""
     groups: dict = {}
     for path in paths:
         tcfg, pcfg, params = config_lib.load_policy(path)
@@ -299,9 +300,7 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
     rows, runs = [], []
     for (task_name, arch, physics, pcfg), members in groups.items():
         task = tasks_lib.make(task_name, arch=arch, physics=tasks_lib.parse_physics(physics), backend=backend)
-        size = len(members) * len(cfg.points) * cfg.seeds * cfg.envs
-        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members],
-                  progress=step_progress(size, cfg.horizon or task.horizon) if step_progress else None)
+        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members], progress=step_progress)
         for r in res["rows"]:
             r.setdefault("checkpoint", members[0][0])
         rows += res["rows"]
