@@ -117,18 +117,16 @@ def parse_axis(text: str):
     return name, tuple(one(v) for v in values.split(",") if v)
 
 
-def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerConfig | None = None,
-              checkpoints: int = 1) -> Grid:
+def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
     """The traced settings of every grid point of ``cfg`` for ``task``.
 
     Args:
       task: a built Task (its default ranges are the base of ``ranges.*`` axes; its architecture holds or
         ramps where ``interpolate`` is not swept).
-      cfg: the sweep.
-      controller_config: the base gains (the published ones if None); ``loop`` must match the task's.
+      cfg: the sweep; the base gains are the published ones (an axis of one value sets another base).
       checkpoints: how many policies a ``checkpoint`` axis may index.
     """
-    base_cc = controller_config or controllers.ControllerConfig(loop=task.loop)
+    base_cc = controllers.ControllerConfig(loop=task.loop)
     base_ranges = task.spec.default_ranges()
     for name in cfg.names:
         _check_axis(name, base_ranges._fields)
@@ -162,25 +160,22 @@ def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerC
     return jax.tree.map(lambda *xs: jnp.stack(xs), *[settings(p) for p in cfg.points])
 
 
-def outcome(ts) -> tuple:
-    """What a sweep records of an episode's final state: (success, nan, policy steps taken)."""
-    return ts.success, ts.nan, ts.t
-
-
 def with_record(record=None):
-    """The measure :func:`run` uses: ``(outcome, record(final state) or None)``."""
-    return lambda ts: (outcome(ts), record(ts) if record else None)
+    """What :func:`run` keeps of an episode's final state: ((success, nan, policy steps taken),
+    ``record(state)``, or None without ``record``)."""
+    return lambda ts: ((ts.success, ts.nan, ts.t), record(ts) if record else None)
 
 
 def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
-                  measure=outcome, progress=None):
+                  measure=None, progress=None):
     """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
 
     With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
     otherwise one policy is shared by every rollout (no checkpoint axis to gather from).
-    ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default);
-    ``progress``: see ``rollout.run_until_done_batch``.
+    ``measure`` maps one episode's final TaskState to what is kept (``with_record()`` if None, as :func:`run`
+    needs); ``progress``: see ``rollout.run_until_done_batch``.
     """
+    measure = measure or with_record()
 
     def fn(grid: Grid, idx, keys, pparams):
         def setup(g):
@@ -210,8 +205,23 @@ def stack_params(params_list: list):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *params_list)
 
 
-def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
-        controller_config: controllers.ControllerConfig | None = None, labels: list | None = None,
+def plan(task, cfg: SweepConfig, checkpoints: int = 1) -> tuple:
+    """What :func:`run` runs for ``checkpoints`` policies on ``task``: (``cfg``, with a ``checkpoint`` axis
+    over them if there are several and it has none; its :class:`Grid`; its chunk). A ValueError, before
+    anything runs, for an axis, a value or a chunk that cannot run."""
+    if checkpoints > 1 and "checkpoint" not in cfg.names:
+        cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(checkpoints))),) + tuple(cfg.axes))
+    grid = make_grid(task, cfg, checkpoints)
+    total = len(cfg.points) * cfg.rollouts
+    chunk = rollout.default_chunk(task.backend, total, cfg.chunk)
+    if total % chunk:
+        axes = " x ".join(f"{len(values)} {name}" for name, values in cfg.axes) or "no axis"
+        raise ValueError(f"points ({axes}) x seeds x envs = {len(cfg.points)} x {cfg.seeds} x {cfg.envs} = {total} "
+                         f"is not a multiple of chunk = {chunk}")
+    return cfg, grid, chunk
+
+
+def run(task, policy_config, pparams_list: list, cfg: SweepConfig, labels: list | None = None,
         record=None, sweep_fn=None, progress=None) -> dict:
     """Evaluate every grid point of ``cfg`` for policies of one architecture and shape.
 
@@ -219,8 +229,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
       task: the Task (its architecture fixes the controller).
       policy_config: the policies' PolicyConfig (shared).
       pparams_list: the policies' params; more than one needs a ``checkpoint`` axis (added if missing).
-      cfg: the sweep.
-      controller_config: base gains (published if None).
+      cfg: the sweep (:func:`plan`).
       labels: names of the policies for the table (``0, 1, ...`` if None).
       record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
       sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and
@@ -235,14 +244,8 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     n_ckpt = len(pparams_list)
     if n_ckpt < 1:
         raise ValueError("run: no policy given")
-    if n_ckpt > 1 and "checkpoint" not in cfg.names:
-        cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(n_ckpt))),) + tuple(cfg.axes))
-    grid = make_grid(task, cfg, controller_config, checkpoints=n_ckpt)
+    cfg, grid, chunk = plan(task, cfg, n_ckpt)
     G, N = len(cfg.points), cfg.rollouts
-    chunk = rollout.default_chunk(task.backend, G * N, cfg.chunk)
-    if (G * N) % chunk:
-        raise ValueError(f"points x seeds x envs = {G} x {cfg.seeds} x {cfg.envs} is not a multiple of "
-                         f"chunk = {chunk}")
     stacked = n_ckpt > 1
     pparams = stack_params(pparams_list) if stacked else pparams_list[0]
     step = (lambda t, done, n: progress("step", int(t), int(done), int(n))) if progress else None
