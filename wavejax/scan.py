@@ -171,17 +171,6 @@ SCAN_COLUMNS = ("member", "seed", "lr_max", "lr_min", "weight_decay", "dropout",
                 "rollout_success", "rollout_nan")
 
 
-def point_label(point: dict) -> str:
-    """A grid point as a column name: ``gains.b=50,latency=3``."""
-    def text(value):
-        value = sweep.plain(value)
-        if isinstance(value, list):
-            return ":".join(f"{x:g}" for x in value)
-        return f"{value:g}" if isinstance(value, float) else str(value)
-
-    return ",".join(f"{name}={text(value)}" for name, value in point.items())
-
-
 def rows(result: dict, eval_cfg=None) -> list[dict]:
     """One row per member of ``scan``'s result: its hyperparameters, final training and validation
     loss, rollout success (the mean over the evaluation grid and seeds x environments; per grid point too
@@ -195,7 +184,7 @@ def rows(result: dict, eval_cfg=None) -> list[dict]:
             row["rollout_success"] = float(np.mean(by_point))
             row["rollout_nan"] = m["rollout_nan"]
             if eval_cfg is not None and eval_cfg.axes:
-                row["rollout_success_by_point"] = {point_label(q): v for q, v in zip(eval_cfg.points, by_point)}
+                row["rollout_success_by_point"] = {sweep.point_label(q): v for q, v in zip(eval_cfg.points, by_point)}
         else:
             row["rollout_success"] = row["rollout_nan"] = None
         row["checkpoint"] = m.get("checkpoint")

@@ -342,8 +342,16 @@ def to_csv(rows: list[dict]) -> str:
 
 
 def axis_text(value) -> str:
-    """An axis value as a table cell or tick label: a vector as ``a:b``."""
-    return ":".join(f"{x:g}" for x in value) if isinstance(value, (list, tuple)) else str(value)
+    """An axis value as a table cell or label: ``50``, ``0.021``, ``True``, a label as it is, a vector as ``a:b``."""
+    if isinstance(value, str):
+        return value
+    value = plain(value)
+    return ":".join(map(axis_text, value)) if isinstance(value, list) else str(value).removesuffix(".0")
+
+
+def point_label(point: dict, sep: str = ",") -> str:
+    """A grid point as a name (a column's, a legend's): ``gains.b=50,latency=3``."""
+    return sep.join(f"{name}={axis_text(value)}" for name, value in point.items())
 
 
 def save(out_dir, result: dict, meta: dict | None = None) -> dict:
@@ -394,7 +402,7 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
             xs = [axis_text(r[xa]) if isinstance(r[xa], (list, str, bool)) else r[xa] for r in rs]
             ax.errorbar(xs, [r["mean"] for r in rs], yerr=[0 if np.isnan(r["sd"]) else r["sd"] for r in rs],
                         marker="o", capsize=3,
-                        label=", ".join(f"{a}={axis_text(v)}" for a, v in zip(rest, name)) or None)
+                        label=point_label(dict(zip(rest, name)), ", ") or None)
         if rest:
             ax.legend(fontsize=8)
         ax.set_xlabel(xa)
