@@ -43,7 +43,7 @@ ERRORS = [
     (["--axis", "gains.q=1"], "sweep axis 'gains.q' is unknown; allowed:"),
     (["--axis", "checkpoint=0"], "--axis checkpoint: a scan's members are its checkpoint axis"),
     (["--hyper", "seed=0,1", *EVAL[:-4], "--chunk", "3"],
-     "--chunk = 3 must divide members x points x seeds x envs = 2 x 2 x 2 x 1 = 8"),
+     "points (2 checkpoint x 2 gains.b) x seeds x envs = 4 x 2 x 1 = 8 is not a multiple of chunk = 3"),
     (["--envs", "0", "--axis", "gains.b=50"], "--axis needs rollouts: --envs >= 1"),
 ]
 

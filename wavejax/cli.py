@@ -29,11 +29,15 @@ _WAKEUP: list = []
 
 # --- printing -----------------------------------------------------------------------------------------
 
-def _print_row(row):
-    parts = [f"epoch {row['epoch']:5d}", f"loss {row['loss']:.4f}"]
+def _print_row(row, epochs: int | None = None):
+    """A training epoch's line (``epochs``: of how many); a scan's row holds a loss per member."""
+    losses = lambda x: " ".join(f"{v:.4f}" for v in (x if isinstance(x, list) else [x]))
+    parts = [f"epoch {row['epoch']:5d}" + (f"/{epochs}" if epochs else ""), f"loss {losses(row['loss'])}"]
     if "val_loss" in row:
-        parts.append(f"val {row['val_loss']:.4f}")
-    parts += [f"lr {row['lr']:.2e}", f"{row['seconds']:.2f} s"]
+        parts.append(f"val {losses(row['val_loss'])}")
+    if "lr" in row:
+        parts.append(f"lr {row['lr']:.2e}")
+    parts.append(f"{row['seconds']:.2f} s")
     if "rollout_success" in row:
         parts.append(f"rollout success {row['rollout_success']:.2f} (NaN {row['rollout_nan']})")
     print("  ".join(parts), flush=True)
@@ -276,40 +280,21 @@ def cmd_scan(args) -> int:
     tcfg, pcfg = _train_configs(args)
     wio.check_output_dir(args.out, "--out")
     members = scan_lib.grid_members(tcfg, [scan_lib.parse_hyper(h) for h in args.hyper or []], args.lr_min_ratio)
-    scan_lib.scan_members(tcfg, pcfg, members)  # every member's configs are valid before anything runs
-    eval_cfg, total = None, 0
     if args.envs:
         eval_cfg = _sweep_config(args)
-        if "checkpoint" in eval_cfg.names:
-            raise ValueError("--axis checkpoint: a scan's members are its checkpoint axis")
-        total = len(members) * len(eval_cfg.points) * eval_cfg.seeds * eval_cfg.envs
-        if args.chunk and total % min(args.chunk, total):
-            raise ValueError(f"--chunk = {args.chunk} must divide members x points x seeds x envs = "
-                             f"{len(members)} x {len(eval_cfg.points)} x {eval_cfg.seeds} x {eval_cfg.envs} "
-                             f"= {total}")
-        sweep_lib.make_grid(tasks.make(tcfg.task, arch=tcfg.arch), eval_cfg, checkpoints=len(members))
     elif args.axis:
         raise ValueError("--axis needs rollouts: --envs >= 1")
     else:
-        tcfg = config_lib.replace(tcfg, eval_envs=0)
+        eval_cfg, tcfg = None, config_lib.replace(tcfg, eval_envs=0)
     print(f"scanning {len(members)} {tcfg.arch} member(s) on {tcfg.task} from {tcfg.data.dataset} -> {tcfg.out}: "
           f"{tcfg.schedule.epochs} epochs on {_where()}, rollouts in {_backend_name(args.backend)}", flush=True)
-    t_start = time.perf_counter()
-    clock = [t_start]
-
-    def progress(row):
-        now = time.perf_counter()
-        parts = [f"epoch {row['epoch']:5d}/{tcfg.schedule.epochs}", "loss " + " ".join(f"{x:.4f}" for x in row["loss"])]
-        if "val_loss" in row:
-            parts.append("val " + " ".join(f"{x:.4f}" for x in row["val_loss"]))
-        print("  ".join(parts + [f"{now - clock[0]:.2f} s"]), flush=True)
-        clock[0] = now
-
     if eval_cfg is not None:
-        print(f"then {total} rollouts: {len(eval_cfg.points)} grid point(s) x {eval_cfg.seeds} seeds x "
-              f"{eval_cfg.envs} environments per member", flush=True)
-    result = scan_lib.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, progress=progress, backend=args.backend)
-    rows = scan_lib.rows(result, eval_cfg)
+        print(f"then {len(members) * len(eval_cfg.points) * eval_cfg.rollouts} rollouts: {len(eval_cfg.points)} "
+              f"grid point(s) x {eval_cfg.seeds} seeds x {eval_cfg.envs} environments per member", flush=True)
+    t_start = time.perf_counter()
+    result = scan_lib.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, backend=args.backend,
+                           progress=lambda row: _print_row(row, tcfg.schedule.epochs))
+    rows = result["members"]
     report = {**_provenance(args), **config_lib.run_config(tcfg, result["policy_config"]),
               "evaluation": sweep_lib.config_dict(eval_cfg) if eval_cfg else None, "members": rows,
               "history": result["history"], "steps_per_epoch": result["steps_per_epoch"],

@@ -3,7 +3,7 @@ evaluated with one sweep over the stacked members and tabulated.
 
 A member is a dict over :data:`SCAN_FIELDS` (seed, learning rates, weight decay, dropout: traced values);
 what changes shapes (sizes, context) is one scan per config. :func:`grid_members` makes the product of
-``--hyper`` axes; :func:`scan` trains and evaluates; :func:`rows`, :func:`to_csv` and :func:`format_table`
+``--hyper`` axes; :func:`scan` trains, evaluates and tabulates; :func:`to_csv` and :func:`format_table`
 report.
 """
 
@@ -55,25 +55,34 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
     Each step's examples are split over :func:`data_devices` devices, as in ``train``.
     Runs ``schedule.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
-    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``; ``evaluation.eval_envs`` fresh
-    environments of one seed if None; skipped if that is 0) and, with ``tcfg.out``, writes each member's
-    checkpoint to ``out/member_<i>/last.ckpt``. The rollouts run on ``backend`` (``wavejax.physics``).
+    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``, checked before the training;
+    ``evaluation.eval_envs`` fresh environments of one seed if None; skipped if that is 0) and, with
+    ``tcfg.out``, writes each member's checkpoint to ``out/member_<i>/last.ckpt``. The rollouts run on
+    ``backend`` (``wavejax.physics``).
 
     Returns:
-      ``{"members": [{"hyper", "val_loss", "loss", "rollout_success", "checkpoint", ...}], "history",
-      "seconds"}``; ``history`` has per-epoch ``loss`` and ``val_loss`` lists over members.
+      ``{"members": [row, ...], "history", "seconds", ...}``: a member's row holds its hyperparameters, final
+      ``loss`` and ``val_loss``, ``rollout_success`` (the mean over the grid's points and its seeds x
+      environments; ``rollout_success_by_point`` too when the grid has axes), ``rollout_nan`` and
+      ``checkpoint`` (None where not done); ``history`` has per-epoch ``loss`` and ``val_loss`` lists over
+      members.
     """
     if not members:
         raise ValueError("scan: no members")
     tcfg, task, pcfg, seq_train, seq_val, norm, manifest = train.prepare(
         config_lib.replace(tcfg, split_seed=tcfg.split), pcfg, backend)
     cfgs = scan_members(tcfg, pcfg, members)
+    if eval_cfg is None and tcfg.evaluation.eval_envs:
+        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.evaluation.eval_envs)
+    if eval_cfg is not None:
+        if "checkpoint" in eval_cfg.names:
+            raise ValueError("--axis checkpoint: a scan's members are its checkpoint axis")
+        sweep.plan(task, eval_cfg, len(cfgs))
     plan = train.epoch_plan(tcfg, pcfg, seq_train)
     steps, epochs = plan.steps, tcfg.schedule.epochs
     obs_dim = int(seq_train.obs.shape[-1])
     roots = [jax.random.key(t.seed) for t, _ in cfgs]
-    stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-    params = stack([policy.init(pcfg, jax.random.fold_in(r, 1 << 30), obs_dim, norm) for r in roots])
+    params = sweep.stack_params([policy.init(pcfg, jax.random.fold_in(r, 1 << 30), obs_dim, norm) for r in roots])
     opt = jax.vmap(optim.init)(params)
     hp = train.Hyper(*(jnp.asarray(x, jnp.float32) for x in zip(*[train.hyper(t, p) for t, p in cfgs])))
     mesh = train.data_mesh(tcfg)
@@ -83,46 +92,46 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     val_fn = (jax.jit(jax.vmap(train.make_val_fn(pcfg, seq_val, min(tcfg.schedule.batch, 256))))
               if seq_val is not None else None)
     history = []
-    t0 = time.perf_counter()
+    t_start = time.perf_counter()
     for epoch in range(epochs):
+        t0 = time.perf_counter()
         keys = jnp.stack([jax.random.fold_in(r, epoch) for r in roots])
         params, opt, m = epoch_fn(params, opt, keys, hp)
         row = {"epoch": epoch + 1, "loss": np.asarray(m["loss"]).tolist()}
         if val_fn is not None:
             row["val_loss"] = np.asarray(val_fn(params)).tolist()
+        row["seconds"] = round(time.perf_counter() - t0, 3)
         history.append(row)
         if progress:
             progress(row)
-    seconds = time.perf_counter() - t0
+    seconds = time.perf_counter() - t_start
     params, opt = parallel.unreplicate((params, opt), mesh)
-    unstack = lambda i: jax.tree.map(lambda x: x[i], params)
-    out = []
+    member = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
+    swept = sweep.run(task, pcfg, [member(params, i) for i in range(len(cfgs))], eval_cfg)["rows"] if eval_cfg else []
+    rows = []
     for i, (t, p) in enumerate(cfgs):
-        out.append({"hyper": {"seed": t.seed, **train.hyper(t, p)._asdict()},
-                    "loss": history[-1]["loss"][i], "val_loss": history[-1]["val_loss"][i] if val_fn else None})
-    if eval_cfg is None and tcfg.evaluation.eval_envs:
-        eval_cfg = sweep.SweepConfig(seeds=1, envs=tcfg.evaluation.eval_envs)
-    if eval_cfg is not None:
-        res = sweep.run(task, pcfg, [unstack(i) for i in range(len(cfgs))], eval_cfg)
-        for i, o in enumerate(out):
-            rows = [r for r in res["rows"] if r.get("checkpoint", 0) == i]
-            o["rollout_success"] = rows[0]["mean"] if len(rows) == 1 else [r["mean"] for r in rows]
-            o["rollout_nan"] = sum(r["nan_episodes"] for r in rows)
-    if tcfg.out:
-        for i, (t, p) in enumerate(cfgs):
-            path = Path(tcfg.out) / f"member_{i}" / "last.ckpt"
-            opt_i = jax.tree.map(lambda x: x[i], opt)
+        row = {"member": i, "seed": t.seed, **train.hyper(t, p)._asdict(), "loss": history[-1]["loss"][i],
+               "val_loss": history[-1]["val_loss"][i] if val_fn else None, "rollout_success": None,
+               "rollout_nan": None, "checkpoint": None}
+        points = [r for r in swept if r.get("checkpoint", 0) == i]  # its rows, in the grid's order
+        if points:
+            row["rollout_success"] = float(np.mean([r["mean"] for r in points]))
+            row["rollout_nan"] = sum(r["nan_episodes"] for r in points)
+            if eval_cfg.axes:
+                row["rollout_success_by_point"] = {sweep.point_label(q): r["mean"]
+                                                   for q, r in zip(eval_cfg.points, points)}
+        if tcfg.out:
+            row["checkpoint"] = str(Path(tcfg.out) / f"member_{i}" / "last.ckpt")
             meta = {"epoch": epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
                                                       ({"val_loss": h["val_loss"][i]} if val_fn else {})
                                                       for h in history],
                     "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                     "device": str(jax.devices()[0])}
-            checkpoint.save(path, config=config_lib.run_config(t, p), params=unstack(i),
-                            opt_state=train.opt_to_dict(opt_i), dataset=manifest["sha256"], metadata=meta)
-            out[i]["checkpoint"] = str(path)
-    return {"members": out, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
-            "data_devices": train.data_devices(tcfg),
-            "params": params, "policy_config": pcfg, "task": task}
+            checkpoint.save(row["checkpoint"], config=config_lib.run_config(t, p), params=member(params, i),
+                            opt_state=train.opt_to_dict(member(opt, i)), dataset=manifest["sha256"], metadata=meta)
+        rows.append(row)
+    return {"members": rows, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
+            "data_devices": train.data_devices(tcfg), "params": params, "policy_config": pcfg, "task": task}
 
 
 def parse_hyper(text: str):
@@ -171,27 +180,6 @@ SCAN_COLUMNS = ("member", "seed", "lr_max", "lr_min", "weight_decay", "dropout",
                 "rollout_success", "rollout_nan")
 
 
-def rows(result: dict, eval_cfg=None) -> list[dict]:
-    """One row per member of ``scan``'s result: its hyperparameters, final training and validation
-    loss, rollout success (the mean over the evaluation grid and seeds x environments; per grid point too
-    when the evaluation has axes), NaN episodes and checkpoint."""
-    rows = []
-    for i, m in enumerate(result["members"]):
-        row = {"member": i, **m["hyper"], "loss": m["loss"], "val_loss": m["val_loss"]}
-        if "rollout_success" in m:
-            success = m["rollout_success"]
-            by_point = success if isinstance(success, list) else [success]
-            row["rollout_success"] = float(np.mean(by_point))
-            row["rollout_nan"] = m["rollout_nan"]
-            if eval_cfg is not None and eval_cfg.axes:
-                row["rollout_success_by_point"] = {sweep.point_label(q): v for q, v in zip(eval_cfg.points, by_point)}
-        else:
-            row["rollout_success"] = row["rollout_nan"] = None
-        row["checkpoint"] = m.get("checkpoint")
-        rows.append(row)
-    return rows
-
-
 def to_csv(rows: list[dict]) -> str:
     """The scan table as CSV: ``SCAN_COLUMNS``, a ``rollout_success[<point>]`` column per evaluation grid
     point if there are several, then ``checkpoint``."""
@@ -199,9 +187,9 @@ def to_csv(rows: list[dict]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(list(SCAN_COLUMNS) + [f"rollout_success[{p}]" for p in points] + ["checkpoint"])
-    for r in rows:
-        cells = [r[c] for c in SCAN_COLUMNS] + [r["rollout_success_by_point"][p] for p in points]
-        w.writerow(["" if c is None else c for c in cells + [r["checkpoint"]]])
+    for r in rows:  # csv writes None (not done) as an empty cell
+        by_point = [r["rollout_success_by_point"][p] for p in points]
+        w.writerow([r[c] for c in SCAN_COLUMNS] + by_point + [r["checkpoint"]])
     return buf.getvalue()
 
 
