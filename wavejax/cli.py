@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -202,10 +203,9 @@ def cmd_quickstart(args) -> int:
                              f"({', '.join(f'{k}: {have.get(k)!r} there, {config.get(k)!r} now' for k in differ)}); "
                              "pass --fresh to start it again, or choose another --out")
     if args.fresh:
-        for name in ["quickstart.json", *(f"eval_{a}.json" for a in args.arch)]:
-            (root / name).unlink(missing_ok=True)
-    root.mkdir(parents=True, exist_ok=True)
-    wio.write_json(stamp, {"config": config})
+        for arch in args.arch:
+            (root / f"eval_{arch}.json").unlink(missing_ok=True)
+    wio.write_json(stamp, {"config": config})  # (the write makes the folder)
     t_start = time.perf_counter()
     rows, datasets, trained, written = [], {}, {}, []
     tag = "" if args.attention == "window" else f"_{args.attention}"  # its own run folders in the same --out
@@ -339,14 +339,17 @@ def _finish(p, func, physics_for: str | None = None) -> None:
     p.set_defaults(func=func)
 
 
-def _add_rollouts(p, seeds: int, envs: int, least_envs: int = 1, horizon: str | None = None) -> None:
-    """An evaluation's options: --seeds x --envs rollouts, --chunk at once, and --horizon steps per ``horizon``."""
-    p.add_argument("--seeds", type=_count("--seeds"), default=seeds,
-                   help="evaluation seeds, each a set of fixed environments")
-    p.add_argument("--envs", type=_count("--envs", least_envs), default=envs,
-                   help="environments per seed" + (" (0: no rollouts)" if least_envs == 0 else ""))
+def _add_rollouts(p, seeds: int | None, envs: int = 0, least_envs: int = 1, horizon: str | None = None,
+                  chunk: str = "rollouts") -> None:
+    """Rollouts' options: --seeds x --envs of them (where ``seeds``), --chunk (``chunk``) at once, and --horizon
+    steps per ``horizon``."""
+    if seeds:
+        p.add_argument("--seeds", type=_count("--seeds"), default=seeds,
+                       help="evaluation seeds, each a set of fixed environments")
+        p.add_argument("--envs", type=_count("--envs", least_envs), default=envs,
+                       help="environments per seed" + (" (0: no rollouts)" if least_envs == 0 else ""))
     p.add_argument("--chunk", type=_count("--chunk"), default=None,
-                   help="rollouts run at once (None: the backend's default)")
+                   help=f"{chunk} run at once (None: the backend's default)")
     if horizon:
         p.add_argument("--horizon", type=_count("--horizon"), default=None,
                        help=f"policy steps per {horizon} (None: the task's)")
@@ -401,10 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace a dataset that --out already holds")
     p.add_argument("--seed", type=int, default=0, help="episode i runs from fold_in(key(seed), i)")
     p.add_argument("--batch", type=_count("--batch"), default=64, help="episodes simulated per compiled call")
-    p.add_argument("--chunk", type=_count("--chunk"), default=None,
-                   help="episodes run at once inside a batch (None: the backend's default)")
-    p.add_argument("--horizon", type=_count("--horizon"), default=None,
-                   help="policy steps per episode (None: the task's)")
+    _add_rollouts(p, None, horizon="episode", chunk="episodes inside a batch")
     p.add_argument("--arch", default="WA", choices=sorted(a for a, x in architectures.ARCHITECTURES.items()
                                                    if x.controller in architectures.WAVE_CONTROLLERS),
                    help="whose slave controller the robot runs while teleoperated: WA (impedance; its "
@@ -471,23 +471,18 @@ def _exit_promptly_on_interrupt() -> None:
     signal.set_wakeup_fd(send.fileno(), warn_on_full_buffer=False)
 
     def watch():
-        while True:
-            try:
-                got = recv.recv(64)
-            except OSError:
-                return
-            if not got:      # the socket closed: the process is ending
-                return
-            if signal.SIGINT in got:
-                break
+        try:
+            while signal.SIGINT not in (got := recv.recv(64)):
+                if not got:  # the socket closed: the process is ending
+                    return
+        except OSError:
+            return
         deadline = time.monotonic() + INTERRUPT_GRACE
         while wio.IN_PROGRESS and time.monotonic() < deadline:
             time.sleep(0.02)
         for tmp in list(wio.IN_PROGRESS):
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
-            except OSError:
-                pass
         print("\nwavejax: interrupted", file=sys.stderr, flush=True)
         os._exit(130)
 
