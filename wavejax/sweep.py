@@ -56,9 +56,8 @@ class SweepConfig(evaluate.EvalConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        names = [a[0] for a in self.axes]
-        if len(set(names)) != len(names):
-            raise ValueError(f"SweepConfig.axes names {names} repeat an axis")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"SweepConfig.axes names {list(self.names)} repeat an axis")
         for name, values in self.axes:
             if len(values) < 1:
                 raise ValueError(f"SweepConfig.axes {name!r} has no values")
@@ -81,20 +80,6 @@ class Grid(NamedTuple):
     latency: jax.Array       # (G,) float32 [ticks]
     interpolate: jax.Array   # (G,) bool
     checkpoint: jax.Array    # (G,) int32 index into the stacked policy params
-
-
-def _check_axis(name: str, ranges_fields: tuple) -> None:
-    gain_fields = [f.name for f in dataclasses.fields(controllers.ControllerConfig) if f.name != "loop"]
-    if name in SPECIAL_AXES:
-        return
-    group, _, field = name.partition(".")
-    if group == "gains" and (field in gain_fields or field in GAIN_ALIASES):
-        return
-    if group == "ranges" and field in ranges_fields:
-        return
-    raise ValueError(
-        f"sweep axis {name!r} is unknown; allowed: {list(SPECIAL_AXES)}, "
-        f"gains.<{'|'.join(sorted(GAIN_ALIASES) + gain_fields)}>, ranges.<{'|'.join(ranges_fields)}>")
 
 
 def parse_axis(text: str):
@@ -128,8 +113,14 @@ def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
     """
     base_cc = controllers.ControllerConfig(loop=task.loop)
     base_ranges = task.spec.default_ranges()
+    gains = sorted(GAIN_ALIASES) + [f.name for f in dataclasses.fields(base_cc) if f.name != "loop"]
     for name in cfg.names:
-        _check_axis(name, base_ranges._fields)
+        group, _, field = name.partition(".")
+        if not (name in SPECIAL_AXES or group == "gains" and field in gains
+                or group == "ranges" and field in base_ranges._fields):
+            raise ValueError(f"sweep axis {name!r} is unknown; allowed: {list(SPECIAL_AXES)}, "
+                             f"gains.<{'|'.join(gains)}>, ranges.<{'|'.join(base_ranges._fields)}>")
+
     def settings(point: dict) -> Grid:
         """One grid point's settings (unstacked)."""
         cc_changes, r_changes, special = {}, {}, {"latency": 0, "interpolate": task.arch.interpolate, "checkpoint": 0}
@@ -390,8 +381,7 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
                     color="white" if m < 0.6 else "black")
         ax.set_xticks(range(len(xs)), [axis_text(x) for x in xs])
         ax.set_yticks(range(len(ys)), [axis_text(y) for y in ys])
-        ax.set_xlabel(xa)
-        ax.set_ylabel(ya)
+        ax.set(xlabel=xa, ylabel=ya)
         fig.colorbar(im, ax=ax, label="success rate (mean over seeds)")
     else:
         xa, rest = varying[0], varying[1:]
@@ -401,13 +391,10 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
         for name, rs in series.items():
             xs = [axis_text(r[xa]) if isinstance(r[xa], (list, str, bool)) else r[xa] for r in rs]
             ax.errorbar(xs, [r["mean"] for r in rs], yerr=[0 if np.isnan(r["sd"]) else r["sd"] for r in rs],
-                        marker="o", capsize=3,
-                        label=point_label(dict(zip(rest, name)), ", ") or None)
+                        marker="o", capsize=3, label=point_label(dict(zip(rest, name)), ", ") or None)
         if rest:
             ax.legend(fontsize=8)
-        ax.set_xlabel(xa)
-        ax.set_ylabel("success rate (mean ± sd over seeds)")
-        ax.set_ylim(-0.05, 1.05)
+        ax.set(xlabel=xa, ylabel="success rate (mean ± sd over seeds)", ylim=(-0.05, 1.05))
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
