@@ -40,9 +40,8 @@ def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> 
         if bad:
             raise ValueError(f"scan member {i}: fields {bad} cannot be scanned; allowed: {list(SCAN_FIELDS)} "
                              "(sizes change shapes: loop over PolicyConfigs instead)")
-        t = config_lib.replace(tcfg, split_seed=tcfg.split, **{k: v for k, v in m.items() if k != "dropout"})
-        p = dataclasses.replace(pcfg, dropout=m.get("dropout", pcfg.dropout))
-        out.append((t, p))
+        out.append((config_lib.replace(tcfg, split_seed=tcfg.split, **{k: v for k, v in m.items() if k != "dropout"}),
+                    dataclasses.replace(pcfg, dropout=m.get("dropout", pcfg.dropout))))
     return out
 
 
@@ -122,8 +121,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
                                                    for q, r in zip(eval_cfg.points, points)}
         if tcfg.out:
             row["checkpoint"] = str(Path(tcfg.out) / f"member_{i}" / "last.ckpt")
-            meta = {"epoch": epochs, "history": [{"epoch": h["epoch"], "loss": h["loss"][i]} |
-                                                      ({"val_loss": h["val_loss"][i]} if val_fn else {})
+            meta = {"epoch": epochs, "history": [{k: v[i] if isinstance(v, list) else v for k, v in h.items()}
                                                       for h in history],
                     "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                     "device": str(jax.devices()[0])}
