@@ -80,7 +80,7 @@ def _sweep(task, two_policies):
     """16 points (checkpoint x b x latency x interpolation) x 2 seeds x 1 environment, final qpos recorded."""
     pcfg, pols = two_policies
     cfg = sweep.SweepConfig(axes=AXES, seeds=2, envs=1, chunk=8, horizon=HORIZON)
-    fn = sweep.make_sweep_fn(task, pcfg, cfg.chunk, HORIZON, stacked=True, measure=sweep.with_record(QPOS))
+    fn = sweep.make_sweep_fn(task, pcfg, cfg.chunk, HORIZON, stacked=True, record=QPOS)
     res = sweep.run(task, pcfg, pols, cfg, labels=["p1", "p2"], record=QPOS, sweep_fn=fn)
     points = [dict(checkpoint=c, **p) for c in (0, 1) for p in cfg.points]  # run() adds the checkpoint axis
     return cfg, res, points, fn

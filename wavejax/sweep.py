@@ -151,22 +151,16 @@ def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *[settings(p) for p in cfg.points])
 
 
-def with_record(record=None):
-    """What :func:`run` keeps of an episode's final state: ((success, nan, policy steps taken),
-    ``record(state)``, or None without ``record``)."""
-    return lambda ts: ((ts.success, ts.nan, ts.t), record(ts) if record else None)
-
-
 def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
-                  measure=None, progress=None):
-    """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
+                  record=None, progress=None):
+    """Jitted ``(grid, point index (B,), keys (B,), policy params) -> ((success, nan, policy steps taken),
+    record(final state) or None)`` over (B,).
 
     With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
     otherwise one policy is shared by every rollout (no checkpoint axis to gather from).
-    ``measure`` maps one episode's final TaskState to what is kept (``with_record()`` if None, as :func:`run`
-    needs); ``progress``: see ``rollout.run_until_done_batch``.
+    ``record``: optional ``TaskState -> pytree``; ``progress``: see ``rollout.run_until_done_batch``.
     """
-    measure = measure or with_record()
+    measure = lambda ts: ((ts.success, ts.nan, ts.t), record(ts) if record else None)
 
     def fn(grid: Grid, idx, keys, pparams):
         def setup(g):
@@ -223,8 +217,8 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig, labels: list 
       cfg: the sweep (:func:`plan`).
       labels: names of the policies for the table (``0, 1, ...`` if None).
       record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
-      sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and
-        ``with_record(record)``): sweeps of the same grid size then skip tracing and compiling again.
+      sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and record):
+        sweeps of the same grid size then skip tracing and compiling again.
       progress: hears of the phases, as ``evaluate.evaluate``'s does.
 
     Returns:
@@ -240,7 +234,7 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig, labels: list 
     stacked = n_ckpt > 1
     pparams = stack_params(pparams_list) if stacked else pparams_list[0]
     step = (lambda t, done, n: progress("step", int(t), int(done), int(n))) if progress else None
-    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, with_record(record), step)
+    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, record, step)
     idx = jnp.repeat(jnp.arange(G, dtype=jnp.int32), N)
     keys = jnp.tile(evaluate.env_keys(cfg.seeds, cfg.envs), G)
     t0 = time.perf_counter()
