@@ -13,7 +13,6 @@ CPU and MJX on a GPU). Bad arguments are a ValueError naming the field before an
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Callable
 
 import wavejax.collect as collect_lib
@@ -36,28 +35,20 @@ def make_task(name: str, arch: str = "WA", backend: str = "auto", **kwargs) -> t
     return tasks.make(name, arch=arch, backend=backend, **kwargs)
 
 
-def check_dataset_out(out, force: bool) -> Path:
-    """``out`` as a dataset folder to write: a ValueError now if it holds a dataset already (unless
-    ``force``), or cannot be written."""
-    out = wio.check_output_dir(out, "out")
-    if (out / "manifest.json").exists() and not force:
-        raise ValueError(f"out = {str(out)!r} holds a dataset already; pass force=True (--force) to replace it, "
-                         "or choose another folder")
-    return out
-
-
 def collect_demos(task: str, demos: int, out, arch: str = "WA", backend: str = "auto", seed: int = 0,
                   batch: int = 64, chunk: int | None = None, horizon: int | None = None,
                   physics: dict | None = None, force: bool = False, progress: Callable | None = None):
     """Collect ``demos`` teleoperated demonstrations of ``task`` into the dataset folder ``out`` (see
-    ``collect.collect_dataset``); an existing dataset there is refused unless ``force``.
+    ``collect.collect_dataset``); an existing dataset there is refused unless ``force``, before any work.
 
     Returns (manifest, ``collect.CollectStats``).
     """
-    tasks.entry(task)
     if demos < 1:
         raise ValueError(f"demos = {demos}; must be >= 1")
-    check_dataset_out(out, force)
+    path = wio.check_output_dir(out, "out")
+    if (path / "manifest.json").exists() and not force:
+        raise ValueError(f"out = {str(path)!r} holds a dataset already; pass force=True (--force) to replace it, "
+                         "or choose another folder")
     return collect_lib.collect_dataset(out, task, demos, arch=arch, seed=seed, batch=batch, chunk=chunk,
                                        horizon=horizon, progress=progress, physics=physics, backend=backend)
 

@@ -128,9 +128,6 @@ def _evaluate(args, checkpoint, arch: str, json) -> dict:
 # --- the verbs ----------------------------------------------------------------------------------------
 
 def cmd_collect(args) -> int:
-    if args.chunk and args.batch % args.chunk:
-        raise ValueError(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
-    api.check_dataset_out(args.out, args.force)
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation (slave "
           f"{architectures.get(args.arch).controller}, batch {args.batch}, physics in {_backend_name(args.backend)}, "
           f"{_where()}); the first batch compiles first", flush=True)
