@@ -44,7 +44,7 @@ ERRORS = [
     (["--axis", "gains.q=1"], "sweep axis 'gains.q' is unknown; allowed:"),
     (["--axis", "checkpoint=0"], "--axis checkpoint: a scan's members are its checkpoint axis"),
     (["--hyper", "seed=0,1", *EVAL[:-4], "--chunk", "3"],
-     "--chunk = 3 must divide members x points x seeds x envs = 2 x 2 x 2 x 1 = 8"),
+     "points (2 checkpoint x 2 gains.b) x seeds x envs = 4 x 2 x 1 = 8 is not a multiple of chunk = 3"),
     (["--envs", "0", "--axis", "gains.b=50"], "--axis needs rollouts: --envs >= 1"),
 ]
 
@@ -287,7 +287,7 @@ def test_evaluation_reports_its_phases_as_it_goes(capsys):
     steps = [e[1] for e in events[1:]]   # each device's chunk reports its own steps, interleaved
     assert all(e[0] == "step" for e in events[1:]) and min(steps) == 1 and max(steps) == result["mean_steps"]
     assert result["compile_seconds"] > 0 and result["rollouts"] == 2
-    printer = cli.EvalProgress(2, 250)
-    printer("compiled", 3.0)
+    printer = cli.EvalProgress()
+    printer("compiled", 3.0, 2, 250)
     printer("step", 250, 2, 2)
     assert "compiled in 3 s; running 2 rollouts" in capsys.readouterr().out

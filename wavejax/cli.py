@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -29,30 +30,34 @@ _WAKEUP: list = []
 
 # --- printing -----------------------------------------------------------------------------------------
 
-def _print_row(row):
-    parts = [f"epoch {row['epoch']:5d}", f"loss {row['loss']:.4f}"]
+def _print_row(row, epochs: int | None = None):
+    """A training epoch's line (``epochs``: of how many); a scan's row holds a loss per member."""
+    losses = lambda x: " ".join(f"{v:.4f}" for v in (x if isinstance(x, list) else [x]))
+    parts = [f"epoch {row['epoch']:5d}" + (f"/{epochs}" if epochs else ""), f"loss {losses(row['loss'])}"]
     if "val_loss" in row:
-        parts.append(f"val {row['val_loss']:.4f}")
-    parts += [f"lr {row['lr']:.2e}", f"{row['seconds']:.2f} s"]
+        parts.append(f"val {losses(row['val_loss'])}")
+    if "lr" in row:
+        parts.append(f"lr {row['lr']:.2e}")
+    parts.append(f"{row['seconds']:.2f} s")
     if "rollout_success" in row:
         parts.append(f"rollout success {row['rollout_success']:.2f} (NaN {row['rollout_nan']})")
     print("  ".join(parts), flush=True)
 
 
 class EvalProgress:
-    """Prints an evaluation's phases: when it compiled, then a line that updates (at most twice a second)
-    with the policy step reached and an estimate of the time left."""
+    """Prints an evaluation's phases (``evaluate.evaluate``'s, or each of a sweep's groups): when it compiled,
+    then a line that updates (at most twice a second) with the policy step reached and an estimate of the
+    time left."""
 
-    def __init__(self, rollouts: int, horizon: int):
-        self.rollouts, self.horizon = rollouts, horizon
-        self.t0 = self.shown = time.perf_counter()
+    def __init__(self):
         self.lock = threading.Lock()
 
     def __call__(self, event, *values):
         with self.lock:
             now = time.perf_counter()
             if event == "compiled":
-                print(f"  compiled in {values[0]:.0f} s; running {self.rollouts} rollouts", flush=True)
+                seconds, rollouts, self.horizon = values
+                print(f"  compiled in {seconds:.0f} s; running {rollouts} rollouts", flush=True)
                 self.t0 = self.shown = now
                 return
             step = values[0]  # then the episodes done and the batch: not shown
@@ -110,9 +115,9 @@ def _collect(args, task: str, demos: int, out, arch: str, **kwargs):
     return result
 
 
-def _evaluate(args, checkpoint, task: str, arch: str, json) -> dict:
+def _evaluate(args, checkpoint, arch: str, json) -> dict:
     """The protocol on ``checkpoint`` executed as ``arch``, its phases printed as it goes, then its table."""
-    progress = EvalProgress(args.seeds * args.envs, tasks.make(task, arch=arch).horizon)
+    progress = EvalProgress()
     result = api.evaluate_checkpoint(checkpoint, args.seeds, args.envs, backend=args.backend, arch=arch,
                                      physics=args.physics, chunk=args.chunk, json=json, progress=progress)
     progress.close()
@@ -123,9 +128,6 @@ def _evaluate(args, checkpoint, task: str, arch: str, json) -> dict:
 # --- the verbs ----------------------------------------------------------------------------------------
 
 def cmd_collect(args) -> int:
-    if args.chunk and args.batch % args.chunk:
-        raise ValueError(f"--batch = {args.batch} must be a multiple of --chunk = {args.chunk}")
-    api.check_dataset_out(args.out, args.force)
     print(f"collecting {args.demos} {args.task} demonstrations by wave teleoperation (slave "
           f"{architectures.get(args.arch).controller}, batch {args.batch}, physics in {_backend_name(args.backend)}, "
           f"{_where()}); the first batch compiles first", flush=True)
@@ -172,7 +174,7 @@ def cmd_evaluate(args) -> int:
     tcfg, _, _ = api.load_policy(args.checkpoint)
     print(f"evaluating {args.checkpoint} ({tcfg.task} {tcfg.arch}): {args.seeds} seeds x {args.envs} environments, "
           f"physics in {_backend_name(args.backend)}, {_where()}; compiling, then running", flush=True)
-    _evaluate(args, args.checkpoint, tcfg.task, tcfg.arch, args.json)
+    _evaluate(args, args.checkpoint, tcfg.arch, args.json)
     if args.json:
         print(f"wrote {args.json}")
     return 0
@@ -198,10 +200,9 @@ def cmd_quickstart(args) -> int:
                              f"({', '.join(f'{k}: {have.get(k)!r} there, {config.get(k)!r} now' for k in differ)}); "
                              "pass --fresh to start it again, or choose another --out")
     if args.fresh:
-        for name in ["quickstart.json", *(f"eval_{a}.json" for a in args.arch)]:
-            (root / name).unlink(missing_ok=True)
-    root.mkdir(parents=True, exist_ok=True)
-    wio.write_json(stamp, {"config": config})
+        for arch in args.arch:
+            (root / f"eval_{arch}.json").unlink(missing_ok=True)
+    wio.write_json(stamp, {"config": config})  # (the write makes the folder)
     t_start = time.perf_counter()
     rows, datasets, trained, written = [], {}, {}, []
     tag = "" if args.attention == "window" else f"_{args.attention}"  # its own run folders in the same --out
@@ -239,7 +240,7 @@ def cmd_quickstart(args) -> int:
         out_json = root / f"eval_{arch}{tag}.json"
         print(f"[3/3] evaluating {arch}: {args.seeds} seeds x {args.envs} environments; compiling, then running",
               flush=True)
-        rows.append(_evaluate(args, ckpt, "lift", arch, out_json))
+        rows.append(_evaluate(args, ckpt, arch, out_json))
         written += [ckpt, out_json]
     if len(rows) > 1:
         print()
@@ -254,20 +255,15 @@ def cmd_sweep(args) -> int:
     cfg = _sweep_config(args)
     print(f"sweeping {len(cfg.points)} grid points x {cfg.seeds} seeds x {cfg.envs} environments over "
           f"{len(args.checkpoints)} checkpoint(s), physics in {_backend_name(args.backend)}, {_where()}", flush=True)
-    printers = []
-
-    def step_progress(rollouts, horizon):
-        printers.append(EvalProgress(rollouts, horizon))
-        return printers[-1]
+    printer = EvalProgress()
 
     def group_done(r):
-        if printers:
-            printers[-1].close()
+        printer.close()
         print(f"  {r['arch']}: {r['points']} points, {r['rollouts']} rollouts, compile {r['compile_seconds']} s, "
               f"run {r['seconds']} s", flush=True)
 
     result = sweep_lib.sweep_checkpoints(args.checkpoints, cfg, backend=args.backend, progress=group_done,
-                                         step_progress=step_progress)
+                                         step_progress=printer)
     paths = sweep_lib.save(args.out, result, _provenance(args))
     print(sweep_lib.to_csv(result["rows"]), end="")
     if args.plot:
@@ -281,40 +277,21 @@ def cmd_scan(args) -> int:
     tcfg, pcfg = _train_configs(args)
     wio.check_output_dir(args.out, "--out")
     members = scan_lib.grid_members(tcfg, [scan_lib.parse_hyper(h) for h in args.hyper or []], args.lr_min_ratio)
-    scan_lib.scan_members(tcfg, pcfg, members)  # every member's configs are valid before anything runs
-    eval_cfg, total = None, 0
     if args.envs:
         eval_cfg = _sweep_config(args)
-        if "checkpoint" in eval_cfg.names:
-            raise ValueError("--axis checkpoint: a scan's members are its checkpoint axis")
-        total = len(members) * len(eval_cfg.points) * eval_cfg.seeds * eval_cfg.envs
-        if args.chunk and total % min(args.chunk, total):
-            raise ValueError(f"--chunk = {args.chunk} must divide members x points x seeds x envs = "
-                             f"{len(members)} x {len(eval_cfg.points)} x {eval_cfg.seeds} x {eval_cfg.envs} "
-                             f"= {total}")
-        sweep_lib.make_grid(tasks.make(tcfg.task, arch=tcfg.arch), eval_cfg, checkpoints=len(members))
     elif args.axis:
         raise ValueError("--axis needs rollouts: --envs >= 1")
     else:
-        tcfg = config_lib.replace(tcfg, eval_envs=0)
+        eval_cfg, tcfg = None, config_lib.replace(tcfg, eval_envs=0)
     print(f"scanning {len(members)} {tcfg.arch} member(s) on {tcfg.task} from {tcfg.data.dataset} -> {tcfg.out}: "
           f"{tcfg.schedule.epochs} epochs on {_where()}, rollouts in {_backend_name(args.backend)}", flush=True)
-    t_start = time.perf_counter()
-    clock = [t_start]
-
-    def progress(row):
-        now = time.perf_counter()
-        parts = [f"epoch {row['epoch']:5d}/{tcfg.schedule.epochs}", "loss " + " ".join(f"{x:.4f}" for x in row["loss"])]
-        if "val_loss" in row:
-            parts.append("val " + " ".join(f"{x:.4f}" for x in row["val_loss"]))
-        print("  ".join(parts + [f"{now - clock[0]:.2f} s"]), flush=True)
-        clock[0] = now
-
     if eval_cfg is not None:
-        print(f"then {total} rollouts: {len(eval_cfg.points)} grid point(s) x {eval_cfg.seeds} seeds x "
-              f"{eval_cfg.envs} environments per member", flush=True)
-    result = scan_lib.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, progress=progress, backend=args.backend)
-    rows = scan_lib.rows(result, eval_cfg)
+        print(f"then {len(members) * len(eval_cfg.points) * eval_cfg.rollouts} rollouts: {len(eval_cfg.points)} "
+              f"grid point(s) x {eval_cfg.seeds} seeds x {eval_cfg.envs} environments per member", flush=True)
+    t_start = time.perf_counter()
+    result = scan_lib.scan(tcfg, pcfg, members, eval_cfg=eval_cfg, backend=args.backend,
+                           progress=lambda row: _print_row(row, tcfg.schedule.epochs))
+    rows = result["members"]
     report = {**_provenance(args), **config_lib.run_config(tcfg, result["policy_config"]),
               "evaluation": sweep_lib.config_dict(eval_cfg) if eval_cfg else None, "members": rows,
               "history": result["history"], "steps_per_epoch": result["steps_per_epoch"],
@@ -359,14 +336,17 @@ def _finish(p, func, physics_for: str | None = None) -> None:
     p.set_defaults(func=func)
 
 
-def _add_rollouts(p, seeds: int, envs: int, least_envs: int = 1, horizon: str | None = None) -> None:
-    """An evaluation's options: --seeds x --envs rollouts, --chunk at once, and --horizon steps per ``horizon``."""
-    p.add_argument("--seeds", type=_count("--seeds"), default=seeds,
-                   help="evaluation seeds, each a set of fixed environments")
-    p.add_argument("--envs", type=_count("--envs", least_envs), default=envs,
-                   help="environments per seed" + (" (0: no rollouts)" if least_envs == 0 else ""))
+def _add_rollouts(p, seeds: int | None, envs: int = 0, least_envs: int = 1, horizon: str | None = None,
+                  chunk: str = "rollouts") -> None:
+    """Rollouts' options: --seeds x --envs of them (where ``seeds``), --chunk (``chunk``) at once, and --horizon
+    steps per ``horizon``."""
+    if seeds:
+        p.add_argument("--seeds", type=_count("--seeds"), default=seeds,
+                       help="evaluation seeds, each a set of fixed environments")
+        p.add_argument("--envs", type=_count("--envs", least_envs), default=envs,
+                       help="environments per seed" + (" (0: no rollouts)" if least_envs == 0 else ""))
     p.add_argument("--chunk", type=_count("--chunk"), default=None,
-                   help="rollouts run at once (None: the backend's default)")
+                   help=f"{chunk} run at once (None: the backend's default)")
     if horizon:
         p.add_argument("--horizon", type=_count("--horizon"), default=None,
                        help=f"policy steps per {horizon} (None: the task's)")
@@ -421,10 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace a dataset that --out already holds")
     p.add_argument("--seed", type=int, default=0, help="episode i runs from fold_in(key(seed), i)")
     p.add_argument("--batch", type=_count("--batch"), default=64, help="episodes simulated per compiled call")
-    p.add_argument("--chunk", type=_count("--chunk"), default=None,
-                   help="episodes run at once inside a batch (None: the backend's default)")
-    p.add_argument("--horizon", type=_count("--horizon"), default=None,
-                   help="policy steps per episode (None: the task's)")
+    _add_rollouts(p, None, horizon="episode", chunk="episodes inside a batch")
     p.add_argument("--arch", default="WA", choices=sorted(a for a, x in architectures.ARCHITECTURES.items()
                                                    if x.controller in architectures.WAVE_CONTROLLERS),
                    help="whose slave controller the robot runs while teleoperated: WA (impedance; its "
@@ -491,23 +468,18 @@ def _exit_promptly_on_interrupt() -> None:
     signal.set_wakeup_fd(send.fileno(), warn_on_full_buffer=False)
 
     def watch():
-        while True:
-            try:
-                got = recv.recv(64)
-            except OSError:
-                return
-            if not got:      # the socket closed: the process is ending
-                return
-            if signal.SIGINT in got:
-                break
+        try:
+            while signal.SIGINT not in (got := recv.recv(64)):
+                if not got:  # the socket closed: the process is ending
+                    return
+        except OSError:
+            return
         deadline = time.monotonic() + INTERRUPT_GRACE
         while wio.IN_PROGRESS and time.monotonic() < deadline:
             time.sleep(0.02)
         for tmp in list(wio.IN_PROGRESS):
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
-            except OSError:
-                pass
         print("\nwavejax: interrupted", file=sys.stderr, flush=True)
         os._exit(130)
 

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import io as wio, rollout
+from wavejax import rollout
 
 EVAL_ROOT = 20260612  # environments of the protocol: key(EVAL_ROOT) -> seed -> environment
 
@@ -81,8 +81,8 @@ def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, rewar
 def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None, progress=None) -> dict:
     """Run the protocol; returns the summary with timing (compile time reported apart).
 
-    ``progress``, if given, hears of the phases: ``progress("compiled", seconds)`` once the program is
-    compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
+    ``progress``, if given, hears of the phases: ``progress("compiled", seconds, rollouts, horizon)`` once the
+    program is compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
     params = params or task.default_params()
     chunk = rollout.default_chunk(task.backend, cfg.rollouts, cfg.chunk)
     if cfg.rollouts % chunk:
@@ -95,7 +95,7 @@ def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn
         eval_fn = make_eval_fn(task, params, policy_config, chunk, cfg.horizon, step).lower(keys, pparams).compile()
         compile_s = time.perf_counter() - t0
         if progress:
-            progress("compiled", compile_s)
+            progress("compiled", compile_s, cfg.rollouts, cfg.horizon or task.horizon)
     t0 = time.perf_counter()
     success, nan, steps, reward = jax.block_until_ready(eval_fn(keys, pparams))
     seconds = time.perf_counter() - t0
@@ -111,10 +111,7 @@ def format_table(rows: list[dict]) -> str:
     lines = [f"{'task':6} {'arch':8} {'success mean':>12} {'sd':>7} {'reward':>7} {'NaN':>4} {'rollouts':>8} "
              f"{'seconds':>8}"]
     for r in rows:
-        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {r.get('mean_reward', float('nan')):>7.3f} "
+        reward = r.get("mean_reward", np.nan)
+        lines.append(f"{r['task']:6} {r['arch']:8} {r['mean']:>12.3f} {r['sd']:>7.3f} {reward:>7.3f} "
                      f"{r['nan_episodes']:>4} {r['rollouts']:>8} {r['seconds']:>8.1f}")
     return "\n".join(lines)
-
-
-def save_json(path, result: dict) -> None:
-    wio.write_json(path, result)

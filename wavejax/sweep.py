@@ -56,9 +56,8 @@ class SweepConfig(evaluate.EvalConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        names = [a[0] for a in self.axes]
-        if len(set(names)) != len(names):
-            raise ValueError(f"SweepConfig.axes names {names} repeat an axis")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"SweepConfig.axes names {list(self.names)} repeat an axis")
         for name, values in self.axes:
             if len(values) < 1:
                 raise ValueError(f"SweepConfig.axes {name!r} has no values")
@@ -83,20 +82,6 @@ class Grid(NamedTuple):
     checkpoint: jax.Array    # (G,) int32 index into the stacked policy params
 
 
-def _check_axis(name: str, ranges_fields: tuple) -> None:
-    gain_fields = [f.name for f in dataclasses.fields(controllers.ControllerConfig) if f.name != "loop"]
-    if name in SPECIAL_AXES:
-        return
-    group, _, field = name.partition(".")
-    if group == "gains" and (field in gain_fields or field in GAIN_ALIASES):
-        return
-    if group == "ranges" and field in ranges_fields:
-        return
-    raise ValueError(
-        f"sweep axis {name!r} is unknown; allowed: {list(SPECIAL_AXES)}, "
-        f"gains.<{'|'.join(sorted(GAIN_ALIASES) + gain_fields)}>, ranges.<{'|'.join(ranges_fields)}>")
-
-
 def parse_axis(text: str):
     """``NAME=V1,V2,...`` -> (name, values); a vector value is ``a:b``, a flag ``true``/``false``."""
     if "=" not in text:
@@ -117,21 +102,25 @@ def parse_axis(text: str):
     return name, tuple(one(v) for v in values.split(",") if v)
 
 
-def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerConfig | None = None,
-              checkpoints: int = 1) -> Grid:
+def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
     """The traced settings of every grid point of ``cfg`` for ``task``.
 
     Args:
       task: a built Task (its default ranges are the base of ``ranges.*`` axes; its architecture holds or
         ramps where ``interpolate`` is not swept).
-      cfg: the sweep.
-      controller_config: the base gains (the published ones if None); ``loop`` must match the task's.
+      cfg: the sweep; the base gains are the published ones (an axis of one value sets another base).
       checkpoints: how many policies a ``checkpoint`` axis may index.
     """
-    base_cc = controller_config or controllers.ControllerConfig(loop=task.loop)
+    base_cc = controllers.ControllerConfig(loop=task.loop)
     base_ranges = task.spec.default_ranges()
+    gains = sorted(GAIN_ALIASES) + [f.name for f in dataclasses.fields(base_cc) if f.name != "loop"]
     for name in cfg.names:
-        _check_axis(name, base_ranges._fields)
+        group, _, field = name.partition(".")
+        if not (name in SPECIAL_AXES or group == "gains" and field in gains
+                or group == "ranges" and field in base_ranges._fields):
+            raise ValueError(f"sweep axis {name!r} is unknown; allowed: {list(SPECIAL_AXES)}, "
+                             f"gains.<{'|'.join(gains)}>, ranges.<{'|'.join(base_ranges._fields)}>")
+
     def settings(point: dict) -> Grid:
         """One grid point's settings (unstacked)."""
         cc_changes, r_changes, special = {}, {}, {"latency": 0, "interpolate": task.arch.interpolate, "checkpoint": 0}
@@ -162,25 +151,16 @@ def make_grid(task, cfg: SweepConfig, controller_config: controllers.ControllerC
     return jax.tree.map(lambda *xs: jnp.stack(xs), *[settings(p) for p in cfg.points])
 
 
-def outcome(ts) -> tuple:
-    """What a sweep records of an episode's final state: (success, nan, policy steps taken)."""
-    return ts.success, ts.nan, ts.t
-
-
-def with_record(record=None):
-    """The measure :func:`run` uses: ``(outcome, record(final state) or None)``."""
-    return lambda ts: (outcome(ts), record(ts) if record else None)
-
-
 def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
-                  measure=outcome, progress=None):
-    """Jitted ``(grid, point index (B,), keys (B,), policy params) -> measure(final state)`` over (B,).
+                  record=None, progress=None):
+    """Jitted ``(grid, point index (B,), keys (B,), policy params) -> ((success, nan, policy steps taken),
+    record(final state) or None)`` over (B,).
 
     With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
     otherwise one policy is shared by every rollout (no checkpoint axis to gather from).
-    ``measure`` maps one episode's final TaskState to what is kept (:func:`outcome` by default);
-    ``progress``: see ``rollout.run_until_done_batch``.
+    ``record``: optional ``TaskState -> pytree``; ``progress``: see ``rollout.run_until_done_batch``.
     """
+    measure = lambda ts: ((ts.success, ts.nan, ts.t), record(ts) if record else None)
 
     def fn(grid: Grid, idx, keys, pparams):
         def setup(g):
@@ -210,8 +190,23 @@ def stack_params(params_list: list):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *params_list)
 
 
-def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
-        controller_config: controllers.ControllerConfig | None = None, labels: list | None = None,
+def plan(task, cfg: SweepConfig, checkpoints: int = 1) -> tuple:
+    """What :func:`run` runs for ``checkpoints`` policies on ``task``: (``cfg``, with a ``checkpoint`` axis
+    over them if there are several and it has none; its :class:`Grid`; its chunk). A ValueError, before
+    anything runs, for an axis, a value or a chunk that cannot run."""
+    if checkpoints > 1 and "checkpoint" not in cfg.names:
+        cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(checkpoints))),) + tuple(cfg.axes))
+    grid = make_grid(task, cfg, checkpoints)
+    total = len(cfg.points) * cfg.rollouts
+    chunk = rollout.default_chunk(task.backend, total, cfg.chunk)
+    if total % chunk:
+        axes = " x ".join(f"{len(values)} {name}" for name, values in cfg.axes) or "no axis"
+        raise ValueError(f"points ({axes}) x seeds x envs = {len(cfg.points)} x {cfg.seeds} x {cfg.envs} = {total} "
+                         f"is not a multiple of chunk = {chunk}")
+    return cfg, grid, chunk
+
+
+def run(task, policy_config, pparams_list: list, cfg: SweepConfig, labels: list | None = None,
         record=None, sweep_fn=None, progress=None) -> dict:
     """Evaluate every grid point of ``cfg`` for policies of one architecture and shape.
 
@@ -219,12 +214,12 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
       task: the Task (its architecture fixes the controller).
       policy_config: the policies' PolicyConfig (shared).
       pparams_list: the policies' params; more than one needs a ``checkpoint`` axis (added if missing).
-      cfg: the sweep.
-      controller_config: base gains (published if None).
+      cfg: the sweep (:func:`plan`).
       labels: names of the policies for the table (``0, 1, ...`` if None).
       record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
-      sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and
-        ``with_record(record)``): sweeps of the same grid size then skip tracing and compiling again.
+      sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and record):
+        sweeps of the same grid size then skip tracing and compiling again.
+      progress: hears of the phases, as ``evaluate.evaluate``'s does.
 
     Returns:
       ``{"rows": [...], "axes": [...], "compile_seconds", "seconds", ...}``; one row per grid point with
@@ -234,25 +229,19 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig,
     n_ckpt = len(pparams_list)
     if n_ckpt < 1:
         raise ValueError("run: no policy given")
-    if n_ckpt > 1 and "checkpoint" not in cfg.names:
-        cfg = dataclasses.replace(cfg, axes=(("checkpoint", tuple(range(n_ckpt))),) + tuple(cfg.axes))
-    grid = make_grid(task, cfg, controller_config, checkpoints=n_ckpt)
+    cfg, grid, chunk = plan(task, cfg, n_ckpt)
     G, N = len(cfg.points), cfg.rollouts
-    chunk = rollout.default_chunk(task.backend, G * N, cfg.chunk)
-    if (G * N) % chunk:
-        raise ValueError(f"points x seeds x envs = {G} x {cfg.seeds} x {cfg.envs} is not a multiple of "
-                         f"chunk = {chunk}")
     stacked = n_ckpt > 1
     pparams = stack_params(pparams_list) if stacked else pparams_list[0]
     step = (lambda t, done, n: progress("step", int(t), int(done), int(n))) if progress else None
-    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, with_record(record), step)
+    fn = sweep_fn or make_sweep_fn(task, policy_config, chunk, cfg.horizon, stacked, record, step)
     idx = jnp.repeat(jnp.arange(G, dtype=jnp.int32), N)
     keys = jnp.tile(evaluate.env_keys(cfg.seeds, cfg.envs), G)
     t0 = time.perf_counter()
     compiled = fn.lower(grid, idx, keys, pparams).compile()
     t1 = time.perf_counter()
     if progress:
-        progress("compiled", t1 - t0)
+        progress("compiled", t1 - t0, G * N, cfg.horizon or task.horizon)
     (success, nan, steps), recorded = jax.block_until_ready(compiled(grid, idx, keys, pparams))
     t2 = time.perf_counter()
     success, nan, steps = (np.asarray(x).reshape(G, N) for x in (success, nan, steps))
@@ -289,7 +278,7 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
     """Sweep checkpoint files: those of one task, architecture and network shape are stacked on the
     ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache). The
     physics runs on ``backend`` (``wavejax.physics``). ``progress(run summary)`` hears of each group done;
-    ``step_progress`` (a callable of a group's size, returning ``run``'s ``progress``) of the steps within."""
+    ``step_progress`` (:func:`run`'s ``progress``) of each group's phases."""
     groups: dict = {}
     for path in paths:
         tcfg, pcfg, params = config_lib.load_policy(path)
@@ -299,9 +288,7 @@ def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str
     rows, runs = [], []
     for (task_name, arch, physics, pcfg), members in groups.items():
         task = tasks_lib.make(task_name, arch=arch, physics=tasks_lib.parse_physics(physics), backend=backend)
-        size = len(members) * len(cfg.points) * cfg.seeds * cfg.envs
-        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members],
-                  progress=step_progress(size, cfg.horizon or task.horizon) if step_progress else None)
+        res = run(task, pcfg, [p for _, p in members], cfg, labels=[n for n, _ in members], progress=step_progress)
         for r in res["rows"]:
             r.setdefault("checkpoint", members[0][0])
         rows += res["rows"]
@@ -340,8 +327,16 @@ def to_csv(rows: list[dict]) -> str:
 
 
 def axis_text(value) -> str:
-    """An axis value as a table cell or tick label: a vector as ``a:b``."""
-    return ":".join(f"{x:g}" for x in value) if isinstance(value, (list, tuple)) else str(value)
+    """An axis value as a table cell or label: ``50``, ``0.021``, ``True``, a label as it is, a vector as ``a:b``."""
+    if isinstance(value, str):
+        return value
+    value = plain(value)
+    return ":".join(map(axis_text, value)) if isinstance(value, list) else str(value).removesuffix(".0")
+
+
+def point_label(point: dict, sep: str = ",") -> str:
+    """A grid point as a name (a column's, a legend's): ``gains.b=50,latency=3``."""
+    return sep.join(f"{name}={axis_text(value)}" for name, value in point.items())
 
 
 def save(out_dir, result: dict, meta: dict | None = None) -> dict:
@@ -380,8 +375,7 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
                     color="white" if m < 0.6 else "black")
         ax.set_xticks(range(len(xs)), [axis_text(x) for x in xs])
         ax.set_yticks(range(len(ys)), [axis_text(y) for y in ys])
-        ax.set_xlabel(xa)
-        ax.set_ylabel(ya)
+        ax.set(xlabel=xa, ylabel=ya)
         fig.colorbar(im, ax=ax, label="success rate (mean over seeds)")
     else:
         xa, rest = varying[0], varying[1:]
@@ -391,13 +385,10 @@ def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
         for name, rs in series.items():
             xs = [axis_text(r[xa]) if isinstance(r[xa], (list, str, bool)) else r[xa] for r in rs]
             ax.errorbar(xs, [r["mean"] for r in rs], yerr=[0 if np.isnan(r["sd"]) else r["sd"] for r in rs],
-                        marker="o", capsize=3,
-                        label=", ".join(f"{a}={axis_text(v)}" for a, v in zip(rest, name)) or None)
+                        marker="o", capsize=3, label=point_label(dict(zip(rest, name)), ", ") or None)
         if rest:
             ax.legend(fontsize=8)
-        ax.set_xlabel(xa)
-        ax.set_ylabel("success rate (mean ± sd over seeds)")
-        ax.set_ylim(-0.05, 1.05)
+        ax.set(xlabel=xa, ylabel="success rate (mean ± sd over seeds)", ylim=(-0.05, 1.05))
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
