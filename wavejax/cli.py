@@ -199,13 +199,13 @@ def cmd_quickstart(args) -> int:
             raise ValueError(f"--out = {str(root)!r} holds a quickstart run made with other settings "
                              f"({', '.join(f'{k}: {have.get(k)!r} there, {config.get(k)!r} now' for k in differ)}); "
                              "pass --fresh to start it again, or choose another --out")
+    tag = "" if args.attention == "window" else f"_{args.attention}"  # its own run folders in the same --out
     if args.fresh:
         for arch in args.arch:
-            (root / f"eval_{arch}.json").unlink(missing_ok=True)
+            (root / f"eval_{arch}{tag}.json").unlink(missing_ok=True)
     wio.write_json(stamp, {"config": config})  # (the write makes the folder)
     t_start = time.perf_counter()
     rows, datasets, trained, written = [], {}, {}, []
-    tag = "" if args.attention == "window" else f"_{args.attention}"  # its own run folders in the same --out
     print(f"quickstart on {_where()}, physics in {_backend_name(args.backend)}: results in {root}", flush=True)
     for arch in args.arch:
         # One dataset per slave controller: the impedance one serves MA, WA and WA_INT; WA_OSC gets its own.
