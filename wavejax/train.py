@@ -93,14 +93,6 @@ def example_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, tra
     return masked_mse(pred, policy.normalize_actions(params, act, obs), m, count)
 
 
-def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None,
-               length: int | None = None, count: float | None = None):
-    """Loss of a batch of examples ``idx`` (B, 2) = (demo, end step), one dropout key per example drawn
-    from ``key``, in normalised action units (``length``, ``count``: :func:`example_loss`)."""
-    return example_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout,
-                        length=length, count=count)
-
-
 #: the mesh axis that each step's examples are split over.
 DATA_AXIS = "data"
 
@@ -124,24 +116,23 @@ def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
 
 def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None,
                   length: int | None = None, count: float | None = None):
-    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``
-    (``length``, ``count``: :func:`example_loss`).
+    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``, one dropout
+    key per example drawn from ``key`` (``length``, ``count``: :func:`example_loss`).
 
-    With a ``mesh``, the examples and their dropout keys are split over its :data:`DATA_AXIS`
-    (``shard_map``, params replicated); each device differentiates its share of the loss and the shares
-    are summed over devices (``psum``), so the result is the batch's loss and gradient on every device.
-    The keys are those of :func:`batch_loss`, drawn for the whole batch before the split, so they do not
-    depend on the device count.
+    With a ``mesh``, the examples and their keys are split over its :data:`DATA_AXIS` (``shard_map``, params
+    replicated); each device differentiates its share of the loss and the shares are summed over devices
+    (``psum``), so the result is the batch's loss and gradient on every device. The keys are drawn for the
+    whole batch before the split, so they do not depend on the device count.
     """
-    if mesh is None:
-        return jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True, dropout, length, count))(params)
     keys = jax.random.split(key, idx.shape[0])
 
-    def shard(params, idx, keys):  # idx (B / devices, 2)
-        loss, grads = jax.value_and_grad(
-            lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS, length, count))(params)
-        return jax.lax.psum((loss, grads), DATA_AXIS)
+    def grad(params, idx, keys, axis=None):
+        loss = lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, axis, length, count)  # noqa: E731
+        return jax.value_and_grad(loss)(params)
 
+    if mesh is None:
+        return grad(params, idx, keys)
+    shard = lambda params, idx, keys: jax.lax.psum(grad(params, idx, keys, DATA_AXIS), DATA_AXIS)  # noqa: E731
     P = jax.sharding.PartitionSpec
     return jax.shard_map(shard, mesh=mesh, in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS)), out_specs=P(),
                          check_vma=False)(params, idx, keys)
@@ -353,11 +344,6 @@ def opt_to_dict(opt: optim.AdamState) -> dict:
     return {"step": opt.step, "mu": opt.mu, "nu": opt.nu}
 
 
-def opt_from_dict(d: dict) -> optim.AdamState:
-    return optim.AdamState(step=jnp.asarray(d["step"], jnp.int32), mu=jax.tree.map(jnp.asarray, d["mu"]),
-                           nu=jax.tree.map(jnp.asarray, d["nu"]))
-
-
 def _rollout_score(row: dict) -> tuple:
     """How a checkpoint's rollout check ranks: success, then mean reward (NaN, when every episode went
     NaN, ranks lowest). Rows from before the reward was recorded rank by success alone."""
@@ -392,7 +378,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         ckpt = checkpoint.load(last, expect_config=stored,
                                ignore=("train.schedule.epochs", "train.schedule.max_seconds", "train.schedule.devices"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
-        opt = opt_from_dict(ckpt["opt_state"])
+        opt = optim.AdamState(**jax.tree.map(jnp.asarray, ckpt["opt_state"]))  # as opt_to_dict stored it
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
     else:
         params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
@@ -405,12 +391,9 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg,
                                      rollout.default_chunk(task.backend, ev.eval_envs))
                if ev.eval_envs else None)
-    fingerprint = manifest["sha256"]
     threshold = tasks.entry(tcfg.task).success_threshold if ev.success_threshold is None else ev.success_threshold
     stopped = out_of_time = False
-    # The checkpoint whose rollouts did best so far is also best.ckpt: the highest success, then on ties the
-    # highest mean reward (the task's progress: Wipe's proportion wiped, where success is all or nothing),
-    # then the earliest.
+    # best.ckpt: the earliest checkpoint of the highest _rollout_score so far
     best = max((_rollout_score(r) for r in history if "rollout_success" in r), default=(-1.0, -np.inf))
     t_start = time.perf_counter()
     for epoch in range(start, sched.epochs):
@@ -422,16 +405,15 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             row["val_loss"] = float(val_fn(params))
         row["seconds"] = round(time.perf_counter() - t0, 3)
         out_of_time = bool(sched.max_seconds) and time.perf_counter() - t_start > sched.max_seconds
-        if (epoch + 1) % ev.eval_every == 0 or epoch + 1 == sched.epochs or out_of_time:
-            if eval_fn is not None:
-                keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), ev.eval_envs)
-                success, nan, _, reward = eval_fn(keys, parallel.unreplicate(params, mesh))
-                row["rollout_success"] = float(np.mean(np.asarray(success)))
-                row["rollout_nan"] = int(np.sum(np.asarray(nan)))
-                row["rollout_reward"] = evaluate.summarize(np.asarray(success), np.asarray(nan), 1,
-                                                           ev.eval_envs, np.asarray(reward))["mean_reward"]
-                stopped = row["rollout_success"] >= threshold
-            history.append(row)
+        checkpointing = (epoch + 1) % ev.eval_every == 0 or epoch + 1 == sched.epochs or out_of_time
+        if checkpointing and eval_fn is not None:
+            keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), ev.eval_envs)
+            success, nan, _, reward = (np.asarray(x) for x in eval_fn(keys, parallel.unreplicate(params, mesh)))
+            s = evaluate.summarize(success, nan, 1, ev.eval_envs, reward)
+            row |= {"rollout_success": s["mean"], "rollout_nan": s["nan_episodes"], "rollout_reward": s["mean_reward"]}
+            stopped = row["rollout_success"] >= threshold
+        history.append(row)
+        if checkpointing:
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),
                     "data_devices": devices, "backend": task.backend}
@@ -441,9 +423,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                 paths.append(out / "best.ckpt")
             for path in paths:
                 checkpoint.save(path, config=stored, params=params, opt_state=opt_to_dict(opt),
-                                dataset=fingerprint, metadata=meta)
-        else:
-            history.append(row)
+                                dataset=manifest["sha256"], metadata=meta)
         if progress:
             progress(row)
         if stopped or out_of_time:
