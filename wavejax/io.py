@@ -65,12 +65,7 @@ def check_output_file(path, field: str) -> Path:
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{field} = {str(path)!r} is a folder; give a file path")
-    parent = next((p for p in [path.parent, *path.parent.parents] if p.exists()), Path("."))
-    if not parent.is_dir():
-        raise ValueError(f"{field} = {str(path)!r}: {str(parent)!r} is a file, not a folder")
-    if not os.access(parent, os.W_OK):
-        raise ValueError(f"{field} = {str(path)!r}: {str(parent)!r} is not writable")
-    return path
+    return _check_writable(path, path.parent, field)
 
 
 def check_output_dir(path, field: str) -> Path:
@@ -79,7 +74,12 @@ def check_output_dir(path, field: str) -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{field} = {str(path)!r} is a file; give a folder")
-    parent = next((p for p in [path, *path.parents] if p.exists()), Path("."))
+    return _check_writable(path, path, field)
+
+
+def _check_writable(path: Path, folder: Path, field: str) -> Path:
+    """``path``, if the nearest existing of ``folder`` and the folders above it is a writable folder."""
+    parent = next((p for p in [folder, *folder.parents] if p.exists()), Path("."))
     if not parent.is_dir():
         raise ValueError(f"{field} = {str(path)!r}: {str(parent)!r} is a file, not a folder")
     if not os.access(parent, os.W_OK):
