@@ -52,8 +52,7 @@ def masked_mse(pred, target, mask, count=None):
     shard passes its whole batch's, so that the shards' losses sum to the batch's).
     """
     err = jnp.sum(jnp.square(pred - target), -1) * mask
-    total = jnp.sum(err)
-    return total / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
+    return jnp.sum(err) / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
 
 
 def examples(pcfg: PolicyConfig, seq: data.Sequences) -> jax.Array:
@@ -75,22 +74,30 @@ def example(pcfg: PolicyConfig, seq: data.Sequences, i, length: int | None = Non
     return data.window(seq, i[0], i[1], pcfg.context)
 
 
+def predict(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys=None, train: bool = False, dropout=None,
+            length: int | None = None):
+    """The network's actions at examples ``idx`` (B, 2) = (demo, end step), with dropout keys ``keys`` (B,)
+    when ``train``: (pred, target, mask), pred and target (B, C, A) in normalised action units, mask (B, C)
+    (:func:`example`, which ``length`` is passed to)."""
+    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i, length))(idx)
+    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
+    return pred, policy.normalize_actions(params, act, obs), mask.astype(jnp.float32)
+
+
 def example_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
                  axis: str | None = None, length: int | None = None, count: float | None = None):
     """Loss of examples ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
-    action units (:func:`example`, which ``length`` is passed to).
+    action units (:func:`predict`).
 
     ``count``: the number of positions the squared errors are divided by; None: the batch's masked-in
     positions. ``axis``: inside ``shard_map`` over examples, the mesh axis they are split over. The result
     is then this shard's share of the whole batch's loss (its squared errors over the batch's count), so
     that the shards' losses, and their gradients, sum to the batch's.
     """
-    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i, length))(idx)
-    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
-    m = mask.astype(jnp.float32)
+    pred, target, mask = predict(pcfg, params, seq, idx, keys, train, dropout, length)
     if count is None and axis is not None:
-        count = jax.lax.psum(jnp.sum(m), axis)
-    return masked_mse(pred, policy.normalize_actions(params, act, obs), m, count)
+        count = jax.lax.psum(jnp.sum(mask), axis)
+    return masked_mse(pred, target, mask, count)
 
 
 #: the mesh axis that each step's examples are split over.
@@ -279,25 +286,17 @@ def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, pl
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
-    """Jitted ``params -> validation loss`` over every example of ``seq`` (without dropout)."""
+    """Jitted ``params -> validation loss`` over every example of ``seq`` (without dropout), ``batch`` at once."""
     index = np.asarray(examples(pcfg, seq))
     W = index.shape[0]
     n = math.ceil(W / batch)
     idx = np.concatenate([index, np.zeros((n * batch - W, 2), np.int32)]).reshape(n, batch, 2)
-    weight = (np.arange(n * batch) < W).reshape(n, batch).astype(np.float32)
+    real = (np.arange(n * batch) < W).reshape(n, batch, 1)  # not the padding that fills the last batch
 
     @jax.jit
     def val(params):
-        def one(args):
-            i, w = args
-            obs, act, mask = jax.vmap(lambda j: example(pcfg, seq, j))(i)
-            pred = jax.vmap(lambda o, m: policy.apply(pcfg, params, o, m))(obs, mask)
-            m = mask.astype(jnp.float32) * w[:, None]
-            err = jnp.sum(jnp.square(pred - policy.normalize_actions(params, act, obs)), -1) * m
-            return jnp.sum(err), jnp.sum(m) * pred.shape[-1]
-
-        num, den = jax.lax.map(one, (jnp.asarray(idx), jnp.asarray(weight)))
-        return jnp.sum(num) / jnp.maximum(jnp.sum(den), 1.0)
+        pred, target, mask = jax.lax.map(lambda i: predict(pcfg, params, seq, i), jnp.asarray(idx))
+        return masked_mse(pred, target, mask * real)
 
     return val
 
