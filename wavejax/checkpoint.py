@@ -87,7 +87,6 @@ def _unpack(x):
 def save(path, *, config: dict, params, opt_state: dict | None = None, dataset: str = "",
          metadata: dict | None = None) -> Path:
     """Write a checkpoint atomically. ``params`` and ``opt_state`` are nested dicts of arrays."""
-
     path = Path(path)
     blob = msgpack.packb(_pack({"format": FORMAT, "schema_version": SCHEMA_VERSION, "config": config,
                                 "params": params, "opt_state": opt_state or {}, "dataset": dataset,

@@ -78,24 +78,23 @@ def demo_arrays(recs: dict, keep: np.ndarray) -> dict:
 
 
 def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk: int | None = None,
-            max_attempts: int | None = None, params=None, progress: Callable | None = None):
+            progress: Callable | None = None):
     """Collect ``n_demos`` successful teleoperated demonstrations on the task's physics backend.
 
     Episodes run ``batch`` at a time (one compiled function, ``chunk`` at once: the backend's default if
     None, ``rollout.default_chunk``); episode ``i`` uses the key ``fold_in(key(seed), i)``. Failed and NaN
-    episodes are discarded.
+    episodes are discarded; it gives up after ``4 n_demos + batch`` attempts.
 
     Returns:
       (arrays for :func:`save`, :class:`CollectStats`).
     """
-    params = params or task.default_params()
-    max_attempts = max_attempts or 4 * n_demos + batch
-    batch_fn = collect_batch_fn(task, params, operator, rollout.default_chunk(task.backend, batch, chunk))
+    chunk = rollout.default_chunk(task.backend, batch, chunk)
+    batch_fn = collect_batch_fn(task, task.default_params(), operator, chunk)
     scripts = live_scripts(batch, task.horizon)
     root = jax.random.key(seed)
     parts, attempted, nan, kept, succeeded = [], 0, 0, 0, 0
     t0 = time.perf_counter()
-    while kept < n_demos and attempted < max_attempts:
+    while kept < n_demos and attempted < 4 * n_demos + batch:
         idx = np.arange(attempted, attempted + batch)
         keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(idx))
         ts, recs = batch_fn(keys, scripts)
@@ -112,8 +111,8 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
         attempted += batch
         if progress:
             progress(kept, attempted, time.perf_counter() - t0)
-    arrays = _concat_padded(parts)
-    return arrays, CollectStats(kept=kept, succeeded=succeeded, attempted=attempted, nan=nan, seconds=time.perf_counter() - t0)
+    return _concat_padded(parts), CollectStats(kept=kept, succeeded=succeeded, attempted=attempted, nan=nan,
+                                               seconds=time.perf_counter() - t0)
 
 
 def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: int = 0, batch: int = 64,

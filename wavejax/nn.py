@@ -131,11 +131,11 @@ def mlp_init(key, sizes: list[int]) -> dict:
     return {f"l{i}": dense_init(k, a, b) for i, (k, a, b) in enumerate(zip(keys, sizes[:-1], sizes[1:]))}
 
 
-def mlp(p: dict, x, act, final_act: bool = False):
-    n = len(p)
-    for i in range(n):
+def mlp(p: dict, x, act):
+    """The layers of :func:`mlp_init` with ``act`` between them (none after the last)."""
+    for i in range(len(p)):
         x = dense(p[f"l{i}"], x)
-        if i < n - 1 or final_act:
+        if i < len(p) - 1:
             x = act(x)
     return x
 
@@ -144,12 +144,9 @@ def transformer_init(key, layers: int, heads: int, width: int, mlp_ratio: int = 
     """Stacked params of ``layers`` pre-LN blocks; every leaf has a leading (layers,) axis.
 
     ``band`` > 0 makes the attention banded (module docstring): each block gets ``rel_bias`` (heads, band),
-    the logit bias of each head at offsets 0 .. band - 1, zero at init.
+    the logit bias of each head at offsets 0 .. band - 1, zero at init. ``width`` is a multiple of ``heads``
+    (``policy.PolicyConfig`` checks it).
     """
-    if width % heads:
-        raise ValueError(f"embed = {width} must be a multiple of heads = {heads}")
-    if band < 0:
-        raise ValueError(f"transformer_init: band = {band}; allowed 0 (unbanded) or a width >= 1")
     hd = width // heads
 
     def block(k):
@@ -326,10 +323,8 @@ def stream_init(layers: int, band: int, heads: int, head_dim: int, dtype=jnp.flo
 
     ``k``, ``v`` (layers, band, heads, head_dim) in the compute ``dtype`` hold each block's keys and values of
     the last ``band`` steps in a ring (step ``t`` in slot ``t % band``); ``time`` (band,) int32 the step each
-    slot holds, -1 while empty; ``t`` the next step's index.
+    slot holds, -1 while empty; ``t`` the next step's index. ``band`` >= 1: a stream needs a banded transformer.
     """
-    if band < 1:
-        raise ValueError(f"stream_init: band = {band}; a stream needs a banded transformer (band >= 1)")
     zeros = jnp.zeros((layers, band, heads, head_dim), dtype)
     return {"k": zeros, "v": zeros, "time": jnp.full((band,), -1, jnp.int32), "t": jnp.int32(0)}
 

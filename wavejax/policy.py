@@ -162,10 +162,9 @@ def action_base(config: PolicyConfig, sizes: dict) -> np.ndarray:
     return base
 
 
-def fit_norm(obs: np.ndarray, actions: np.ndarray, base: np.ndarray | None = None, eps: float = 1e-3) -> dict:
+def fit_norm(obs: np.ndarray, actions: np.ndarray, base: np.ndarray, eps: float = 1e-3) -> dict:
     """Normalisation statistics from (N, obs_dim) observations and (N, action_dim) labels; the action
-    statistics are those of what the network predicts, ``actions - obs @ base`` (``base`` zero if None)."""
-    base = np.zeros((obs.shape[1], actions.shape[1]), np.float32) if base is None else base
+    statistics are those of what the network predicts, ``actions - obs @ base`` (:func:`action_base`)."""
     target = actions - obs @ base
     return {"obs_mean": jnp.asarray(obs.mean(0), jnp.float32),
             "obs_std": jnp.asarray(np.maximum(obs.std(0), eps), jnp.float32),

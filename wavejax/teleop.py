@@ -96,7 +96,6 @@ def master_source(p: MasterParams, b: jax.Array, velocity: jax.Array):
 
     def source(ms: MasterState, cs, k):
         del k
-        u_m, ms = master_tick(p, b, ms, velocity * DT, cs.v)
-        return u_m, ms
+        return master_tick(p, b, ms, velocity * DT, cs.v)
 
     return source

@@ -126,10 +126,8 @@ def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dro
     """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``, one dropout
     key per example drawn from ``key`` (``length``, ``count``: :func:`example_loss`).
 
-    With a ``mesh``, the examples and their keys are split over its :data:`DATA_AXIS` (``shard_map``, params
-    replicated); each device differentiates its share of the loss and the shares are summed over devices
-    (``psum``), so the result is the batch's loss and gradient on every device. The keys are drawn for the
-    whole batch before the split, so they do not depend on the device count.
+    With a ``mesh``, data-parallel as the module docstring says: each device differentiates its share of the
+    examples, and the result is the batch's loss and gradient on every device.
     """
     keys = jax.random.split(key, idx.shape[0])
 
