@@ -102,13 +102,10 @@ class PolicyConfig:
 
 
 def obs_keys_for(task, arch: str, observe_force: bool = False, observe_gripper: bool = False) -> tuple:
-    """What a policy of ``arch`` observes on ``task`` (docs/spec.md §6): robot pose, task state, previous action
-    (and reaction); for the ablations, the interaction force and the finger positions.
-
-    The fingers are left out by default, as in the paper. Given them, a cloned policy learns to close the
-    gripper once it sees the fingers closing: one step late on held-out demonstrations, and never in closed
-    loop, where nothing else starts them (the "copycat" confusion of behaviour cloning; seen on Lift,
-    docs/design.md, "What the Lift quickstart taught").
+    """What a policy of ``arch`` observes on ``task`` (docs/spec.md §6.1): robot pose, task state, previous
+    action (and reaction); for the ablations, the interaction force and the finger positions. The fingers are
+    left out by default, as in the paper: a cloned policy given them closes the gripper only once it sees the
+    fingers closing, which in closed loop nothing starts (docs/design.md, "What the Lift quickstart taught").
     """
     a = architectures.get(arch)
     sample = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs

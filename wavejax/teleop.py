@@ -53,18 +53,10 @@ def init_master() -> MasterState:
 
 
 def master_tick(p: MasterParams, b: jax.Array, s: MasterState, disp: jax.Array, v_m: jax.Array, dt: float = DT):
-    """One 2 ms master step.
-
-    The device moves by the operator's displacement, pushed back by the force it felt last tick::
-
-        x_m  += disp - 0.5 tau_m dt^2 / m ;  xd_m = disp/dt - tau_m dt / m
-
-    The master port obeys ``b xd_md = sqrt(2b) v_m + F_md`` with ``F_md = K_m (x_m - x_md) - b xd_md``;
-    we solve that loop exactly, ``xd_md = (sqrt(2b) v_m + K_m (x_m - x_md)) / (2b)``, then send
-    ``u_m = sqrt(2b) xd_md - v_m`` and integrate ``x_md``. The published order breaks the loop with a
-    one-tick delay instead; combined with the one-tick-delayed slave it makes the channel unstable
-    (a Nyquist mode growing about x3.4 per tick in our loop), so it is not offered here. The exact
-    port is impedance matched: it reflects none of ``v_m`` back into ``u_m``.
+    """One 2 ms master step, the equations of docs/spec.md §4.1: the device moves by the operator's
+    displacement, pushed back by the force it felt last tick; the port's loop ``b xd_md = sqrt(2b) v_m + F_md``
+    is solved exactly (the published one-tick delay there makes the channel unstable), so the port is
+    matched: it reflects none of ``v_m`` back into ``u_m``.
 
     Args:
       p: master parameters.
