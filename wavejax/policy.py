@@ -102,13 +102,10 @@ class PolicyConfig:
 
 
 def obs_keys_for(task, arch: str, observe_force: bool = False, observe_gripper: bool = False) -> tuple:
-    """What a policy of ``arch`` observes on ``task`` (docs/spec.md §6): robot pose, task state, previous action
-    (and reaction); for the ablations, the interaction force and the finger positions.
-
-    The fingers are left out by default, as in the paper. Given them, a cloned policy learns to close the
-    gripper once it sees the fingers closing: one step late on held-out demonstrations, and never in closed
-    loop, where nothing else starts them (the "copycat" confusion of behaviour cloning; seen on Lift,
-    docs/design.md, "What the Lift quickstart taught").
+    """What a policy of ``arch`` observes on ``task`` (docs/spec.md §6.1): robot pose, task state, previous
+    action (and reaction); for the ablations, the interaction force and the finger positions. The fingers are
+    left out by default, as in the paper: a cloned policy given them closes the gripper only once it sees the
+    fingers closing, which in closed loop nothing starts (docs/design.md, "What the Lift quickstart taught").
     """
     a = architectures.get(arch)
     sample = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
@@ -162,10 +159,9 @@ def action_base(config: PolicyConfig, sizes: dict) -> np.ndarray:
     return base
 
 
-def fit_norm(obs: np.ndarray, actions: np.ndarray, base: np.ndarray | None = None, eps: float = 1e-3) -> dict:
+def fit_norm(obs: np.ndarray, actions: np.ndarray, base: np.ndarray, eps: float = 1e-3) -> dict:
     """Normalisation statistics from (N, obs_dim) observations and (N, action_dim) labels; the action
-    statistics are those of what the network predicts, ``actions - obs @ base`` (``base`` zero if None)."""
-    base = np.zeros((obs.shape[1], actions.shape[1]), np.float32) if base is None else base
+    statistics are those of what the network predicts, ``actions - obs @ base`` (:func:`action_base`)."""
     target = actions - obs @ base
     return {"obs_mean": jnp.asarray(obs.mean(0), jnp.float32),
             "obs_std": jnp.asarray(np.maximum(obs.std(0), eps), jnp.float32),

@@ -52,8 +52,7 @@ def masked_mse(pred, target, mask, count=None):
     shard passes its whole batch's, so that the shards' losses sum to the batch's).
     """
     err = jnp.sum(jnp.square(pred - target), -1) * mask
-    total = jnp.sum(err)
-    return total / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
+    return jnp.sum(err) / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
 
 
 def examples(pcfg: PolicyConfig, seq: data.Sequences) -> jax.Array:
@@ -75,30 +74,30 @@ def example(pcfg: PolicyConfig, seq: data.Sequences, i, length: int | None = Non
     return data.window(seq, i[0], i[1], pcfg.context)
 
 
+def predict(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys=None, train: bool = False, dropout=None,
+            length: int | None = None):
+    """The network's actions at examples ``idx`` (B, 2) = (demo, end step), with dropout keys ``keys`` (B,)
+    when ``train``: (pred, target, mask), pred and target (B, C, A) in normalised action units, mask (B, C)
+    (:func:`example`, which ``length`` is passed to)."""
+    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i, length))(idx)
+    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
+    return pred, policy.normalize_actions(params, act, obs), mask.astype(jnp.float32)
+
+
 def example_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
                  axis: str | None = None, length: int | None = None, count: float | None = None):
     """Loss of examples ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
-    action units (:func:`example`, which ``length`` is passed to).
+    action units (:func:`predict`).
 
     ``count``: the number of positions the squared errors are divided by; None: the batch's masked-in
     positions. ``axis``: inside ``shard_map`` over examples, the mesh axis they are split over. The result
     is then this shard's share of the whole batch's loss (its squared errors over the batch's count), so
     that the shards' losses, and their gradients, sum to the batch's.
     """
-    obs, act, mask = jax.vmap(lambda i: example(pcfg, seq, i, length))(idx)
-    pred = jax.vmap(lambda o, m, k: policy.apply(pcfg, params, o, m, k, train, dropout))(obs, mask, keys)
-    m = mask.astype(jnp.float32)
+    pred, target, mask = predict(pcfg, params, seq, idx, keys, train, dropout, length)
     if count is None and axis is not None:
-        count = jax.lax.psum(jnp.sum(m), axis)
-    return masked_mse(pred, policy.normalize_actions(params, act, obs), m, count)
-
-
-def batch_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, key, train: bool, dropout=None,
-               length: int | None = None, count: float | None = None):
-    """Loss of a batch of examples ``idx`` (B, 2) = (demo, end step), one dropout key per example drawn
-    from ``key``, in normalised action units (``length``, ``count``: :func:`example_loss`)."""
-    return example_loss(pcfg, params, seq, idx, jax.random.split(key, idx.shape[0]), train, dropout,
-                        length=length, count=count)
+        count = jax.lax.psum(jnp.sum(mask), axis)
+    return masked_mse(pred, target, mask, count)
 
 
 #: the mesh axis that each step's examples are split over.
@@ -124,24 +123,21 @@ def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
 
 def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None,
                   length: int | None = None, count: float | None = None):
-    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``
-    (``length``, ``count``: :func:`example_loss`).
+    """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``, one dropout
+    key per example drawn from ``key`` (``length``, ``count``: :func:`example_loss`).
 
-    With a ``mesh``, the examples and their dropout keys are split over its :data:`DATA_AXIS`
-    (``shard_map``, params replicated); each device differentiates its share of the loss and the shares
-    are summed over devices (``psum``), so the result is the batch's loss and gradient on every device.
-    The keys are those of :func:`batch_loss`, drawn for the whole batch before the split, so they do not
-    depend on the device count.
+    With a ``mesh``, data-parallel as the module docstring says: each device differentiates its share of the
+    examples, and the result is the batch's loss and gradient on every device.
     """
-    if mesh is None:
-        return jax.value_and_grad(lambda p: batch_loss(pcfg, p, seq, idx, key, True, dropout, length, count))(params)
     keys = jax.random.split(key, idx.shape[0])
 
-    def shard(params, idx, keys):  # idx (B / devices, 2)
-        loss, grads = jax.value_and_grad(
-            lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, DATA_AXIS, length, count))(params)
-        return jax.lax.psum((loss, grads), DATA_AXIS)
+    def grad(params, idx, keys, axis=None):
+        loss = lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, axis, length, count)  # noqa: E731
+        return jax.value_and_grad(loss)(params)
 
+    if mesh is None:
+        return grad(params, idx, keys)
+    shard = lambda params, idx, keys: jax.lax.psum(grad(params, idx, keys, DATA_AXIS), DATA_AXIS)  # noqa: E731
     P = jax.sharding.PartitionSpec
     return jax.shard_map(shard, mesh=mesh, in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS)), out_specs=P(),
                          check_vma=False)(params, idx, keys)
@@ -288,25 +284,17 @@ def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, pl
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
-    """Jitted ``params -> validation loss`` over every example of ``seq`` (without dropout)."""
+    """Jitted ``params -> validation loss`` over every example of ``seq`` (without dropout), ``batch`` at once."""
     index = np.asarray(examples(pcfg, seq))
     W = index.shape[0]
     n = math.ceil(W / batch)
     idx = np.concatenate([index, np.zeros((n * batch - W, 2), np.int32)]).reshape(n, batch, 2)
-    weight = (np.arange(n * batch) < W).reshape(n, batch).astype(np.float32)
+    real = (np.arange(n * batch) < W).reshape(n, batch, 1)  # not the padding that fills the last batch
 
     @jax.jit
     def val(params):
-        def one(args):
-            i, w = args
-            obs, act, mask = jax.vmap(lambda j: example(pcfg, seq, j))(i)
-            pred = jax.vmap(lambda o, m: policy.apply(pcfg, params, o, m))(obs, mask)
-            m = mask.astype(jnp.float32) * w[:, None]
-            err = jnp.sum(jnp.square(pred - policy.normalize_actions(params, act, obs)), -1) * m
-            return jnp.sum(err), jnp.sum(m) * pred.shape[-1]
-
-        num, den = jax.lax.map(one, (jnp.asarray(idx), jnp.asarray(weight)))
-        return jnp.sum(num) / jnp.maximum(jnp.sum(den), 1.0)
+        pred, target, mask = jax.lax.map(lambda i: predict(pcfg, params, seq, i), jnp.asarray(idx))
+        return masked_mse(pred, target, mask * real)
 
     return val
 
@@ -353,11 +341,6 @@ def opt_to_dict(opt: optim.AdamState) -> dict:
     return {"step": opt.step, "mu": opt.mu, "nu": opt.nu}
 
 
-def opt_from_dict(d: dict) -> optim.AdamState:
-    return optim.AdamState(step=jnp.asarray(d["step"], jnp.int32), mu=jax.tree.map(jnp.asarray, d["mu"]),
-                           nu=jax.tree.map(jnp.asarray, d["nu"]))
-
-
 def _rollout_score(row: dict) -> tuple:
     """How a checkpoint's rollout check ranks: success, then mean reward (NaN, when every episode went
     NaN, ranks lowest). Rows from before the reward was recorded rank by success alone."""
@@ -392,7 +375,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         ckpt = checkpoint.load(last, expect_config=stored,
                                ignore=("train.schedule.epochs", "train.schedule.max_seconds", "train.schedule.devices"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
-        opt = opt_from_dict(ckpt["opt_state"])
+        opt = optim.AdamState(**jax.tree.map(jnp.asarray, ckpt["opt_state"]))  # as opt_to_dict stored it
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
     else:
         params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
@@ -405,12 +388,9 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     eval_fn = (evaluate.make_eval_fn(task, task.default_params(), pcfg,
                                      rollout.default_chunk(task.backend, ev.eval_envs))
                if ev.eval_envs else None)
-    fingerprint = manifest["sha256"]
     threshold = tasks.entry(tcfg.task).success_threshold if ev.success_threshold is None else ev.success_threshold
     stopped = out_of_time = False
-    # The checkpoint whose rollouts did best so far is also best.ckpt: the highest success, then on ties the
-    # highest mean reward (the task's progress: Wipe's proportion wiped, where success is all or nothing),
-    # then the earliest.
+    # best.ckpt: the earliest checkpoint of the highest _rollout_score so far
     best = max((_rollout_score(r) for r in history if "rollout_success" in r), default=(-1.0, -np.inf))
     t_start = time.perf_counter()
     for epoch in range(start, sched.epochs):
@@ -422,16 +402,15 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             row["val_loss"] = float(val_fn(params))
         row["seconds"] = round(time.perf_counter() - t0, 3)
         out_of_time = bool(sched.max_seconds) and time.perf_counter() - t_start > sched.max_seconds
-        if (epoch + 1) % ev.eval_every == 0 or epoch + 1 == sched.epochs or out_of_time:
-            if eval_fn is not None:
-                keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), ev.eval_envs)
-                success, nan, _, reward = eval_fn(keys, parallel.unreplicate(params, mesh))
-                row["rollout_success"] = float(np.mean(np.asarray(success)))
-                row["rollout_nan"] = int(np.sum(np.asarray(nan)))
-                row["rollout_reward"] = evaluate.summarize(np.asarray(success), np.asarray(nan), 1,
-                                                           ev.eval_envs, np.asarray(reward))["mean_reward"]
-                stopped = row["rollout_success"] >= threshold
-            history.append(row)
+        checkpointing = (epoch + 1) % ev.eval_every == 0 or epoch + 1 == sched.epochs or out_of_time
+        if checkpointing and eval_fn is not None:
+            keys = jax.random.split(jax.random.fold_in(jax.random.key(tcfg.seed + 7919), epoch), ev.eval_envs)
+            success, nan, _, reward = (np.asarray(x) for x in eval_fn(keys, parallel.unreplicate(params, mesh)))
+            s = evaluate.summarize(success, nan, 1, ev.eval_envs, reward)
+            row |= {"rollout_success": s["mean"], "rollout_nan": s["nan_episodes"], "rollout_reward": s["mean_reward"]}
+            stopped = row["rollout_success"] >= threshold
+        history.append(row)
+        if checkpointing:
             meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),
                     "data_devices": devices, "backend": task.backend}
@@ -441,9 +420,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                 paths.append(out / "best.ckpt")
             for path in paths:
                 checkpoint.save(path, config=stored, params=params, opt_state=opt_to_dict(opt),
-                                dataset=fingerprint, metadata=meta)
-        else:
-            history.append(row)
+                                dataset=manifest["sha256"], metadata=meta)
         if progress:
             progress(row)
         if stopped or out_of_time:
