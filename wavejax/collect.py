@@ -199,7 +199,8 @@ def training_subset(src, out, task_name: str, archs) -> dict:
         need |= {f"obs/{k}" for k in policy.obs_keys_for(task, arch)} | set(data.label_channels(arch, task.has_gripper))
     missing = sorted(need - set(arrays))
     if missing:
-        raise data.DatasetError(f"dataset {src}: training {list(archs)} on {task_name!r} needs {missing}, which it lacks")
+        raise data.DatasetError(f"dataset {src}: training {list(archs)} on {task_name!r} needs {missing}, which it "
+                                "lacks")
     keep = need | ({"gripper", *data.PER_DEMO} & set(arrays))  # and where each demo came from, if recorded
     kept = {k: arrays[k] for k in sorted(keep)}
     meta = {k: v for k, v in manifest.items() if k not in ("sha256", "schema_version", "arrays")}

@@ -240,7 +240,8 @@ def _keys_values(bp: dict, h, dtype):
     """One block's keys and values (T, H, hd) at the normalised inputs ``h`` (T, D), in ``dtype``."""
     # Three projections (these two and the query in _attention), not one of the concatenated weights: on an
     # H100 the fused one's split of its output and, backward, the concatenation of the three gradients moved
-    # q/k/v-sized arrays between layouts, 4.3 ms of a Wipe-size train step of 46 ms (docs/performance.md#train-step; the saving is not measured yet). On the CPU the two are alike.
+    # q/k/v-sized arrays between layouts, 4.3 ms of a Wipe-size train step of 46 ms (docs/performance.md#train-step;
+    # the saving is not measured yet). On the CPU the two are alike.
     with jax.named_scope("attention"):
         return (_matmul("td,dhk->thk", h, bp["wk"], dtype, dtype),
                 _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype))

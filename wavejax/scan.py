@@ -126,7 +126,7 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
                     "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                     "device": str(jax.devices()[0])}
             checkpoint.save(row["checkpoint"], config=config_lib.run_config(t, p), params=member(params, i),
-                            opt_state=train.opt_to_dict(member(opt, i)), dataset=manifest["sha256"], metadata=meta)
+                            opt_state=member(opt, i)._asdict(), dataset=manifest["sha256"], metadata=meta)
         rows.append(row)
     return {"members": rows, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
             "data_devices": train.data_devices(tcfg), "params": params, "policy_config": pcfg, "task": task}

@@ -337,10 +337,6 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig, backend: str = "auto"):
     return tcfg, task, pcfg, seq_train, seq_val, norm, manifest
 
 
-def opt_to_dict(opt: optim.AdamState) -> dict:
-    return {"step": opt.step, "mu": opt.mu, "nu": opt.nu}
-
-
 def _rollout_score(row: dict) -> tuple:
     """How a checkpoint's rollout check ranks: success, then mean reward (NaN, when every episode went
     NaN, ranks lowest). Rows from before the reward was recorded rank by success alone."""
@@ -375,7 +371,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
         ckpt = checkpoint.load(last, expect_config=stored,
                                ignore=("train.schedule.epochs", "train.schedule.max_seconds", "train.schedule.devices"))
         params = jax.tree.map(jnp.asarray, ckpt["params"])
-        opt = optim.AdamState(**jax.tree.map(jnp.asarray, ckpt["opt_state"]))  # as opt_to_dict stored it
+        opt = optim.AdamState(**jax.tree.map(jnp.asarray, ckpt["opt_state"]))  # as opt._asdict() stored it
         start, history = int(ckpt["metadata"]["epoch"]), list(ckpt["metadata"]["history"])
     else:
         params = policy.init(pcfg, jax.random.fold_in(root, 1 << 30), obs_dim, norm)
@@ -419,14 +415,15 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
                 best = _rollout_score(row)
                 paths.append(out / "best.ckpt")
             for path in paths:
-                checkpoint.save(path, config=stored, params=params, opt_state=opt_to_dict(opt),
+                checkpoint.save(path, config=stored, params=params, opt_state=opt._asdict(),
                                 dataset=manifest["sha256"], metadata=meta)
         if progress:
             progress(row)
         if stopped or out_of_time:
             break
     return {"epochs": history[-1]["epoch"] if history else start, "history": history,
-            "checkpoint": str(last), "best_checkpoint": str(out / "best.ckpt" if (out / "best.ckpt").is_file() else last),
+            "checkpoint": str(last),
+            "best_checkpoint": str(out / "best.ckpt" if (out / "best.ckpt").is_file() else last),
             "policy_config": pcfg, "params": parallel.unreplicate(params, mesh), "task": task,
             "steps_per_epoch": steps, "data_devices": devices, "stopped_early": stopped,
             "stopped_on_time": out_of_time}

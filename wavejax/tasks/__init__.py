@@ -27,7 +27,8 @@ class Entry(NamedTuple):
 
 
 REGISTRY = {
-    "lift": Entry(lift, operators.lift_operator, dict(layers=4, heads=8, embed=256, hidden=256, context=60), (200,), 0.9),
+    "lift": Entry(lift, operators.lift_operator, dict(layers=4, heads=8, embed=256, hidden=256, context=60), (200,),
+                  0.9),
     "door": Entry(door, operators.door_operator, dict(layers=6, heads=8, embed=512, hidden=512, context=60), (300, 500),
                   0.9),
     "wipe": Entry(wipe, operators.wipe_operator, dict(layers=8, heads=12, embed=768, hidden=768, context=60), (500,),

@@ -300,8 +300,8 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         success, reward, failed = spec.evaluate(m_ep, d, state.episode, task)
         success = success & finite
         t = state.t + 1
-        new = TaskState(data=d, ctrl=cs, episode=state.episode, task=task, command=ticks["command"][-1], gripper=gripper,
-                        obs=obs, reward=jnp.where(finite, reward, 0.0), success=success,
+        new = TaskState(data=d, ctrl=cs, episode=state.episode, task=task, command=ticks["command"][-1],
+                        gripper=gripper, obs=obs, reward=jnp.where(finite, reward, 0.0), success=success,
                         done=success | failed | ~finite | (t >= spec.horizon), nan=~finite, t=t)
         new = jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
         return new, source_state, ticks

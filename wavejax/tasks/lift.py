@@ -47,8 +47,8 @@ def grasp_yaw_error(ee_quat, cube_quat):
     Every face of the cube is as good to grasp, so only the yaw modulo 90° matters. A policy observing the
     quaternions alone has to learn this saw-tooth of them (8 teeth over the cube's half-angle circle),
     which a small network fits poorly: cloned Lift policies at CPU size closed on the cube up to 45° off
-    its faces while the operator aligns to 3° (docs/design.md, "What the Lift quickstart taught"). The scripted operator turns by
-    this same quantity.
+    its faces while the operator aligns to 3° (docs/design.md, "What the Lift quickstart taught"). The scripted
+    operator turns by this same quantity.
     """
     yaw_e = spatial.quat_yaw(spatial.quat_mul(ee_quat, spatial.quat_conj(Q_DOWN)))
     return spatial.wrap(spatial.quat_yaw(cube_quat) - yaw_e, jnp.pi / 2)

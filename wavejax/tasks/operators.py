@@ -300,7 +300,7 @@ def _yaw_rot(yaw, v):
 
 
 class DoorOperatorState(NamedTuple):
-    phase: jax.Array       # 0 reach above the paddle, 1 descend onto it, 2 settle, 3 push the lever down, 4 pull the door
+    phase: jax.Array       # 0 reach above the paddle, 1 descend onto it, 2 settle, 3 push the lever down, 4 pull
     timer: jax.Array       # steps spent in the phase
     pause: jax.Array       # hesitation steps left
     speed: jax.Array       # max linear speed while reaching [m/s]
