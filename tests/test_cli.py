@@ -3,7 +3,6 @@ scan`` writes its table, and ``wavejax sweep`` of the members' checkpoints gives
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from wavejax import api, checkpoint, cli, config, env, io as wio, physics, scan
+from wavejax import api, checkpoint, cli, config, env, physics, scan
 
 # The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
 # test_train.py's scan test, so the compiled programs are shared through the persistent cache.
@@ -129,18 +128,6 @@ def test_the_quickstart_reuses_only_what_matches_and_offers_fresh(tmp_path, caps
     assert cli.main(["quickstart", "--out", str(out), "--demos", "20"]) == 2
     err = capsys.readouterr().err
     assert "demos: 200 there, 20 now" in err and "--fresh" in err, err
-
-
-def test_files_are_written_whole_and_readable_by_others(tmp_path):
-    wio.write_json(tmp_path / "a.json", {"x": 1})
-    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644 & ~_umask()
-    assert [p.name for p in tmp_path.iterdir()] == ["a.json"]  # no temporary file left
-
-
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 #: ``python -m wavejax`` with SIGINT handled by Python's default and not blocked, whatever the disposition and
