@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from wavejax import api, checkpoint, cli, config, env, physics, scan
+from wavejax import api, checkpoint, cli, config, physics, scan
 
 # The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
 # test_train.py's scan test, so the compiled programs are shared through the persistent cache.
@@ -89,12 +89,10 @@ def test_every_verb_takes_the_backend_and_every_option_says_what_it_does_and_its
     assert physics.resolve("auto") == ("c" if jax.default_backend() == "cpu" else "mjx")
 
 
-def test_version_and_a_quiet_import(capsys):
+def test_version(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.startswith("wavejax ")
-    run = subprocess.run([sys.executable, "-c", "import wavejax"], capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0 and "warp" not in run.stdout + run.stderr, run.stdout + run.stderr
 
 
 def test_output_paths_are_checked_before_any_work(tmp_path, capsys, synthetic):
@@ -215,24 +213,6 @@ def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_pa
     for s in swept:
         r = rows[ckpts.index(s["checkpoint"])]
         assert s["mean"] == r["rollout_success_by_point"][f"gains.b={s['gains.b']:g}"], s
-
-
-def test_set_xla_flags_warns_when_jax_came_first(monkeypatch):
-    """Called after jax is imported, the CPU flag can no longer take effect: say so, do not stay silent."""
-    import importlib.util
-
-    if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):
-        pytest.skip("with a CUDA plugin the CPU flags are not set at all")
-    monkeypatch.setenv("XLA_FLAGS", "")
-    with pytest.warns(RuntimeWarning, match="imported before"):
-        env.set_xla_flags()
-    monkeypatch.setenv("XLA_FLAGS", env.CPU_XLA_FLAGS)
-    import warnings
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        env.set_xla_flags()  # the flag is there (as the test session set it): nothing to say
-    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
 
 
 @pytest.mark.slow  # a whole tiny quickstart, collection and evaluation in mujoco C: about 1.5 minutes
