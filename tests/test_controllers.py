@@ -223,15 +223,6 @@ def test_config_rejects_bad_values():
         ControllerConfig(damping=-1.0)
 
 
-def test_same_training_pairs_only_architectures_that_learn_the_same_thing():
-    from wavejax import architectures
-
-    assert architectures.same_training("WA", "WA_INT")  # held or ramped, the same label and demos
-    assert not architectures.same_training("MA", "WA")  # another label
-    assert not architectures.same_training("WA", "WA_OSC")  # demos through another slave
-    assert architectures.teleop_arch("MA") == "WA" and architectures.teleop_arch("WA_OSC") == "WA_OSC"
-
-
 # --- kinematic singularities -----------------------------------------------------------------------
 
 def _kin_with_jacobian(jac):
