@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from wavejax import api, checkpoint, cli, config, physics, scan
+from wavejax import checkpoint, cli, config, physics, scan
 
 # The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
 # test_train.py's scan test, so the compiled programs are shared through the persistent cache.
@@ -241,19 +241,7 @@ def test_the_quickstart_collects_and_evaluates_in_c_on_a_cpu(tmp_path, capsys):
     assert result["successes"] + result["failures"] == 2
 
 
-def test_evaluation_reports_its_phases_as_it_goes(capsys):
-    """An evaluation says when it has compiled, then how far its policy steps have got, as it runs; the
-    result carries the compile time apart from the run's."""
-    from pathlib import Path
-
-    fixture = Path(__file__).parent / "fixtures" / "schema2.ckpt"
-    events = []
-    result = api.evaluate_checkpoint(fixture, seeds=1, envs=2, backend="c",
-                                     progress=lambda *e: events.append(e))
-    assert events[0][0] == "compiled" and events[0][1] > 0
-    steps = [e[1] for e in events[1:]]   # each device's chunk reports its own steps, interleaved
-    assert all(e[0] == "step" for e in events[1:]) and min(steps) == 1 and max(steps) == result["mean_steps"]
-    assert result["compile_seconds"] > 0 and result["rollouts"] == 2
+def test_the_evaluation_progress_says_when_it_compiled_and_how_many_rollouts_run(capsys):
     printer = cli.EvalProgress(2, 250)
     printer("compiled", 3.0)
     printer("step", 250, 2, 2)

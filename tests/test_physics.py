@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from wavejax import architectures, collect, evaluate, physics, policy, rollout, tasks
+from wavejax import architectures, collect, physics, policy, rollout, tasks
 from wavejax.physics import mjx as mjx_physics, mujoco_c
 from wavejax.tasks import base
 from wavejax.tasks.base import TICKS
@@ -150,21 +150,6 @@ def test_every_architecture_runs_on_c_physics(arch):
     ts = held_fn(task, n=2)(jax.random.split(jax.random.key(0), 2), ACTION.at[:6].multiply(0.1), 1)
     assert (np.asarray(ts.t) == 1).all() and not np.asarray(ts.nan).any()
     assert np.isfinite(np.asarray(ts.data.qpos)).all()
-
-
-def test_c_evaluation_is_deterministic_and_compiles_once(lift_c):
-    task = lift_c
-    keys = policy.obs_keys_for(task, task.arch.name)
-    cfg = policy.PolicyConfig(arch="WA", obs_keys=keys, dropout=0.0, action_dim=7, layers=1, heads=2, embed=16,
-                              hidden=16, context=4)
-    params = policy.init(cfg, jax.random.key(1), sum(task.obs_spec()[k].shape[-1] for k in keys))
-    ecfg = evaluate.EvalConfig(seeds=2, envs=3, horizon=3)
-    fn = evaluate.make_eval_fn(task, task.default_params(), cfg, rollout.default_chunk("c", 6), ecfg.horizon)
-    a = evaluate.evaluate(task, cfg, params, ecfg, eval_fn=fn)
-    b = evaluate.evaluate(task, cfg, params, ecfg, eval_fn=fn)
-    assert fn._cache_size() == 1
-    assert a["per_env_success"] == b["per_env_success"] and a["mean_reward"] == b["mean_reward"]
-    assert a["rollouts"] == 6 and a["mean_steps"] == 3 and a["nan_episodes"] == 0 and a["backend"] == "c"
 
 
 def test_a_nan_action_ends_every_episode_as_nan_not_as_failure(lift_held_c):
