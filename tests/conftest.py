@@ -11,6 +11,8 @@ import wavejax  # noqa: F401  (first: it sets XLA's CPU flags, which must come b
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
+from wavejax.policy import PolicyConfig  # noqa: E402
+from wavejax.train import TrainConfig  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
@@ -254,6 +256,21 @@ def collected(lift_c):
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
     ts, recs = fn(keys, collect.live_scripts(BATCH, lift_c.horizon))
     return fn, (keys, ts, recs)
+
+
+# The small quickstart notebook's network too, so the notebook, the training smoke test and the scan CLI test
+# share their rollout programs.
+SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
+
+
+def train_config(synthetic, tmp_path, **kw):
+    """A short training run's TrainConfig on the ``synthetic`` dataset into ``tmp_path / "run"``, ``kw`` by
+    field name (``config.replace``): the base of the training and scan tests."""
+    from wavejax import config
+
+    return config.replace(TrainConfig(), **dict(dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4, batch=32,
+                                                passes=1.0, lr_max=3e-3, lr_min=3e-4, period_epochs=4, eval_every=2,
+                                                eval_envs=0) | kw)
 
 
 LIFT_OBS = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4, "cube_yaw_error": 1,

@@ -15,8 +15,8 @@ import pytest
 
 from wavejax import checkpoint, cli, config, physics, scan
 
-# The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
-# test_train.py's scan test, so the compiled programs are shared through the persistent cache.
+# The small quickstart notebook's network (conftest.py's SMALL) and the training base of test_scan.py's
+# scan test (conftest.py's train_config), so the compiled programs are shared through the persistent cache.
 TINY = ["--size", "cpu", "--policy", "layers=1", "--policy", "heads=2", "--policy", "embed=32",
         "--policy", "hidden=64", "--policy", "context=6", "--set", "epochs=2", "--set", "batch=32",
         "--set", "passes=1.0", "--set", "lr_max=3e-3", "--set", "lr_min=3e-4", "--set", "period_epochs=4",

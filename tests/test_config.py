@@ -4,10 +4,8 @@ import jax
 import pytest
 
 from wavejax import config, train
-from wavejax.policy import PolicyConfig
 from wavejax.train import TrainConfig
-
-SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
+from conftest import SMALL
 
 
 def test_data_parallel_device_count():

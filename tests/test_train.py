@@ -8,25 +8,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import checkpoint, collect, config, data, evaluate, optim, policy, scan, train
-from wavejax.policy import PolicyConfig
+from wavejax import checkpoint, collect, config, data, evaluate, optim, policy, train
 from wavejax.train import TrainConfig
+from conftest import SMALL, train_config
 
-# The small quickstart notebook's network too, so the notebook, the smoke test and the scan CLI test share
-# their rollout programs.
-SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
 STREAM = dataclasses.replace(SMALL, attention="stream", context=3)
 
 
-def _cfg(synthetic, tmp_path, **kw):
-    """The test run's TrainConfig, ``kw`` by field name (``config.replace``)."""
-    return config.replace(TrainConfig(), **dict(dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4, batch=32,
-                                                passes=1.0, lr_max=3e-3, lr_min=3e-4, period_epochs=4, eval_every=2,
-                                                eval_envs=0) | kw)
-
-
 def test_tiny_overfit(synthetic, tmp_path):
-    s = train.train(_cfg(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0), SMALL)
+    s = train.train(train_config(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0), SMALL)
     losses = [r["loss"] for r in s["history"]]
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
 
@@ -44,7 +34,7 @@ def test_the_stream_attention_trains_on_whole_demonstrations(synthetic, tmp_path
     np.testing.assert_array_equal(obs[:L[2]], arrays["obs/ee_pos"][2, :L[2]])
     np.testing.assert_array_equal(obs[L[2]:], 0.0)
     np.testing.assert_array_equal(act[:L[2], 6], arrays["gripper"][2, :L[2]])
-    s = train.train(_cfg(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0, batch=2), cfg)
+    s = train.train(train_config(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0, batch=2), cfg)
     losses = [r["loss"] for r in s["history"]]
     assert s["steps_per_epoch"] == 6                                   # 12 demonstrations, 2 a step
     assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.08, losses[-1]
@@ -70,7 +60,7 @@ def test_length_buckets_cut_the_padding_and_not_the_loss(synthetic, tmp_path):
     """``length_buckets``: each step draws whole demonstrations from one group of similar length, padded to
     that group's longest. Cut there, a batch has the loss and gradient it has padded to the longest of all;
     every group's steps are spread over the epoch; and the net fits as it does with one group."""
-    tcfg = _cfg(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0, batch=2, length_buckets=3)
+    tcfg = train_config(synthetic, tmp_path, epochs=60, eval_every=60, val_fraction=0.0, batch=2, length_buckets=3)
     _, _, pcfg, seq, _, norm, _ = train.prepare(tcfg, STREAM)
     plan = train.epoch_plan(tcfg, pcfg, seq)
     L = np.asarray(seq.length)
@@ -111,11 +101,11 @@ def test_length_buckets_cut_the_padding_and_not_the_loss(synthetic, tmp_path):
 
 
 def test_resume_continues_to_the_same_result(synthetic, tmp_path):
-    full = train.train(_cfg(synthetic, tmp_path / "a"), SMALL)
+    full = train.train(train_config(synthetic, tmp_path / "a"), SMALL)
     # Interrupted by the wall-clock budget after one epoch, off the evaluation schedule: it still checkpoints.
-    half = train.train(_cfg(synthetic, tmp_path / "b", max_seconds=1e-9), SMALL)
+    half = train.train(train_config(synthetic, tmp_path / "b", max_seconds=1e-9), SMALL)
     assert half["epochs"] == 1 and half["stopped_on_time"] and not half["stopped_early"]
-    resumed = train.train(_cfg(synthetic, tmp_path / "b"), SMALL)
+    resumed = train.train(train_config(synthetic, tmp_path / "b"), SMALL)
     assert resumed["epochs"] == 4
     for a, b in zip(jax.tree.leaves(full["params"]), jax.tree.leaves(resumed["params"])):
         np.testing.assert_array_equal(a, b)
@@ -123,15 +113,15 @@ def test_resume_continues_to_the_same_result(synthetic, tmp_path):
 
 
 def test_resume_refuses_another_config(synthetic, tmp_path):
-    train.train(_cfg(synthetic, tmp_path, epochs=2), SMALL)
+    train.train(train_config(synthetic, tmp_path, epochs=2), SMALL)
     with pytest.raises(ValueError, match="config mismatch"):
-        train.train(_cfg(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
+        train.train(train_config(synthetic, tmp_path, epochs=2, lr_max=1e-2), SMALL)
     # The device count is not part of the match: results do not depend on it (test_sharding.py).
-    assert train.train(_cfg(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
+    assert train.train(train_config(synthetic, tmp_path, epochs=2, devices=1), SMALL)["epochs"] == 2
     # The checkpoint holds every field (since schema 3): a stream run is not taken for a window one.
     assert checkpoint.load(tmp_path / "run" / "last.ckpt")["config"]["policy"]["attention"] == "window"
     with pytest.raises(ValueError, match="policy.attention: expected 'stream', checkpoint has 'window'"):
-        train.train(_cfg(synthetic, tmp_path, epochs=2), dataclasses.replace(SMALL, attention="stream"))
+        train.train(train_config(synthetic, tmp_path, epochs=2), dataclasses.replace(SMALL, attention="stream"))
 
 
 def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(synthetic, tmp_path):
@@ -139,16 +129,16 @@ def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(syn
     unless TrainConfig.evaluation.physics says otherwise; a bad value names the field."""
     arrays, manifest = data.load(synthetic)
     fast = data.save(tmp_path / "fast", arrays, {"task": "lift", "physics": {"iterations": 4, "ls_iterations": 4}})
-    s = train.train(_cfg(synthetic, tmp_path / "a", dataset=str(fast), epochs=1, eval_every=1), SMALL)
+    s = train.train(train_config(synthetic, tmp_path / "a", dataset=str(fast), epochs=1, eval_every=1), SMALL)
     tcfg, _, _ = config.load_policy(s["checkpoint"])
     assert tcfg.evaluation.physics == "iterations=4,ls_iterations=4"
     m = train.task_for(tcfg).mj_model
     assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
-    s = train.train(_cfg(synthetic, tmp_path / "b", dataset=str(fast), epochs=1, eval_every=1,
+    s = train.train(train_config(synthetic, tmp_path / "b", dataset=str(fast), epochs=1, eval_every=1,
                          physics="iterations=5"), SMALL)
     assert config.load_policy(s["checkpoint"])[0].evaluation.physics == "iterations=5"
     # a dataset without the field (all before it existed) keeps the scene's, and the config records none
-    s = train.train(_cfg(synthetic, tmp_path / "c", epochs=1, eval_every=1), SMALL)
+    s = train.train(train_config(synthetic, tmp_path / "c", epochs=1, eval_every=1), SMALL)
     assert config.load_policy(s["checkpoint"])[0].evaluation.physics == ""
     assert checkpoint.load(s["checkpoint"])["config"]["train"]["evaluation"]["physics"] == ""
     with pytest.raises(ValueError, match=r"TrainConfig.evaluation.physics = 'iterations=0'"):
@@ -158,7 +148,7 @@ def test_solver_overrides_come_from_the_dataset_and_stay_with_the_checkpoint(syn
 def test_wave_labels_must_come_from_the_same_slave_controller(synthetic, tmp_path):
     # The synthetic dataset's manifest names no controller: it counts as the impedance slave's.
     with pytest.raises(ValueError, match="collected with the slave controller 'wave_impedance'.*wave_osc"):
-        train.train(_cfg(synthetic, tmp_path, arch="WA_OSC", epochs=1), SMALL)
+        train.train(train_config(synthetic, tmp_path, arch="WA_OSC", epochs=1), SMALL)
 
 
 def test_policy_observes_its_own_previous_action():
@@ -205,29 +195,6 @@ def test_end_to_end_smoke_on_teleoperated_lift(collected, tmp_path):
     assert a["rollouts"] == 2 and a["successes"] + a["failures"] + a["nan_episodes"] == 2
     assert a["per_env_success"] == b["per_env_success"] and a["mean"] == b["mean"]
     assert fn._cache_size() == 1  # no recompilation on repeated calls
-
-
-def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
-    """Two members of different seed, learning rate, weight decay and dropout trained at once equal the
-    same two trained one by one with ``train``."""
-    # One device: the equality under test is vmap against separate runs; 1 vs 2 devices is test_sharding's,
-    # and sharding's reduction order moves a rare Adam step by ~1e-3 relative.
-    base = _cfg(synthetic, tmp_path, epochs=2, eval_every=2, out=str(tmp_path / "scan"), devices=1)
-    pcfg = dataclasses.replace(SMALL, dropout=0.1)
-    members = [{"seed": 0}, {"seed": 1, "lr_max": 1e-3, "lr_min": 1e-4, "weight_decay": 0.05, "dropout": 0.2}]
-    s = scan.scan(base, pcfg, members)
-    assert len(s["members"]) == 2 and len(s["history"]) == 2
-    for i, (t, p) in enumerate(scan.scan_members(base, pcfg, members)):
-        alone = train.train(config.replace(t, out=str(tmp_path / f"alone{i}")), p, resume=False)
-        for a, b in zip(jax.tree.leaves(alone["params"]), jax.tree.leaves(s["params"])):
-            np.testing.assert_allclose(b[i], a, rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(s["members"][i]["val_loss"], alone["history"][-1]["val_loss"], rtol=1e-4)
-        # The member's own checkpoint rebuilds it alone.
-        tc, pc, params = config.load_policy(s["members"][i]["checkpoint"])
-        assert tc == t and pc.dropout == p.dropout
-    assert not np.allclose(s["members"][0]["val_loss"], s["members"][1]["val_loss"])
-    with pytest.raises(ValueError, match="cannot be scanned"):
-        scan.scan_members(base, pcfg, [{"embed": 64}])
 
 
 def test_a_dataset_without_an_observation_the_policy_needs_is_refused_by_name(synthetic, tmp_path):
