@@ -63,11 +63,12 @@ def pytest_runtest_protocol(item, nextitem):
 #: this process's name as a pytest-xdist worker ("gw0", ...), or None when the session runs in one process
 XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 #: test modules that share an expensive session fixture, and so run on one xdist worker (``--dist loadgroup``),
-#: which compiles it once: the vmapped MJX Lift step and reset. (test_train's one use of the teleoperated demos,
-#: ``collected``, compiles mujoco C's collection, cheap enough to do on each worker that needs it.)
-XDIST_GROUPS = {"test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
+#: which compiles it once: the vmapped MJX Lift step and reset. (The teleoperated demos, ``collected``, compile
+#: mujoco C's collection, cheap enough to do on each worker that needs it: test_train, test_collect, test_data
+#: and, in this group, test_architectures and test_tasks.)
+XDIST_GROUPS = {"test_architectures": "lift_vstep", "test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
 #: the groups handed out first, longest first (the rest follow in collection order)
-XDIST_FIRST = ["test_train", "lift_vstep", "notebook_quickstart", "test_teleop"]
+XDIST_FIRST = ["test_train", "lift_vstep", "notebook_quickstart", "test_collect", "test_scan"]
 
 
 def notebook_group(name: str) -> str:
@@ -218,8 +219,8 @@ VBATCH = 8  # environments of the vmapped reset and step below
 
 @pytest.fixture(scope="session")
 def lift_vreset(lift_wa):
-    """``jit(vmap(reset))`` over (params, keys): test_tasks and test_teleop both call it with VBATCH
-    environments, so one program serves both."""
+    """``jit(vmap(reset))`` over (params, keys): test_physics, test_tasks and test_architectures call it with
+    VBATCH environments, so one program serves them all."""
     return jax.jit(jax.vmap(lift_wa.reset))
 
 
@@ -243,7 +244,12 @@ def lift_vstep(lift_wa):
     return jax.jit(jax.vmap(lift_wa.step))
 
 
-BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training tests
+BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the collection, Lift, label, dataset and training tests
+
+
+def episode_keys(start: int, n: int):
+    """Collection keys of episodes start .. start + n - 1, as ``collect.collect(..., seed=0)`` draws them."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + n))
 
 
 @pytest.fixture(scope="session")
@@ -253,7 +259,7 @@ def collected(lift_c):
     from wavejax import collect, tasks
 
     fn = collect.collect_batch_fn(lift_c, lift_c.default_params(), tasks.operator("lift"), CHUNK)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
+    keys = episode_keys(0, BATCH)
     ts, recs = fn(keys, collect.live_scripts(BATCH, lift_c.horizon))
     return fn, (keys, ts, recs)
 

@@ -1,9 +1,14 @@
 """Control architectures (wavejax.architectures): the registry is consistent with the controllers and the
-observations, and only architectures that learn the same thing are paired."""
+observations; only architectures that learn the same thing are paired; and an architecture's label, the
+20 Hz channel its policy learns, redoes a teleoperated demonstration open loop through its controller and
+hold or ramp (WA by default, on the session's vmapped MJX step; MA in the slow tier)."""
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
-from wavejax import architectures, controllers
+from wavejax import architectures, collect, controllers, tasks
 from conftest import LIFT_OBS
 
 
@@ -34,3 +39,36 @@ def test_same_training_pairs_only_architectures_that_learn_the_same_thing():
     names = sorted(architectures.ARCHITECTURES)
     pairs = {(a, b) for a in names for b in names if architectures.same_training(a, b)}
     assert pairs == {(a, a) for a in names} | {("WA", "WA_INT"), ("WA_INT", "WA")}
+
+
+# MA compiles its own vmapped step (about 1.3 minutes); WA uses the session's
+@pytest.mark.parametrize("arch", [pytest.param("MA", marks=pytest.mark.slow), "WA"])
+def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vstep, arch):
+    # The labels a policy learns (means over each 20 Hz step) are enough to redo the demo open loop
+    # through the architecture's own controller and hold/ramp: perfect imitation would succeed. (MA's ramp
+    # lags the executed reference by half a step, so an occasional grasp slips: 7 of 8 seen.)
+    _, (keys, ts, recs) = collected
+    keep = np.flatnonzero(np.asarray(ts.success))[:8]  # 8: the width of the session's vmapped WA step
+    arrays = collect.demo_arrays(recs, keep)
+    if arch == "WA":
+        reset, step, p = lift_vreset, lift_vstep, lift_wa.default_params()
+    else:
+        task = tasks.make("lift", arch=arch)
+        reset, step, p = jax.jit(jax.vmap(task.reset)), jax.jit(jax.vmap(task.step)), task.default_params()
+    label = architectures.get(arch).label
+    acts = np.concatenate([arrays[label], arrays["gripper"][..., None]], -1)
+    for i, L in enumerate(arrays["length"]):
+        acts[i, L:, :6] = 0.0
+        acts[i, L:, 6] = acts[i, L - 1, 6]
+
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(keep),) + x.shape), p)
+    # run_episode resets with the first of three keys split from the episode key
+    s = reset(params, jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys[keep]))
+    ee = []
+    for t in range(acts.shape[1]):
+        ee.append(s.obs["ee_pos"])
+        s = step(params, s, jnp.asarray(acts[:, t]))
+    assert np.asarray(s.success).mean() >= 0.85
+    valid = np.arange(acts.shape[1])[None] < arrays["length"][:, None]
+    err = np.linalg.norm(np.asarray(jnp.stack(ee, 1)) - arrays["obs/ee_pos"], axis=-1)[valid]
+    assert np.median(err) < 1e-3, np.median(err)

@@ -5,10 +5,11 @@ devices for:
   floats equal to ~1e-5, not bitwise, since the sharded program is compiled apart), and repeated calls do
   not recompile (slow, opt-in: the default run spreads rollouts over 2 devices in every collection and
   evaluation, but does not compare them with 1);
-* data-parallel training: epochs of ``train.make_epoch_fn`` with dropout, and a vmapped ``train.scan``
+* data-parallel training: epochs of ``train.make_epoch_fn`` with dropout, and a vmapped ``scan.scan``
   (params and losses equal up to float reduction order), and repeated epochs do not recompile.
 
-The evaluation function's own no-recompilation guard is in test_train.py (``fn._cache_size() == 1``).
+The evaluation function's own no-recompilation guard is in test_evaluate.py and test_train.py
+(``fn._cache_size() == 1``).
 
 XLA's host device count is fixed when jax is imported, so the other device count runs in a subprocess
 (this file run as a script); the pytest process uses whatever count conftest gave it. The subprocess is

@@ -1,12 +1,16 @@
-"""Lift in MJX: holding still, free-space motion, batching over gains, determinism, NaN handling."""
+"""The task registry and Lift (Door and Wipe have files of their own): Lift in MJX holding still, free-space
+motion, batching over gains, determinism, NaN handling; the physics overrides and registry errors; and Lift's
+scripted operator (wavejax.tasks.operators): its approach funnel, and success on 50 teleoperated seeds in
+mujoco C (100 in the slow tier)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import tasks
-from wavejax.tasks import lift
+from wavejax import collect, spatial, tasks
+from wavejax.tasks import lift, operators
+from conftest import episode_keys
 
 
 def _run(step, params, state, action, n):
@@ -36,7 +40,7 @@ def test_free_space_velocity_close_to_ideal(lift_wa, lift_reset, lift_step):
 
 def test_vmap_over_wave_impedance_changes_the_rollout(lift_wa, lift_reset, lift_step, lift_vreset, lift_vstep):
     p = lift_wa.default_params()
-    # 8 environments: the session's vmapped reset and step, which test_teleop uses at this width too
+    # 8 environments: the session's vmapped reset and step, which test_architectures uses at this width too
     bs = jnp.array([50.0, 75.0, 100.0, 25.0, 125.0, 150.0, 200.0, 300.0])
     params = jax.vmap(lambda b: p._replace(gains=p.gains._replace(b=jnp.full(6, b), d=jnp.full(6, b))))(bs)
     action = jnp.array([1.0, 0, 0.5, 0, 0, 0, -1])
@@ -76,8 +80,6 @@ def test_observation_layout_and_no_nan(lift_wa, lift_reset, lift_step):
 
 
 def test_grasp_yaw_error_is_the_turn_to_the_nearest_face():
-    from wavejax import spatial
-
     for yaw_e in (-0.6, 0.0, 0.4):
         ee = spatial.quat_mul(spatial.yaw_quat(jnp.float32(yaw_e)), lift.Q_DOWN)
         for rel in (-0.7, -0.2, 0.0, 0.5):  # within the cube's +-45 degrees
@@ -151,3 +153,47 @@ def test_registry_errors_name_the_field():
         tasks.make("lift", arch="XX")
     with pytest.raises(ValueError, match="loop"):
         tasks.make("lift", loop="fast")
+
+
+# --- Lift's scripted operator --------------------------------------------------------------------------
+
+def test_operator_succeeds_on_95_percent_of_50_seeds(collected):
+    _, (_, ts, _) = collected
+    success, nan = np.asarray(ts.success), np.asarray(ts.nan)
+    assert success.shape == (50,) and not nan.any()
+    assert success.mean() >= 0.95, success.mean()
+
+
+@pytest.mark.slow
+def test_operator_succeeds_on_95_percent_of_100_seeds(lift_c, collected):
+    fn, (_, ts, _) = collected
+    more, _ = fn(episode_keys(50, 50), collect.live_scripts(50, lift_c.horizon))
+    success = np.concatenate([np.asarray(ts.success), np.asarray(more.success)])
+    nan = np.concatenate([np.asarray(ts.nan), np.asarray(more.nan)])
+    assert success.shape == (100,) and not nan.any()
+    assert success.mean() >= 0.95, success.mean()
+
+
+def test_lift_operator_descends_only_when_lined_up_and_turns_to_the_face():
+    """The approach funnel (operators.lift_operator): just over the grasp point, the operator descends when
+    the gripper is on a face of the cube and rises, turning towards the face, when it is 20° off."""
+    op = operators.lift_operator(hesitation=0.0)
+    s = op.init(jax.random.key(0))
+    cube = jnp.array([0.0, 0.0, 0.821])
+    ee = cube + jnp.array([0.0, 0.0, 0.025])  # too high to close, under every approach height drawn
+    s = s._replace(prev_ee=ee, timer=jnp.int32(30))  # at rest, the initial sideways offset decayed
+
+    def command(yaw):
+        quat = spatial.quat_mul(spatial.yaw_quat(jnp.float32(yaw)), lift.Q_DOWN)
+        s_q = s._replace(prev_quat=quat)
+        obs = {"ee_pos": ee, "ee_quat": quat, "cube_pos": cube, "cube_quat": jnp.array([1.0, 0, 0, 0]),
+               "gripper_to_cube": cube - ee}
+        vel, grip, _ = op.step(s_q, obs, jax.random.key(1))
+        return np.asarray(vel), float(grip)
+
+    vel, grip = command(0.0)
+    assert vel[2] < 0 and abs(vel[5]) < 0.2 and grip < 0  # lined up: down, still open
+    vel, grip = command(np.radians(20.0))
+    assert vel[2] > 0 and vel[5] < -0.2 and grip < 0      # 20° off: up, turning back
+    vel, _ = command(np.radians(-20.0) + np.pi / 2)       # the next face is 20° the other way
+    assert vel[2] > 0 and vel[5] > 0.2

@@ -1,5 +1,7 @@
-"""Training on a small synthetic dataset: windows, split, overfitting, exact resume; then an end-to-end
-smoke run on teleoperated Lift demos through the evaluation protocol."""
+"""Behaviour cloning (wavejax.train) on a small synthetic dataset: overfitting with the window and the stream
+attention, length buckets, exact resume and the refusal of another config, the solver overrides and slave
+controller a dataset carries, the policy's own previous action, the best checkpoint's ranking, a missing
+observation named; then an end-to-end smoke run on teleoperated Lift demos through the evaluation protocol."""
 
 import dataclasses
 
@@ -213,27 +215,3 @@ def test_best_checkpoint_ranks_success_then_progress():
     ranked = sorted(rows, key=train._rollout_score, reverse=True)
     assert ranked[0] is rows[1] and ranked[1] is rows[0]      # Wipe-like: no success, more blobs wiped wins
     assert train._rollout_score({"rollout_success": 0.1, "rollout_reward": 0.0}) > train._rollout_score(rows[1])
-
-
-def test_a_training_subset_gives_the_same_sequences_and_names_its_source(synthetic, tmp_path):
-    """The carried subset holds exactly what training the named architectures reads; anything more it
-    lacks is refused by name."""
-    from wavejax import policy, tasks
-
-    full, manifest = data.load(synthetic)
-    sub_dir = tmp_path / "sub"
-    m = collect.training_subset(synthetic, sub_dir, "lift", ["MA", "WA"])
-    sub, _ = data.load(sub_dir)
-    assert "u_ticks" not in sub and "xd_e" not in sub and "obs/force" not in sub
-    assert m["subset_of_sha256"] == manifest["sha256"] and m["subset_for"] == ["MA", "WA"]
-    task = tasks.make("lift")
-    for arch in ("MA", "WA"):
-        keys = policy.obs_keys_for(task, arch)
-        a, b = data.sequences(full, keys, arch, True), data.sequences(sub, keys, arch, True)
-        for x, y in zip(a, b):
-            np.testing.assert_array_equal(x, y)
-    del full["obs/prev_u"]
-    lacking = data.save(tmp_path / "lacking", full, {"task": "lift"})
-    with pytest.raises(data.DatasetError, match=r"needs \['obs/prev_u'\], which it lacks"):
-        collect.training_subset(lacking, tmp_path / "x", "lift", ["WA"])
-    collect.training_subset(lacking, tmp_path / "ma", "lift", ["MA"])  # MA does not read it
