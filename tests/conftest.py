@@ -11,6 +11,8 @@ import wavejax  # noqa: F401  (first: it sets XLA's CPU flags, which must come b
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
+from wavejax.policy import PolicyConfig  # noqa: E402
+from wavejax.train import TrainConfig  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
@@ -61,11 +63,12 @@ def pytest_runtest_protocol(item, nextitem):
 #: this process's name as a pytest-xdist worker ("gw0", ...), or None when the session runs in one process
 XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 #: test modules that share an expensive session fixture, and so run on one xdist worker (``--dist loadgroup``),
-#: which compiles it once: the vmapped MJX Lift step and reset. (test_train's one use of the teleoperated demos,
-#: ``collected``, compiles mujoco C's collection, cheap enough to do on each worker that needs it.)
-XDIST_GROUPS = {"test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
+#: which compiles it once: the vmapped MJX Lift step and reset. (The teleoperated demos, ``collected``, compile
+#: mujoco C's collection, cheap enough to do on each worker that needs it: test_train, test_collect, test_data
+#: and, in this group, test_architectures and test_tasks.)
+XDIST_GROUPS = {"test_architectures": "lift_vstep", "test_physics": "lift_vstep", "test_tasks": "lift_vstep"}
 #: the groups handed out first, longest first (the rest follow in collection order)
-XDIST_FIRST = ["test_train", "lift_vstep", "notebook_quickstart", "test_teleop"]
+XDIST_FIRST = ["test_train", "lift_vstep", "notebook_quickstart", "test_collect", "test_scan"]
 
 
 def notebook_group(name: str) -> str:
@@ -216,8 +219,8 @@ VBATCH = 8  # environments of the vmapped reset and step below
 
 @pytest.fixture(scope="session")
 def lift_vreset(lift_wa):
-    """``jit(vmap(reset))`` over (params, keys): test_tasks and test_teleop both call it with VBATCH
-    environments, so one program serves both."""
+    """``jit(vmap(reset))`` over (params, keys): test_physics, test_tasks and test_architectures call it with
+    VBATCH environments, so one program serves them all."""
     return jax.jit(jax.vmap(lift_wa.reset))
 
 
@@ -241,7 +244,12 @@ def lift_vstep(lift_wa):
     return jax.jit(jax.vmap(lift_wa.step))
 
 
-BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the teleop and training tests
+BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the collection, Lift, label, dataset and training tests
+
+
+def episode_keys(start: int, n: int):
+    """Collection keys of episodes start .. start + n - 1, as ``collect.collect(..., seed=0)`` draws them."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(start, start + n))
 
 
 @pytest.fixture(scope="session")
@@ -251,9 +259,24 @@ def collected(lift_c):
     from wavejax import collect, tasks
 
     fn = collect.collect_batch_fn(lift_c, lift_c.default_params(), tasks.operator("lift"), CHUNK)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jax.numpy.arange(BATCH))
+    keys = episode_keys(0, BATCH)
     ts, recs = fn(keys, collect.live_scripts(BATCH, lift_c.horizon))
     return fn, (keys, ts, recs)
+
+
+# The small quickstart notebook's network too, so the notebook, the training smoke test and the scan CLI test
+# share their rollout programs.
+SMALL = PolicyConfig(layers=1, heads=2, embed=32, hidden=64, context=6, dropout=0.0)
+
+
+def train_config(synthetic, tmp_path, **kw):
+    """A short training run's TrainConfig on the ``synthetic`` dataset into ``tmp_path / "run"``, ``kw`` by
+    field name (``config.replace``): the base of the training and scan tests."""
+    from wavejax import config
+
+    return config.replace(TrainConfig(), **dict(dataset=str(synthetic), out=str(tmp_path / "run"), epochs=4, batch=32,
+                                                passes=1.0, lr_max=3e-3, lr_min=3e-4, period_epochs=4, eval_every=2,
+                                                eval_envs=0) | kw)
 
 
 LIFT_OBS = {"ee_pos": 3, "ee_quat": 4, "gripper_qpos": 2, "cube_pos": 3, "cube_quat": 4, "cube_yaw_error": 1,

@@ -3,7 +3,6 @@ scan`` writes its table, and ``wavejax sweep`` of the members' checkpoints gives
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,10 +13,10 @@ import jax
 import numpy as np
 import pytest
 
-from wavejax import api, checkpoint, cli, config, env, io as wio, physics, scan
+from wavejax import checkpoint, cli, config, physics, scan
 
-# The small quickstart notebook's network (tests/test_train.py's SMALL) and the training base of
-# test_train.py's scan test, so the compiled programs are shared through the persistent cache.
+# The small quickstart notebook's network (conftest.py's SMALL) and the training base of test_scan.py's
+# scan test (conftest.py's train_config), so the compiled programs are shared through the persistent cache.
 TINY = ["--size", "cpu", "--policy", "layers=1", "--policy", "heads=2", "--policy", "embed=32",
         "--policy", "hidden=64", "--policy", "context=6", "--set", "epochs=2", "--set", "batch=32",
         "--set", "passes=1.0", "--set", "lr_max=3e-3", "--set", "lr_min=3e-4", "--set", "period_epochs=4",
@@ -90,12 +89,10 @@ def test_every_verb_takes_the_backend_and_every_option_says_what_it_does_and_its
     assert physics.resolve("auto") == ("c" if jax.default_backend() == "cpu" else "mjx")
 
 
-def test_version_and_a_quiet_import(capsys):
+def test_version(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.startswith("wavejax ")
-    run = subprocess.run([sys.executable, "-c", "import wavejax"], capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0 and "warp" not in run.stdout + run.stderr, run.stdout + run.stderr
 
 
 def test_output_paths_are_checked_before_any_work(tmp_path, capsys, synthetic):
@@ -129,18 +126,6 @@ def test_the_quickstart_reuses_only_what_matches_and_offers_fresh(tmp_path, caps
     assert cli.main(["quickstart", "--out", str(out), "--demos", "20"]) == 2
     err = capsys.readouterr().err
     assert "demos: 200 there, 20 now" in err and "--fresh" in err, err
-
-
-def test_files_are_written_whole_and_readable_by_others(tmp_path):
-    wio.write_json(tmp_path / "a.json", {"x": 1})
-    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644 & ~_umask()
-    assert [p.name for p in tmp_path.iterdir()] == ["a.json"]  # no temporary file left
-
-
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 #: ``python -m wavejax`` with SIGINT handled by Python's default and not blocked, whatever the disposition and
@@ -230,24 +215,6 @@ def test_scan_writes_the_table_and_sweeping_its_members_agrees(synthetic, tmp_pa
         assert s["mean"] == r["rollout_success_by_point"][f"gains.b={s['gains.b']:g}"], s
 
 
-def test_set_xla_flags_warns_when_jax_came_first(monkeypatch):
-    """Called after jax is imported, the CPU flag can no longer take effect: say so, do not stay silent."""
-    import importlib.util
-
-    if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):
-        pytest.skip("with a CUDA plugin the CPU flags are not set at all")
-    monkeypatch.setenv("XLA_FLAGS", "")
-    with pytest.warns(RuntimeWarning, match="imported before"):
-        env.set_xla_flags()
-    monkeypatch.setenv("XLA_FLAGS", env.CPU_XLA_FLAGS)
-    import warnings
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        env.set_xla_flags()  # the flag is there (as the test session set it): nothing to say
-    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
-
-
 @pytest.mark.slow  # a whole tiny quickstart, collection and evaluation in mujoco C: about 1.5 minutes
 def test_the_quickstart_collects_and_evaluates_in_c_on_a_cpu(tmp_path, capsys):
     """The quickstart's ``--backend auto`` is mujoco C on a CPU for both of its physics stages: the dataset's
@@ -274,19 +241,7 @@ def test_the_quickstart_collects_and_evaluates_in_c_on_a_cpu(tmp_path, capsys):
     assert result["successes"] + result["failures"] == 2
 
 
-def test_evaluation_reports_its_phases_as_it_goes(capsys):
-    """An evaluation says when it has compiled, then how far its policy steps have got, as it runs; the
-    result carries the compile time apart from the run's."""
-    from pathlib import Path
-
-    fixture = Path(__file__).parent / "fixtures" / "schema2.ckpt"
-    events = []
-    result = api.evaluate_checkpoint(fixture, seeds=1, envs=2, backend="c",
-                                     progress=lambda *e: events.append(e))
-    assert events[0][0] == "compiled" and events[0][1] > 0
-    steps = [e[1] for e in events[1:]]   # each device's chunk reports its own steps, interleaved
-    assert all(e[0] == "step" for e in events[1:]) and min(steps) == 1 and max(steps) == result["mean_steps"]
-    assert result["compile_seconds"] > 0 and result["rollouts"] == 2
+def test_the_evaluation_progress_says_when_it_compiled_and_how_many_rollouts_run(capsys):
     printer = cli.EvalProgress()
     printer("compiled", 3.0, 2, 250)
     printer("step", 250, 2, 2)
