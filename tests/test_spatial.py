@@ -6,7 +6,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import pytest
 
 from wavejax import spatial
 
@@ -74,8 +73,6 @@ def test_exponential_and_logarithm_invert_each_other_and_agree_with_mujoco():
     np.testing.assert_allclose(jac, np.concatenate([np.zeros((1, 3)), 0.5 * np.eye(3)]), atol=1e-7)
 
 
-@pytest.mark.xfail(strict=True, reason="quat_exp's gradient at exactly zero is NaN: the norm's derivative "
-                                       "0/0 reaches cos(angle / 2), which the guard does not cover")
 def test_the_exponential_has_a_finite_gradient_at_zero():
     """quat_exp's docstring promises it is safe at zero, its comment a finite gradient there."""
     jac = jax.jit(jax.jacrev(spatial.quat_exp))(jnp.zeros(3))

@@ -24,12 +24,15 @@ def quat_conj(q):
 
 def quat_exp(rotvec):
     """Unit quaternion of a rotation vector [rad] (axis times angle), safe at zero."""
-    angle = jnp.linalg.norm(rotvec, axis=-1, keepdims=True)
+    sq = jnp.sum(rotvec * rotvec, axis=-1, keepdims=True)
+    small = sq < 1e-16
+    # the norm is guarded too (its derivative is 0/0 at zero), and below 1e-8 rad the series stand in:
+    # cos(x/2) -> 1 - x^2/8 and sin(x/2)/x -> 1/2 - x^2/48, so the gradient stays finite
+    angle = jnp.sqrt(jnp.where(small, 1.0, sq))
     half = 0.5 * angle
-    # sin(x/2)/x -> 1/2 as x -> 0; the guarded branch keeps the gradient finite.
-    safe = jnp.where(angle > 1e-8, angle, 1.0)
-    k = jnp.where(angle > 1e-8, jnp.sin(half) / safe, 0.5 - angle**2 / 48.0)
-    return jnp.concatenate([jnp.cos(half), k * rotvec], axis=-1)
+    w = jnp.where(small, 1.0 - sq / 8.0, jnp.cos(half))
+    k = jnp.where(small, 0.5 - sq / 48.0, jnp.sin(half) / angle)
+    return jnp.concatenate([w, k * rotvec], axis=-1)
 
 
 def quat_log(q):
