@@ -1,7 +1,7 @@
 """Throughput of wavejax's batched rollouts next to mujoco C's own rollout, for any registered task.
 
     python benchmarks/run.py [--tasks lift ...] [--batches 1 64 500] [--devices 1 2]
-                             [--modes teleop policy] [--repeats 3] [--json out.json] [--plot out.png]
+                             [--modes teleop policy] [--repeats 3 [--interleave]] [--json out.json] [--plot out.png]
                              [--robosuite-python PATH] [--robosuite-steps 200]
 
 Prints ONE table: task, backend, device, batch, physics steps/s, env steps/s, ratio to the baseline measured
@@ -45,6 +45,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -92,16 +93,29 @@ def code_version() -> dict:
     return {"wavejax": where, "commit": head.stdout.strip() + ("-dirty" if dirty else "")}
 
 
-def timed(fn, repeats: int):
+def timed(fn, repeats: int, baseline=None):
     """(wall seconds, CPU seconds, result) of the fastest of ``repeats`` calls of ``fn()``: on a shared
-    machine the other load only ever slows a call down, so the fastest is the least disturbed."""
-    best = None
+    machine the other load only ever slows a call down, so the fastest is the least disturbed. With a
+    ``baseline`` (``() -> steps/s``), it is measured just before each call, and the fourth element lists
+    (seconds of the call, the baseline's rate then) for each: a ratio taken at the same moment."""
+    best, pairs = None, []
     for _ in range(max(1, repeats)):
+        base = baseline() if baseline else None
         t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         run = (time.perf_counter() - t0, time.process_time() - c0, out)
         best = run if best is None or run[0] < best[0] else best
-    return best
+        if base is not None:
+            pairs.append((run[0], base))
+    return best + (pairs,)
+
+
+def interleaved(steps: int, pairs: list) -> dict:
+    """The median over ``timed``'s pairs of the loop's rate (``steps`` a call) over the baseline's then."""
+    if not pairs:
+        return {}
+    ratios = sorted(steps / seconds / base for seconds, base in pairs)
+    return {"ratio_interleaved": statistics.median(ratios), "ratios_interleaved": ratios}
 
 
 def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None = None,
@@ -125,7 +139,7 @@ def bench_mujoco_c(task_name: str, batch: int, nstep: int, physics: dict | None 
     ctrl = np.zeros((batch, nstep, mj_model.nu))
     with mj_rollout.Rollout(nthread=nthread) as r:
         r.rollout(mj_model, data, state0, ctrl)  # warm up
-        dt, cpu, _ = timed(lambda: r.rollout(mj_model, data, state0, ctrl), repeats)
+        dt, cpu, _, _ = timed(lambda: r.rollout(mj_model, data, state0, ctrl), repeats)
     return batch * nstep / dt, batch * nstep / cpu
 
 
@@ -207,7 +221,7 @@ def episode_fn(task, mode: str, steps: int, policy_size: str = "cpu", attention:
 
 
 def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_size: str = "cpu",
-                  attention: str = "window", repeats: int = 1):
+                  attention: str = "window", repeats: int = 1, baseline=None):
     import jax
     import numpy as np
 
@@ -220,7 +234,7 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys))
     first = time.perf_counter() - t0
-    run_s, cpu_s, qpos = timed(lambda: jax.block_until_ready(fn(keys)), repeats)
+    run_s, cpu_s, qpos, pairs = timed(lambda: jax.block_until_ready(fn(keys)), repeats, baseline)
     assert fn._cache_size() == 1, "recompiled on a repeated call"
     nan = int(np.sum(~np.all(np.isfinite(np.asarray(qpos)), axis=-1)))
     if nan:
@@ -230,11 +244,11 @@ def bench_wavejax(task, mode: str, batch: int, steps: int, chunk: int, policy_si
     return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
             "run_s": run_s, "cpu_s": cpu_s,
             "physics_steps_per_cpu_s": batch * steps * TICKS / cpu_s, "chunk": chunk, "shards": shards,
-            "nan_rollouts": nan}
+            "nan_rollouts": nan, **interleaved(batch * steps * TICKS, pairs)}
 
 
 def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", attention: str = "window",
-                   repeats: int = 1):
+                   repeats: int = 1, baseline=None):
     """The ``c-policy`` mode: up to ``steps`` policy steps of an untrained policy on ``task`` (built with the
     mujoco C backend), through evaluation's loop: ``rollout.run_until_done_batch`` under
     ``rollout.batched``, chunked by ``rollout.default_chunk``."""
@@ -258,7 +272,8 @@ def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", atten
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys, pparams))
     first = time.perf_counter() - t0
-    run_s, cpu_s, (ran_steps, nans) = timed(lambda: jax.block_until_ready(fn(keys, pparams)), repeats)
+    run_s, cpu_s, (ran_steps, nans), pairs = timed(lambda: jax.block_until_ready(fn(keys, pparams)), repeats,
+                                                   baseline)
     assert fn._cache_size() == 1, "recompiled on a repeated call"
     nan = int(np.sum(np.asarray(nans)))
     if nan:
@@ -267,7 +282,8 @@ def bench_c_policy(task, batch: int, steps: int, policy_size: str = "cpu", atten
     rate = ran * TICKS / run_s
     return {"physics_steps_per_s": rate, "env_steps_per_s": rate / TICKS, "compile_s": first - run_s,
             "run_s": run_s, "cpu_s": cpu_s, "physics_steps_per_cpu_s": ran * TICKS / cpu_s, "chunk": chunk,
-            "shards": rollout.shard_count(batch // chunk, chunk, backend=task.backend), "nan_rollouts": nan}
+            "shards": rollout.shard_count(batch // chunk, chunk, backend=task.backend), "nan_rollouts": nan,
+            **interleaved(ran * TICKS, pairs)}
 
 
 def worker(args) -> list[dict]:
@@ -298,12 +314,14 @@ def worker(args) -> list[dict]:
             task = made[backend]
             if task is None:
                 continue
+            native = (lambda: bench_mujoco_c(name, 64, 500, physics)[0]) if args.interleave else None
             for batch in args.batches:
                 if mode == "c-policy":
-                    r = bench_c_policy(task, batch, args.steps, args.policy_size, args.attention, args.repeats)
+                    r = bench_c_policy(task, batch, args.steps, args.policy_size, args.attention, args.repeats,
+                                       native)
                 else:
                     r = bench_wavejax(task, mode, batch, args.steps, args.chunk, args.policy_size, args.attention,
-                                      args.repeats)
+                                      args.repeats, native)
                 net = args.policy_size + ("" if args.attention == "window" else f" {args.attention}")
                 r.update(task=name, mode=mode, batch=batch, policy_size=args.policy_size, attention=args.attention,
                          precision=args.precision,
@@ -325,6 +343,7 @@ def run_workers(args) -> list[dict]:
                    "--batches", *map(str, args.batches), "--modes", *args.modes, "--steps", str(args.steps),
                    "--chunk", str(args.chunk), "--arch", args.arch, "--policy-size", args.policy_size,
                    "--attention", args.attention, "--precision", args.precision, "--repeats", str(args.repeats),
+                   *(["--interleave"] if args.interleave else []),
                    "--physics", *args.physics]
             cmd += ["--cache"] if args.cache else []
             env = dict(os.environ, WAVEJAX_CPU_DEVICES=str(n))
@@ -386,6 +405,9 @@ def main(argv=None):
                          "'default' is the platform's (TF32 on a recent GPU), to measure what full float32 costs")
     ap.add_argument("--repeats", type=int, default=1,
                     help="timed calls of each row and of the baseline; the fastest is reported")
+    ap.add_argument("--interleave", action="store_true",
+                    help="also time the native rollout just before each timed call, in the worker, and report the "
+                         "median of the ratios taken at the same moment (ratio_interleaved)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="save the scaling curves here (needs matplotlib)")
     ap.add_argument("--cache", action="store_true",
@@ -436,7 +458,8 @@ def main(argv=None):
 
     machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "mujoco": mujoco.__version__,
                "date": time.strftime("%Y-%m-%d"), "load_avg_1m_at_end": os.getloadavg()[0],
-               "steps_per_call": args.steps, "repeats": args.repeats, "chunk": args.chunk, "arch": args.arch,
+               "steps_per_call": args.steps, "repeats": args.repeats, "interleave": args.interleave,
+               "chunk": args.chunk, "arch": args.arch,
                "physics": tasks.parse_physics(args.physics), "code": code_version()}
     print(f"machine: {machine}")
 
@@ -447,11 +470,13 @@ def main(argv=None):
         return f" {r['ratio_to_robosuite']:>11.2f}" if "ratio_to_robosuite" in r else f" {'-':>11}"
 
     print(f"{'task':6} {'backend':42} {'device':8} {'batch':>6} {'phys steps/s':>13} {'env steps/s':>12} "
-          f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}" + (f" {'x robosuite':>11}" if robosuite else ""))
+          f"{'ratio':>7} {'compile s':>9} {'steps/cpu-s':>11}" + (f" {'x robosuite':>11}" if robosuite else "")
+          + (f" {'interleaved':>11}" if args.interleave else ""))
     for r in rows:
         print(f"{r['task']:6} {r['backend'][:42]:42} {r['device']:8} {r['batch']:>6} "
               f"{r['physics_steps_per_s']:>13,.0f} {r['env_steps_per_s']:>12,.1f} {r['ratio_to_mujoco_c']:>7.3f} "
-              f"{r['compile_s']:>9.1f} {r['physics_steps_per_cpu_s']:>11,.0f}" + rs(r))
+              f"{r['compile_s']:>9.1f} {r['physics_steps_per_cpu_s']:>11,.0f}" + rs(r)
+              + (f" {r['ratio_interleaved']:>11.3f}" if "ratio_interleaved" in r else ""))
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": machine, "rows": rows}, f, indent=2)
