@@ -37,3 +37,5 @@ def test_every_field_has_one_home_and_is_named_by_path_or_name():
         config.override(base, ["optim.epochs=3"], "--set")
     with pytest.raises(ValueError, match=r"TrainConfig.schedule.lr_min = 0.001, lr_max = 0.0001; need 0 < min"):
         config.replace(base, lr_min=1e-3)
+    with pytest.raises(ValueError, match=r"^TrainConfig.data.val_fraction = 1.5; allowed \[0, 1\)$"):
+        config.override(base, ["val_fraction=1.5"], "--set")

@@ -46,6 +46,7 @@ class DataConfig:
 
     def __post_init__(self):
         _require(self.length_buckets >= 1, "data.length_buckets", f"{self.length_buckets}; must be >= 1")
+        _require(0.0 <= self.val_fraction < 1.0, "data.val_fraction", f"{self.val_fraction}; allowed [0, 1)")
 
 
 @dataclasses.dataclass(frozen=True)
