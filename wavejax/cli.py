@@ -32,12 +32,11 @@ _WAKEUP: list = []
 
 def _print_row(row, epochs: int | None = None):
     """A training epoch's line (``epochs``: of how many); a scan's row holds a loss per member."""
-    losses = lambda x: " ".join(f"{v:.4f}" for v in (x if isinstance(x, list) else [x]))
-    parts = [f"epoch {row['epoch']:5d}" + (f"/{epochs}" if epochs else ""), f"loss {losses(row['loss'])}"]
+    values = lambda x, fmt=".4f": " ".join(format(v, fmt) for v in (x if isinstance(x, list) else [x]))
+    parts = [f"epoch {row['epoch']:5d}" + (f"/{epochs}" if epochs else ""), f"loss {values(row['loss'])}"]
     if "val_loss" in row:
-        parts.append(f"val {losses(row['val_loss'])}")
-    if "lr" in row:
-        parts.append(f"lr {row['lr']:.2e}")
+        parts.append(f"val {values(row['val_loss'])}")
+    parts.append(f"lr {values(row['lr'], '.2e')}")
     parts.append(f"{row['seconds']:.2f} s")
     if "rollout_success" in row:
         parts.append(f"rollout success {row['rollout_success']:.2f} (NaN {row['rollout_nan']})")

@@ -29,11 +29,8 @@ SCAN_FIELDS = ("seed", *train.Hyper._fields)  # by name (``config.field_path``):
 
 
 def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> list[tuple]:
-    """Each member's own (TrainConfig, PolicyConfig): the base configs with its overrides.
-
-    A member is a dict over ``SCAN_FIELDS``; all share the base's train/validation split, recorded as
-    ``data.split_seed`` so that a member trained alone (``train``) sees the same split.
-    """
+    """Each member's (TrainConfig, PolicyConfig): the base configs with its overrides (a dict over
+    ``SCAN_FIELDS``), and the base's train/validation split as ``data.split_seed``, which ``train`` honours."""
     out = []
     for i, m in enumerate(members):
         bad = sorted(set(m) - set(SCAN_FIELDS))
@@ -48,16 +45,13 @@ def scan_members(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict]) -> 
 def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg=None,
          progress: Callable[[dict], None] | None = None, backend: str = "auto") -> dict:
     """Train every member at once: one jitted epoch vmapped over the members' params, optimiser states,
-    keys and :class:`wavejax.train.Hyper` (learning rates, weight decay, dropout as traced values).
+    keys and :class:`wavejax.train.Hyper`.
 
-    Member ``m`` is the same computation as ``train`` with its own configs (``scan_members``), up to the
-    floating-point reassociation of vmap: seeds drive initialisation, shuffling and dropout exactly as there.
-    Each step's examples are split over :func:`data_devices` devices, as in ``train``.
-    Runs ``schedule.epochs`` epochs (no early stop), then evaluates every member's rollout success with one
-    sweep over the stacked params (``eval_cfg``: a ``sweep.SweepConfig``, checked before the training;
-    ``evaluation.eval_envs`` fresh environments of one seed if None; skipped if that is 0) and, with
-    ``tcfg.out``, writes each member's checkpoint to ``out/member_<i>/last.ckpt``. The rollouts run on
-    ``backend`` (``wavejax.physics``).
+    Member ``m`` is the computation ``train`` runs with its configs (``scan_members``), up to vmap's float
+    reassociation. Runs ``schedule.epochs`` epochs (no early stop), then evaluates every member with one
+    sweep over the stacked params on ``backend`` (``eval_cfg``, a ``sweep.SweepConfig`` checked before the
+    training; None: ``evaluation.eval_envs`` environments of one seed, none if 0) and, with ``tcfg.out``,
+    writes each member's checkpoint to ``out/member_<i>/last.ckpt``.
 
     Returns:
       ``{"members": [row, ...], "history", "seconds", ...}``: a member's row holds its hyperparameters, final
@@ -92,14 +86,9 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
               if seq_val is not None else None)
     history = []
     t_start = time.perf_counter()
-    for epoch in range(epochs):
-        t0 = time.perf_counter()
-        keys = jnp.stack([jax.random.fold_in(r, epoch) for r in roots])
-        params, opt, m = epoch_fn(params, opt, keys, hp)
-        row = {"epoch": epoch + 1, "loss": np.asarray(m["loss"]).tolist()}
-        if val_fn is not None:
-            row["val_loss"] = np.asarray(val_fn(params)).tolist()
-        row["seconds"] = round(time.perf_counter() - t0, 3)
+    keys = lambda e: jnp.stack([jax.random.fold_in(r, e) for r in roots])  # noqa: E731
+    run = lambda p, o, k: epoch_fn(p, o, k, hp)  # noqa: E731
+    for params, opt, row in train.epochs(run, val_fn, params, opt, keys, 0, epochs):
         history.append(row)
         if progress:
             progress(row)
@@ -121,10 +110,8 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
                                                    for q, r in zip(eval_cfg.points, points)}
         if tcfg.out:
             row["checkpoint"] = str(Path(tcfg.out) / f"member_{i}" / "last.ckpt")
-            meta = {"epoch": epochs, "history": [{k: v[i] if isinstance(v, list) else v for k, v in h.items()}
-                                                      for h in history],
-                    "steps_per_epoch": steps, "scan_member": i, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                    "device": str(jax.devices()[0])}
+            own = [{k: v[i] if isinstance(v, list) else v for k, v in h.items()} for h in history]
+            meta = train.metadata(epochs, own, steps, scan_member=i)
             checkpoint.save(row["checkpoint"], config=config_lib.run_config(t, p), params=member(params, i),
                             opt_state=member(opt, i)._asdict(), dataset=manifest["sha256"], metadata=meta)
         rows.append(row)

@@ -46,11 +46,8 @@ def hyper(tcfg: TrainConfig, pcfg: PolicyConfig) -> Hyper:
 
 
 def masked_mse(pred, target, mask, count=None):
-    """Mean squared error over masked-in positions: pred/target (B, C, A), mask (B, C).
-
-    ``count``: the number of masked-in positions to divide by, ``sum(mask)`` if None (a data-parallel
-    shard passes its whole batch's, so that the shards' losses sum to the batch's).
-    """
+    """Mean squared error over masked-in positions: pred/target (B, C, A), mask (B, C); divided by ``count``
+    positions (``sum(mask)`` if None; a data-parallel shard passes its whole batch's)."""
     err = jnp.sum(jnp.square(pred - target), -1) * mask
     return jnp.sum(err) / (jnp.maximum(jnp.sum(mask) if count is None else count, 1.0) * pred.shape[-1])
 
@@ -87,12 +84,10 @@ def predict(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys=None, tra
 def example_loss(pcfg: PolicyConfig, params, seq: data.Sequences, idx, keys, train: bool, dropout=None,
                  axis: str | None = None, length: int | None = None, count: float | None = None):
     """Loss of examples ``idx`` (B, 2) = (demo, end step) with dropout keys ``keys`` (B,), in normalised
-    action units (:func:`predict`).
+    action units (:func:`predict`), over ``count`` positions (:func:`masked_mse`).
 
-    ``count``: the number of positions the squared errors are divided by; None: the batch's masked-in
-    positions. ``axis``: inside ``shard_map`` over examples, the mesh axis they are split over. The result
-    is then this shard's share of the whole batch's loss (its squared errors over the batch's count), so
-    that the shards' losses, and their gradients, sum to the batch's.
+    ``axis``: inside ``shard_map``, the mesh axis the examples are split over; the result is then this
+    shard's share of the batch's loss, so that the shards' losses and gradients sum to the batch's.
     """
     pred, target, mask = predict(pcfg, params, seq, idx, keys, train, dropout, length)
     if count is None and axis is not None:
@@ -124,11 +119,8 @@ def data_mesh(tcfg: TrainConfig) -> jax.sharding.Mesh | None:
 def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dropout=None, mesh=None,
                   length: int | None = None, count: float | None = None):
     """Training loss of the examples ``idx`` (B, 2) and its gradient with respect to ``params``, one dropout
-    key per example drawn from ``key`` (``length``, ``count``: :func:`example_loss`).
-
-    With a ``mesh``, data-parallel as the module docstring says: each device differentiates its share of the
-    examples, and the result is the batch's loss and gradient on every device.
-    """
+    key per example drawn from ``key`` (``length``, ``count``: :func:`example_loss`); data-parallel over a
+    ``mesh`` as the module docstring says."""
     keys = jax.random.split(key, idx.shape[0])
 
     def grad(params, idx, keys, axis=None):
@@ -207,11 +199,9 @@ def epoch_plan(tcfg: TrainConfig, pcfg: PolicyConfig, seq: data.Sequences, steps
     with ``steps`` steps (None: :func:`steps_per_epoch`).
 
     With ``length_buckets = k > 1`` (the stream attention only), the demonstrations are split into the k
-    groups of similar length that pad least (:func:`length_groups`, each of at least a batch), and group g
-    takes ``ceil(passes · n_g / batch)`` steps. The loss of every step is then divided by the same count,
-    ``batch`` times the mean demonstration length, rather than by its own batch's positions, so that an
-    epoch's mean loss weights every position alike, as one group's does: otherwise a step of short
-    demonstrations would weigh as much as a step of long ones.
+    groups of similar length that pad least (:func:`length_groups`), group g taking ``ceil(passes · n_g /
+    batch)`` steps. Every step's loss is then divided by ``batch`` times the mean demonstration length, so that
+    a step of short demonstrations does not weigh as much as one of long ones.
     """
     n, k, batch = int(examples(pcfg, seq).shape[0]), tcfg.data.length_buckets, tcfg.schedule.batch
     if k == 1:
@@ -239,10 +229,9 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
     """One epoch of AdamW steps over shuffled examples, as ``plan`` lays them out:
     ``-> (params, opt_state, metrics)``.
 
-    Pure and written for one model; ``hp`` (:func:`hyper`) may be traced, so a scan vmaps this over models. With a
-    ``mesh`` (:func:`data_mesh`), each step's examples are split over its devices (:func:`loss_and_grad`).
-    The group a step draws from does not depend on ``key``, so under vmap its ``lax.switch`` stays one
-    branch a step.
+    Pure and written for one model; ``hp`` (:func:`hyper`) may be traced, so a scan vmaps this over models;
+    ``mesh``: see :func:`loss_and_grad`. A step's group does not depend on ``key``, so under vmap its
+    ``lax.switch`` stays one branch.
     """
     index, steps, batch = examples(pcfg, seq), plan.steps, tcfg.schedule.batch
 
@@ -276,9 +265,8 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
 
 
 def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan):
-    """Jitted ``(params, opt_state, key) -> (params, opt_state, metrics)`` for one epoch laid out by
-    ``plan`` (:func:`epoch_plan`), data-parallel over :func:`data_devices` devices (params, optimiser state
-    and metrics replicated on them)."""
+    """Jitted :func:`epoch_step` ``(params, opt_state, key) -> (params, opt_state, metrics)``, data-parallel
+    over :func:`data_devices` devices."""
     hp, mesh = hyper(tcfg, pcfg), data_mesh(tcfg)
     return parallel.jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, params, opt, key, hp, mesh), mesh)
 
@@ -300,8 +288,7 @@ def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
 
 
 def task_for(tcfg: TrainConfig, backend: str = "auto"):
-    """The task ``tcfg`` trains and evaluates on: its task and architecture, with its solver overrides, its
-    physics on ``backend`` (``wavejax.physics``)."""
+    """The task ``tcfg`` trains and evaluates on, with its solver overrides, on ``backend``."""
     return tasks.make(tcfg.task, arch=tcfg.arch, physics=tasks.parse_physics(tcfg.evaluation.physics), backend=backend)
 
 
@@ -337,9 +324,30 @@ def prepare(tcfg: TrainConfig, pcfg: PolicyConfig, backend: str = "auto"):
     return tcfg, task, pcfg, seq_train, seq_val, norm, manifest
 
 
+def epochs(epoch_fn: Callable, val_fn: Callable | None, params, opt, key: Callable, first: int, last: int):
+    """Epochs ``first`` to ``last - 1`` of ``epoch_fn`` (:func:`make_epoch_fn`, or a scan's vmapped over
+    members) from keys ``key(epoch)``, yielding ``(params, opt_state, row)``: its mean ``loss`` and
+    ``grad_norm``, last ``lr``, ``val_loss`` and ``seconds``, as lists over a scan's members."""
+    for epoch in range(first, last):
+        t0 = time.perf_counter()
+        params, opt, m = epoch_fn(params, opt, key(epoch))
+        row = {"epoch": epoch + 1, **{k: np.asarray(m[n]).tolist()
+                                      for k, n in (("loss", "loss"), ("lr", "lr_last"), ("grad_norm", "grad_norm"))}}
+        if val_fn is not None:
+            row["val_loss"] = np.asarray(val_fn(params)).tolist()
+        row["seconds"] = round(time.perf_counter() - t0, 3)
+        yield params, opt, row
+
+
+def metadata(epoch: int, history: list, steps: int, **extra) -> dict:
+    """A checkpoint's metadata after ``epoch`` epochs of ``steps`` steps: its history, when and where."""
+    return {"epoch": epoch, "history": history, "steps_per_epoch": steps, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "device": str(jax.devices()[0]), **extra}
+
+
 def _rollout_score(row: dict) -> tuple:
-    """How a checkpoint's rollout check ranks: success, then mean reward (NaN, when every episode went
-    NaN, ranks lowest). Rows from before the reward was recorded rank by success alone."""
+    """How a checkpoint's rollout check ranks: success, then mean reward (NaN ranks lowest; a row without a
+    reward ranks by success alone)."""
     reward = row.get("rollout_reward", np.nan)
     return (row["rollout_success"], -np.inf if np.isnan(reward) else reward)
 
@@ -389,14 +397,9 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
     # best.ckpt: the earliest checkpoint of the highest _rollout_score so far
     best = max((_rollout_score(r) for r in history if "rollout_success" in r), default=(-1.0, -np.inf))
     t_start = time.perf_counter()
-    for epoch in range(start, sched.epochs):
-        t0 = time.perf_counter()
-        params, opt, m = epoch_fn(params, opt, jax.random.fold_in(root, epoch))
-        row = {"epoch": epoch + 1, "loss": float(m["loss"]), "lr": float(m["lr_last"]),
-               "grad_norm": float(m["grad_norm"])}
-        if val_fn is not None:
-            row["val_loss"] = float(val_fn(params))
-        row["seconds"] = round(time.perf_counter() - t0, 3)
+    for params, opt, row in epochs(epoch_fn, val_fn, params, opt, lambda e: jax.random.fold_in(root, e), start,
+                                   sched.epochs):
+        epoch = row["epoch"] - 1
         out_of_time = bool(sched.max_seconds) and time.perf_counter() - t_start > sched.max_seconds
         checkpointing = (epoch + 1) % ev.eval_every == 0 or epoch + 1 == sched.epochs or out_of_time
         if checkpointing and eval_fn is not None:
@@ -407,9 +410,7 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
             stopped = row["rollout_success"] >= threshold
         history.append(row)
         if checkpointing:
-            meta = {"epoch": epoch + 1, "history": history, "steps_per_epoch": steps,
-                    "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "device": str(jax.devices()[0]),
-                    "data_devices": devices, "backend": task.backend}
+            meta = metadata(epoch + 1, history, steps, data_devices=devices, backend=task.backend)
             paths = [last, out / f"epoch_{epoch + 1:05d}.ckpt"]
             if "rollout_success" in row and _rollout_score(row) > best:
                 best = _rollout_score(row)
