@@ -7,8 +7,7 @@
     run = wavejax.train_policy("lift", "data/lift", "runs/lift", arch="MA", epochs=10)
     print(wavejax.evaluate_checkpoint(run["checkpoint"], seeds=2, envs=10)["mean"])
 
-Every call takes ``backend`` (``wavejax.physics``: ``"auto"``, ``"mjx"`` or ``"c"``; auto is mujoco C on a
-CPU and MJX on a GPU). Bad arguments are a ValueError naming the field before any work starts.
+Every call takes ``backend`` (docs/gpu.md#backend); a bad argument is a ValueError naming it before any work.
 """
 
 from __future__ import annotations
@@ -38,11 +37,9 @@ def make_task(name: str, arch: str = "WA", backend: str = "auto", **kwargs) -> t
 def collect_demos(task: str, demos: int, out, arch: str = "WA", backend: str = "auto", seed: int = 0,
                   batch: int = 64, chunk: int | None = None, horizon: int | None = None,
                   physics: dict | None = None, force: bool = False, progress: Callable | None = None):
-    """Collect ``demos`` teleoperated demonstrations of ``task`` into the dataset folder ``out`` (see
-    ``collect.collect_dataset``); an existing dataset there is refused unless ``force``, before any work.
-
-    Returns (manifest, ``collect.CollectStats``).
-    """
+    """Collect ``demos`` teleoperated demonstrations of ``task`` into the dataset folder ``out``
+    (``collect.collect_dataset``: returns (manifest, ``collect.CollectStats``)); an existing dataset there is
+    refused unless ``force``, before any work."""
     if demos < 1:
         raise ValueError(f"demos = {demos}; must be >= 1")
     path = wio.check_output_dir(out, "out")
@@ -77,10 +74,9 @@ def train_policy(task: str, dataset, out, arch: str = "WA", size: str = "cpu", b
 def evaluate_checkpoint(checkpoint, seeds: int = 10, envs: int = 50, backend: str = "auto",
                         arch: str | None = None, physics: dict | None = None, chunk: int | None = None,
                         json=None, progress: Callable | None = None) -> dict:
-    """The protocol (``seeds`` x ``envs`` fixed environments) on a checkpoint, executed as its own
-    architecture or as ``arch`` (one that learns the same thing: ``architectures.same_training``), with
-    the checkpoint's solver overrides or ``physics``; the result is also written to ``json`` if given.
-    ``progress``: see ``evaluate.evaluate``."""
+    """The protocol (``seeds`` x ``envs`` fixed environments) on a checkpoint, run as its own architecture or as
+    ``arch`` (one that learns the same thing: ``architectures.same_training``), with its solver overrides or
+    ``physics``; the result is also written to ``json`` if given. ``progress``: see ``evaluate.evaluate``."""
     if json is not None:
         wio.check_output_file(json, "json")
     cfg = evaluate_lib.EvalConfig(seeds=seeds, envs=envs, chunk=chunk)

@@ -1,13 +1,7 @@
-"""msgpack checkpoints: the only module that writes model files.
-
-A checkpoint is one msgpack map::
-
-    {"format": "wavejax-checkpoint", "schema_version": 4, "config": {...}, "params": tree,
-     "opt_state": tree, "dataset": fingerprint, "metadata": {...}}
-
-Arrays are stored as {"__nd__": true, "dtype", "shape", "data": bytes}. Written to a temporary file and
-renamed, so a crash leaves the previous checkpoint intact. A checkpoint of an older schema is upgraded as
-it is read (:func:`migrate`).
+"""msgpack checkpoints, the only model files: one map ``{"format": "wavejax-checkpoint", "schema_version",
+"config", "params", "opt_state", "dataset": fingerprint, "metadata"}``, arrays in it as ``{"__nd__": true,
+"dtype", "shape", "data": bytes}``. Written to a temporary file and renamed, so a crash leaves the previous
+checkpoint intact; one of an older schema is upgraded as it is read (:func:`migrate`).
 """
 
 from __future__ import annotations
@@ -20,8 +14,7 @@ import numpy as np
 from wavejax import io as wio
 
 FORMAT = "wavejax-checkpoint"
-#: 2: the policy's norm holds act_base (policy.action_base); 3: the config holds every field; 4: the train
-#: config is nested by concern (``config.TrainConfig``)
+#: 2: the policy's norm holds act_base; 3: the config holds every field; 4: the train config is nested by concern
 SCHEMA_VERSION = 4
 
 

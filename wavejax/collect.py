@@ -1,10 +1,9 @@
-"""Demonstrations by wave teleoperation: a scripted operator moves the master device, and the waves that
-reach the robot's slave controller are the labels. Runs on either physics backend (the task's).
+"""Demonstrations by wave teleoperation (docs/spec.md §4): a scripted operator moves the master device, and the
+waves that reach the robot's slave controller are the labels.
 
 A collection is one compiled program over a batch of episodes (``rollout.run_episodes`` over
-``rollout.teleop_actor``), run until enough succeed; failed and NaN episodes are discarded. The same
-program replays recorded demonstrations open loop (:func:`replay_scripts`), which reproduces them bitwise
-on the backend and batch layout that collected them.
+``rollout.teleop_actor``) on the task's physics backend, run until enough succeed. The same program replays
+recorded demonstrations open loop (:func:`replay`), bitwise on the backend and batch layout that collected them.
 """
 
 from __future__ import annotations
@@ -79,15 +78,10 @@ def demo_arrays(recs: dict, keep: np.ndarray) -> dict:
 
 def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk: int | None = None,
             progress: Callable | None = None):
-    """Collect ``n_demos`` successful teleoperated demonstrations on the task's physics backend.
-
-    Episodes run ``batch`` at a time (one compiled function, ``chunk`` at once: the backend's default if
-    None, ``rollout.default_chunk``); episode ``i`` uses the key ``fold_in(key(seed), i)``. Failed and NaN
-    episodes are discarded; it gives up after ``4 n_demos + batch`` attempts.
-
-    Returns:
-      (arrays for :func:`save`, :class:`CollectStats`).
-    """
+    """Collect ``n_demos`` successful teleoperated demonstrations, ``batch`` episodes per call of one compiled
+    function (``chunk`` at once: ``rollout.default_chunk`` if None); episode ``i`` uses the key
+    ``fold_in(key(seed), i)``. Failed and NaN episodes are discarded; it gives up after ``4 n_demos + batch``
+    attempts. Returns (arrays for ``data.save``, :class:`CollectStats`)."""
     chunk = rollout.default_chunk(task.backend, batch, chunk)
     batch_fn = collect_batch_fn(task, task.default_params(), operator, chunk)
     scripts = live_scripts(batch, task.horizon)
@@ -118,13 +112,10 @@ def collect(task, operator, n_demos: int, seed: int = 0, batch: int = 64, chunk:
 def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: int = 0, batch: int = 64,
                     chunk: int | None = None, horizon: int | None = None, progress: Callable | None = None,
                     physics: dict | None = None, backend: str = "auto"):
-    """Teleoperate ``n_demos`` demonstrations of ``task_name`` through ``arch``'s slave controller and write
-    them to the dataset folder ``out`` with their manifest (how, where and how well they were collected;
-    ``physics``, the solver overrides of :func:`wavejax.tasks.make`, is recorded there, and training on the
-    dataset takes it up; so is ``backend``, where the physics ran, ``wavejax.physics``).
-
-    Returns (manifest, :class:`CollectStats`); nothing is written if no episode succeeded.
-    """
+    """Teleoperate ``n_demos`` demonstrations of ``task_name`` through ``arch``'s slave controller into the
+    dataset folder ``out``, with a manifest of how, where and how well they were collected (it records
+    ``physics``, the solver overrides of :func:`wavejax.tasks.make`, which training on the dataset takes up).
+    Returns (manifest, :class:`CollectStats`); nothing is written if no episode succeeded."""
     controller = architectures.get(arch).controller
     if controller not in architectures.WAVE_CONTROLLERS:
         raise ValueError(f"arch = {arch!r} runs {controller!r}, which takes no wave; teleoperate with one whose "
@@ -150,14 +141,10 @@ def collect_dataset(out, task_name: str, n_demos: int, arch: str = "WA", seed: i
 
 
 def replay(task, arrays: dict, n: int | None = None, batch: int = 64, fn=None) -> dict:
-    """Replay the first ``n`` demonstrations of a dataset's ``arrays`` open loop on ``task`` (its backend):
-    their recorded per-tick waves and gripper commands, through the program that collects (``fn``, one of
-    :func:`collect_batch_fn` for ``batch`` episodes, or made here if None).
-
-    Returns how they end: ``replayed``, ``succeeded`` (those that succeed again), ``nan`` and
-    ``max_ee_error`` [m], the largest distance between the end effector's replayed and recorded positions
-    over every step of every demonstration (0 on the backend and batch layout that collected them).
-    """
+    """Replay the first ``n`` demonstrations of a dataset's ``arrays`` open loop on ``task``: their recorded
+    per-tick waves and gripper commands, through ``fn`` (a :func:`collect_batch_fn` for ``batch`` episodes;
+    made here if None). Returns ``replayed``, ``succeeded`` (again), ``nan``, ``backend`` and ``max_ee_error``
+    [m], the largest distance between the end effector's replayed and recorded positions over every step."""
     n = len(arrays["length"]) if n is None else min(n, len(arrays["length"]))
     if fn is None:
         batch = min(batch, n)
@@ -188,10 +175,9 @@ def _concat_padded(parts: list[dict]) -> dict:
 
 
 def training_subset(src, out, task_name: str, archs) -> dict:
-    """Copy the dataset ``src`` to ``out`` with only the arrays that training ``archs`` on ``task_name``
-    reads (their observations and labels, the gripper command and the per-demo arrays): no ``u_ticks``, so
-    the copy cannot be replayed. For moving a dataset where size matters (the device's carry limit).
-    Returns the new manifest, which records where it came from."""
+    """Copy the dataset ``src`` to ``out`` with only the arrays that training ``archs`` on ``task_name`` reads
+    (observations, labels, gripper command, per-demo arrays), to move it where size matters: no ``u_ticks``, so
+    the copy cannot be replayed. Returns the new manifest, which records where it came from."""
     arrays, manifest = data.load(src)
     task = tasks.make(task_name)
     need = {"length"}

@@ -1,9 +1,8 @@
-"""Training configuration by concern, and the checkpoint it is stored in.
+"""Training configuration by concern, and the checkpoint it is stored in (docs/design.md#data-training-checkpoints).
 
-:class:`TrainConfig` names a run and holds one small frozen config per concern; every field has one home and
-a unique name, so :func:`replace` and ``--set`` take it by path (``optim.weight_decay``) or by name alone
-(``weight_decay``). A checkpoint stores ``run_config(tcfg, pcfg)``, so it alone rebuilds its model
-(:func:`load_policy`); one of an older schema is upgraded on load (``checkpoint.migrate``).
+:class:`TrainConfig` names a run and holds one small frozen config per concern; every field has one home and a
+unique name, so :func:`replace` and ``--set`` take it by path (``optim.weight_decay``) or by name alone
+(``weight_decay``). A checkpoint stores ``run_config(tcfg, pcfg)``: it alone rebuilds its model (:func:`load_policy`).
 """
 
 from __future__ import annotations
@@ -29,13 +28,11 @@ def _require(ok: bool, field: str, why: str) -> None:
 class DataConfig:
     """What is trained on. Attributes:
       dataset: folder written by ``wavejax collect``; val_fraction: demonstrations held out.
-      split_seed: seeds the train/validation split instead of ``TrainConfig.seed`` (a scan shares one split
-        between members of different seeds); None: ``seed`` (:attr:`TrainConfig.split`).
-      observe_force, observe_gripper: the ablations that add the interaction force, or the finger positions
-        (off, as in the paper: :func:`wavejax.policy.obs_keys_for`), to the observation.
+      split_seed: seeds the train/validation split (None: ``seed``), so scan members of different seeds can share one.
+      observe_force, observe_gripper: ablations adding the interaction force or the finger positions to the
+        observation (off, as in the paper: :func:`wavejax.policy.obs_keys_for`).
       length_buckets: groups of similar length the stream attention's batches are drawn from, each padded
-        to its group's longest (``train.epoch_plan``); 1: one group.
-    """
+        to its group's longest (``train.epoch_plan``); 1: one group."""
 
     dataset: str = "data/lift"
     val_fraction: float = 0.1
@@ -59,8 +56,7 @@ class ScheduleConfig:
       max_seconds: wall-clock budget of one call of ``train.train`` [s] (0: none); the epoch that runs past
         it is the last: it evaluates, checkpoints and stops (``stopped_on_time``). Resume to continue.
       devices: local devices each step's batch is split over (``train.data_devices``); 0: the most, up to
-        all, that divide it; 1: one, unsharded. Results do not depend on it beyond float reduction order.
-    """
+        all, that divide it; 1: one, unsharded. Results do not depend on it beyond float reduction order."""
 
     epochs: int = 1000
     batch: int = 300
@@ -87,11 +83,9 @@ class ScheduleConfig:
 class TrainEvalConfig:
     """The rollout checks during training. Attributes:
       eval_every: epochs between checkpoints and rollouts; eval_envs: fresh environments per rollout check
-        (0: checkpoint only); success_threshold: stop once rollouts reach it (None: the task's,
-        ``tasks.REGISTRY``: 0.9 for Lift and Door, 0.5 for Wipe).
+        (0: checkpoint only); success_threshold: stop once rollouts reach it (None: ``tasks.REGISTRY``'s).
       physics: constraint-solver overrides of the scene, ``key=value,...`` (:func:`wavejax.tasks.parse_physics`);
-        empty: the dataset's. Training records the resolved value, which evaluating the checkpoint uses.
-    """
+        empty: the dataset's. Training records the resolved value, which evaluating the checkpoint uses."""
 
     eval_every: int = 50
     eval_envs: int = 10
@@ -151,8 +145,8 @@ def field_path(cfg, name: str, option: str = "") -> str:
 
 
 def replace(cfg, **changes):
-    """``cfg`` with ``changes``, each field named as :func:`field_path` takes it; every part is built once,
-    so its checks see all of its changes together (``lr_min`` and ``lr_max`` raised at once)."""
+    """``cfg`` with ``changes`` (fields named as :func:`field_path` takes them), each part built once so that its
+    checks see all of its changes together (``lr_min`` and ``lr_max`` raised at once)."""
     tree = dataclasses.asdict(cfg)
     for name, value in changes.items():
         *parts, leaf = field_path(cfg, name).split(".")
@@ -161,9 +155,8 @@ def replace(cfg, **changes):
 
 
 def parse_overrides(base, pairs, option: str) -> dict:
-    """``FIELD=VALUE`` pairs (command-line overrides of the frozen config ``base``; FIELD as :func:`field_path`
-    takes it) as ``{path: value}``, each value parsed by the field's current type; a bad pair is a
-    ValueError naming ``option``, the field and the value."""
+    """Command-line ``FIELD=VALUE`` overrides of the frozen config ``base`` (FIELD as :func:`field_path` takes it)
+    as ``{path: value}``, each value parsed as the field's current type."""
     values = leaves(base)
     changes = {}
     for pair in pairs or []:

@@ -1,10 +1,8 @@
-"""Demonstration datasets on disk (atomic save and checked load) and the training examples cut from them.
-Collection is ``wavejax.collect``.
+"""Demonstration datasets on disk (collected by ``wavejax.collect``) and the training examples cut from them.
 
-A dataset is a folder holding ``demos.npz`` (arrays padded to the longest demo, with ``length``) and
-``manifest.json`` (schema version, task, controller and operator settings, seeds, counts, and the sha256
-of ``demos.npz``). Both are written to a temporary file and renamed, the manifest last, so a reader sees
-either the old dataset or the new one, never half of one.
+A dataset is a folder of ``demos.npz`` (arrays padded to the longest demo, with ``length``) and ``manifest.json``
+(how the demos were collected, and the sha256 of ``demos.npz``), each written to a temporary file and renamed,
+the manifest last: a reader sees the old dataset or the new one, never half of one.
 
 Arrays, for N demos of at most T steps at 20 Hz:
   ``obs/<key>`` (N, T, ...) the observation the operator acted on;
@@ -90,8 +88,7 @@ class Sequences(NamedTuple):
 
 
 def label_channels(arch: str, has_gripper: bool) -> tuple:
-    """The label channels of ``arch``'s training: its action (``architectures.Architecture.label``), then the
-    gripper command where the task has a gripper."""
+    """``arch``'s label channels: its ``architectures.Architecture.label``, then the gripper where the task has one."""
     return (architectures.get(arch).label,) + (("gripper",) if has_gripper else ())
 
 
@@ -113,33 +110,27 @@ def sequences(arrays: dict, obs_keys: tuple, arch: str, has_gripper: bool, demos
 
 
 def window(seq: Sequences, demo, end, context: int):
-    """The window of ``context`` steps ending at step ``end`` of ``demo``, padded before the start.
-
-    Returns (obs (C, obs_dim), act (C, action_dim), mask (C,)): positions before the episode's start are
-    zeros with mask False; every masked-in position is supervised. Jittable and vmappable.
-    """
+    """The window of ``context`` steps ending at step ``end`` of ``demo``: (obs (C, obs_dim), act (C, action_dim),
+    mask (C,)), positions before the episode's start zeros with mask False; every masked-in position is
+    supervised. Jittable and vmappable."""
     t = end - context + 1 + jnp.arange(context)
     mask = t >= 0
     tc = jnp.clip(t, 0, seq.obs.shape[1] - 1)
-    obs = jnp.where(mask[:, None], seq.obs[demo, tc], 0.0)
-    act = jnp.where(mask[:, None], seq.act[demo, tc], 0.0)
-    return obs, act, mask
+    return jnp.where(mask[:, None], seq.obs[demo, tc], 0.0), jnp.where(mask[:, None], seq.act[demo, tc], 0.0), mask
 
 
 def episode(seq: Sequences, demo, length: int | None = None):
-    """The whole of ``demo``, padded after its end to ``length`` steps (the longest demonstration's, T, if
-    None); a ``length`` shorter than the demonstration cuts it there.
-
-    Returns (obs (length, obs_dim), act (length, action_dim), mask (length,)), as :func:`window` does: what
-    the stream attention trains on (``wavejax.policy``). Jittable and vmappable; ``length`` is static.
-    """
+    """The first ``length`` steps (None: all T) of ``demo``, zero and masked out after its end, as :func:`window`
+    returns them: (obs (length, obs_dim), act (length, action_dim), mask (length,)), what the stream attention
+    trains on (``wavejax.policy``). Jittable and vmappable; ``length`` is static."""
     obs, act = seq.obs[demo, :length], seq.act[demo, :length]
     mask = jnp.arange(obs.shape[0]) < seq.length[demo]
     return jnp.where(mask[:, None], obs, 0.0), jnp.where(mask[:, None], act, 0.0), mask
 
 
 def split_demos(n: int, seed: int, val_fraction: float = 0.1):
-    """A 90/10 split by demonstration (never by step); at least one validation demo when n > 1."""
+    """(train, validation) indices of ``n`` demos, split by demonstration (never by step); at least one
+    validation demo when n > 1 and ``val_fraction`` > 0."""
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction = {val_fraction}; allowed [0, 1)")
     perm = np.random.default_rng(seed).permutation(n)

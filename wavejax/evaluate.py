@@ -1,7 +1,5 @@
-"""The paper's evaluation protocol (docs/spec.md §7): 10 seeds, each fixing a set of 50 environments.
-
-All rollouts run as one jitted, vmapped (chunked) computation. The result keeps NaN episodes apart from
-failures: a NaN episode is neither a success nor a failure, it is reported.
+"""The paper's evaluation protocol (docs/spec.md §7): 10 seeds, each fixing a set of 50 environments, all rolled
+out in one jitted, vmapped (chunked) computation. A NaN episode is counted apart: neither success nor failure.
 """
 
 from __future__ import annotations
@@ -47,11 +45,9 @@ def env_keys(seeds: int, envs: int):
 
 
 def make_eval_fn(task, params, policy_config, chunk: int, horizon: int | None = None, progress=None):
-    """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments, on the
-    task's physics backend.
-
-    ``reward`` is the task's final reward: its progress (Wipe: the proportion of blobs wiped), which says
-    more than success where success is all or nothing. ``progress``: see ``rollout.run_until_done_batch``."""
+    """Jitted ``(keys, policy params) -> (success, nan, steps, reward)`` over a batch of environments; ``reward``
+    is the task's final progress (Wipe: the proportion of blobs wiped), which says more than all-or-nothing
+    success. ``progress``: see ``rollout.run_until_done_batch``."""
     actor = rollout.policy_actor(task, params, policy_config)
 
     def run(keys, sims, pparams):
@@ -79,10 +75,9 @@ def summarize(success: np.ndarray, nan: np.ndarray, seeds: int, envs: int, rewar
 
 
 def evaluate(task, policy_config, pparams, cfg: EvalConfig, params=None, eval_fn=None, progress=None) -> dict:
-    """Run the protocol; returns the summary with timing (compile time reported apart).
-
-    ``progress``, if given, hears of the phases: ``progress("compiled", seconds, rollouts, horizon)`` once the
-    program is compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
+    """Run the protocol; returns the summary with timing (compile time reported apart). ``progress``, if
+    given, hears of the phases: ``progress("compiled", seconds, rollouts, horizon)`` once the program is
+    compiled, then ``progress("step", step, done, batch)`` after each policy step of each chunk."""
     params = params or task.default_params()
     chunk = rollout.default_chunk(task.backend, cfg.rollouts, cfg.chunk)
     if cfg.rollouts % chunk:

@@ -3,23 +3,18 @@
 A sweep is a list of axes, each a name and its values; the grid is their Cartesian product. Axis names:
 
 * ``gains.<field>``: a :class:`~wavejax.controllers.ControllerConfig` field (``b_v``, ``k_w``, ``damping``,
-  ``d_over_b``, ``osc_kp``, ...), or ``gains.b`` / ``gains.k`` for the linear and angular parts at once.
-  Each grid point's config is validated and turned into a :class:`~wavejax.controllers.Gains` pytree, so
-  the companion damping ``d = d_over_b * b`` follows ``b`` unless ``d_over_b`` is swept too.
-* ``ranges.<field>``: a field of the task's randomisation ``Ranges`` NamedTuple (Lift: ``cube_half``,
-  ``cube_xy``, ``cube_yaw``, ``joint_noise``); a value is broadcast to the field's shape, so a scalar
-  cube half-size fixes the size and a pair gives a range.
+  ``d_over_b``, ``osc_kp``, ...), or ``gains.b`` / ``gains.k`` for the linear and angular parts at once. Each
+  point's config is validated and made ``Gains``, so the companion damping ``d = d_over_b * b`` follows ``b``.
+* ``ranges.<field>``: a field of the task's randomisation ``Ranges`` (Lift: ``cube_half``, ``cube_xy``,
+  ``cube_yaw``, ``joint_noise``), broadcast to its shape: a scalar cube half-size fixes the size, a pair is a range.
 * ``latency``: policy latency [control ticks], ``0 <= latency < 25`` (see ``tasks.base.hold_or_ramp``).
 * ``interpolate``: hold (False) or ramp (True) the 20 Hz command over the 25 ticks.
-* ``checkpoint``: which of the given policies (same architecture and network shape; their params are
-  stacked on a batch axis).
+* ``checkpoint``: which of the given policies (same architecture and network shape: their params are stacked).
 
-Every grid point is a traced value: gains, ranges, latency, the interpolation flag and the checkpoint
-index are gathered per rollout inside one jitted ``vmap``. Only what changes shapes or the graph (task,
-architecture, wave loop, network size, horizon, chunk) is static; :func:`sweep_checkpoints` loops over
-those outside jit. Every grid point sees the same environments (the keys of ``evaluate.env_keys``), so
-differences between points are not sampling noise of the environments. Batching goes through
-``rollout.batched``, the function the evaluation protocol uses.
+Every point's settings are traced, gathered per rollout in one jitted ``vmap``; only what changes shapes or
+the graph (task, architecture, wave loop, network size, horizon, chunk) is static, looped over outside jit
+(:func:`sweep_checkpoints`). All points see the same environments (``evaluate.env_keys``), so differences
+between points are not environment sampling noise.
 """
 
 from __future__ import annotations
@@ -45,12 +40,9 @@ SPECIAL_AXES = ("latency", "interpolate", "checkpoint")
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig(evaluate.EvalConfig):
-    """The evaluation protocol (``seeds``, ``envs``, ``chunk``, ``horizon``: :class:`~wavejax.evaluate.EvalConfig`)
-    run at every point of a grid; ``chunk`` must divide points x seeds x envs.
-
-    Attributes:
-      axes: ``((name, (value, ...)), ...)``; the grid is their product, the first axis slowest.
-    """
+    """The evaluation protocol (:class:`~wavejax.evaluate.EvalConfig`) at every point of the grid of ``axes``,
+    ``((name, (value, ...)), ...)``: their product, the first axis slowest. ``chunk`` must divide points x seeds
+    x envs."""
 
     axes: tuple = ()
 
@@ -103,14 +95,9 @@ def parse_axis(text: str):
 
 
 def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
-    """The traced settings of every grid point of ``cfg`` for ``task``.
-
-    Args:
-      task: a built Task (its default ranges are the base of ``ranges.*`` axes; its architecture holds or
-        ramps where ``interpolate`` is not swept).
-      cfg: the sweep; the base gains are the published ones (an axis of one value sets another base).
-      checkpoints: how many policies a ``checkpoint`` axis may index.
-    """
+    """The traced settings of every grid point of ``cfg`` for ``task``, over a base of the published gains, the
+    task's default ranges and its architecture's hold or ramp (an axis of one value sets another base);
+    ``checkpoints``: how many policies a ``checkpoint`` axis may index."""
     base_cc = controllers.ControllerConfig(loop=task.loop)
     base_ranges = task.spec.default_ranges()
     gains = sorted(GAIN_ALIASES) + [f.name for f in dataclasses.fields(base_cc) if f.name != "loop"]
@@ -122,7 +109,6 @@ def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
                              f"gains.<{'|'.join(gains)}>, ranges.<{'|'.join(base_ranges._fields)}>")
 
     def settings(point: dict) -> Grid:
-        """One grid point's settings (unstacked)."""
         cc_changes, r_changes, special = {}, {}, {"latency": 0, "interpolate": task.arch.interpolate, "checkpoint": 0}
         for name, value in point.items():
             group, _, field = name.partition(".")
@@ -154,17 +140,13 @@ def make_grid(task, cfg: SweepConfig, checkpoints: int = 1) -> Grid:
 def make_sweep_fn(task, policy_config, chunk: int, horizon: int | None = None, stacked: bool = False,
                   record=None, progress=None):
     """Jitted ``(grid, point index (B,), keys (B,), policy params) -> ((success, nan, policy steps taken),
-    record(final state) or None)`` over (B,).
-
-    With ``stacked`` the policy params carry a leading checkpoint axis, indexed by ``grid.checkpoint``;
-    otherwise one policy is shared by every rollout (no checkpoint axis to gather from).
-    ``record``: optional ``TaskState -> pytree``; ``progress``: see ``rollout.run_until_done_batch``.
-    """
+    record(final state) or None)`` over (B,). With ``stacked`` the policy params carry a leading checkpoint
+    axis, indexed by ``grid.checkpoint``, else every rollout shares them. ``record``: optional
+    ``TaskState -> pytree``; ``progress``: see ``rollout.run_until_done_batch``."""
     measure = lambda ts: ((ts.success, ts.nan, ts.t), record(ts) if record else None)
 
     def fn(grid: Grid, idx, keys, pparams):
         def setup(g):
-            """Point ``g``'s params, actor and policy."""
             pick = lambda tree: jax.tree.map(lambda a: a[g], tree)
             params = TaskParams(gains=pick(grid.gains), ranges=pick(grid.ranges))
             pp = jax.tree.map(lambda a: a[grid.checkpoint[g]], pparams) if stacked else pparams
@@ -211,20 +193,17 @@ def run(task, policy_config, pparams_list: list, cfg: SweepConfig, labels: list 
     """Evaluate every grid point of ``cfg`` for policies of one architecture and shape.
 
     Args:
-      task: the Task (its architecture fixes the controller).
-      policy_config: the policies' PolicyConfig (shared).
-      pparams_list: the policies' params; more than one needs a ``checkpoint`` axis (added if missing).
-      cfg: the sweep (:func:`plan`).
-      labels: names of the policies for the table (``0, 1, ...`` if None).
+      pparams_list: the policies' params (sharing ``policy_config``); several need a ``checkpoint`` axis (added
+        if missing: :func:`plan`), on which ``labels`` name them (``0, 1, ...`` if None).
       record: optional ``TaskState -> pytree`` kept per rollout as ``result["recorded"]`` (G, N, ...).
-      sweep_fn: a function from :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and record):
-        sweeps of the same grid size then skip tracing and compiling again.
+      sweep_fn: a :func:`make_sweep_fn` to reuse (same chunk, horizon, stacking and record): sweeps of
+        the same grid size then skip tracing and compiling again.
       progress: hears of the phases, as ``evaluate.evaluate``'s does.
 
     Returns:
-      ``{"rows": [...], "axes": [...], "compile_seconds", "seconds", ...}``; one row per grid point with
-      the axis values, ``per_seed`` success rates, ``mean``, ``sd`` (ddof 1), ``nan_episodes``,
-      ``successes``, ``failures``, ``rollouts``.
+      ``{"rows", "axes", "compile_seconds", "seconds", "per_env_success" (G, N), ...}``; a row per grid point:
+      task, arch, the axis values, ``evaluate.summarize``'s summary of it (less ``per_env_success``),
+      ``rollouts`` and ``mean_steps``.
     """
     n_ckpt = len(pparams_list)
     if n_ckpt < 1:
@@ -275,10 +254,9 @@ def plain(value):
 
 def sweep_checkpoints(paths: list, cfg: SweepConfig, progress=None, backend: str = "auto",
                       step_progress=None) -> dict:
-    """Sweep checkpoint files: those of one task, architecture and network shape are stacked on the
-    ``checkpoint`` axis; each other group is swept in turn (a new compile, reusing JAX's cache). The
-    physics runs on ``backend`` (``wavejax.physics``). ``progress(run summary)`` hears of each group done;
-    ``step_progress`` (:func:`run`'s ``progress``) of each group's phases."""
+    """Sweep checkpoint files on ``backend``: those of one task, architecture, physics and network shape are
+    stacked on the ``checkpoint`` axis, each other group swept in turn (a new compile, reusing JAX's cache).
+    ``progress(run summary)`` hears of each group done, ``step_progress`` (:func:`run`'s ``progress``) of its phases."""
     groups: dict = {}
     for path in paths:
         tcfg, pcfg, params = config_lib.load_policy(path)
@@ -349,11 +327,9 @@ def save(out_dir, result: dict, meta: dict | None = None) -> dict:
 
 
 def plot(rows: list[dict], axes: list[str], path, title: str | None = None):
-    """Success against the swept axes, with error bars of one sd over seeds.
-
-    One varying axis: a line. Two: a heatmap of the mean, each cell labelled mean ± sd. More: lines over
-    the first varying axis, one per combination of the others. Needs matplotlib (the ``plot`` extra).
-    """
+    """Success against the swept axes, with error bars of one sd over seeds: a line for one varying axis, a
+    heatmap of the mean with cells labelled mean ± sd for two, else lines over the first, one per combination
+    of the others. Needs matplotlib (the ``plot`` extra)."""
     try:
         # A bare Figure, not pyplot: no display, and the caller's backend (a notebook's inline one) is kept.
         from matplotlib.figure import Figure
