@@ -1,9 +1,7 @@
-"""The process's setup for JAX, done before jax is imported: XLA's CPU flags and host devices, the
-persistent compilation cache, and a quiet MJX import.
-
-``import wavejax`` calls :func:`configure`. A script or notebook that imported jax first gets a loud
-warning instead, since then the flags can no longer take effect and MJX on a CPU runs many times slower.
-"""
+"""The process's setup for JAX: XLA's CPU flags and host devices (set before jax is imported), the persistent
+compilation cache, and a quiet MJX import. ``import wavejax`` calls :func:`configure`; a script or notebook
+that imported jax first gets a loud warning instead, since the flags can no longer take effect and MJX on a
+CPU then runs many times slower."""
 
 from __future__ import annotations
 
@@ -40,14 +38,11 @@ def cpu_devices() -> int:
 def set_xla_flags(devices: int | None = None) -> bool:
     """Add the CPU flags MJX needs to XLA_FLAGS; returns whether they are in force.
 
-    On CPU this also splits the host into ``devices`` XLA devices (default :func:`cpu_devices`: one per
-    core, or ``$WAVEJAX_CPU_DEVICES``), over which ``rollout.batched`` spreads a batch: one XLA CPU device
-    runs a vmapped step on about one core, so this is what makes a batch use them all. A device count or
-    fusion flag already in XLA_FLAGS is left alone.
-
-    Skipped where a CUDA plugin is installed: there the flags are not needed, and the XLA of a GPU machine
-    (jaxlib 0.11.2) rejects the fusion flag as unknown, fatally. Where jax was imported already it is too
-    late: a RuntimeWarning says so, loudly, unless the flags are there.
+    On CPU this also splits the host into ``devices`` XLA devices (default :func:`cpu_devices`), over which
+    ``rollout.batched`` spreads a batch: one XLA CPU device runs a vmapped step on about one core. A device
+    count or fusion flag already in XLA_FLAGS is left alone. Skipped where a CUDA plugin is installed: the
+    flags are not needed there, and the XLA of a GPU machine (jaxlib 0.11.2) rejects the fusion flag, fatally.
+    Where jax was imported already it is too late: a loud RuntimeWarning says so, unless the flags are there.
     """
     if any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13)):  # a CUDA plugin is installed
         return True
@@ -55,7 +50,6 @@ def set_xla_flags(devices: int | None = None) -> bool:
     if "jax" in sys.modules:
         if "xla_cpu_use_fusion_emitters" in flags:
             return True
-        # a script that imported jax first runs MJX on CPU about 10x slower, with no other sign
         warnings.warn(f"jax was imported before wavejax, so XLA_FLAGS lacks {CPU_XLA_FLAGS} and MJX on a CPU will "
                       "run many times slower: import wavejax before jax (or set XLA_FLAGS yourself)",
                       RuntimeWarning, stacklevel=3)
@@ -94,7 +88,7 @@ def quiet_mjx_import() -> None:
         return
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        import mujoco.mjx  # noqa: F401  (imported for its side effect: loaded, quietly)
+        importlib.import_module("mujoco.mjx")  # for its side effect: loaded, quietly
     rest = [line for line in buf.getvalue().splitlines()
             if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp"))]
     if rest:

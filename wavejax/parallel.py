@@ -1,7 +1,6 @@
-"""Local devices: how many a batch is split over, their 1-D meshes, and placing trees on them.
-
-Rollouts (``rollout.batched``: axis ``"batch"``) and training (``train``: axis ``"data"``) both split their
-batch over the most local devices, up to all, that divide it, so every device takes an equal share.
+"""Local devices: how many a batch is split over, their 1-D meshes, and placing trees on them. Rollouts
+(``rollout.batched``: axis ``"batch"``) and training (``train``: axis ``"data"``) both split their batch over
+the most local devices, up to all, that divide it, so every device takes an equal share.
 """
 
 from __future__ import annotations
@@ -27,9 +26,8 @@ def mesh(n: int, axis: str) -> jax.sharding.Mesh | None:
 
 
 def replicate(tree, mesh):
-    """``tree`` placed on every device of ``mesh`` (unchanged for None). Params and optimiser state go
-    through this before the first epoch: a jitted epoch given uncommitted arrays compiles again for its
-    own replicated outputs."""
+    """``tree`` placed on every device of ``mesh`` (unchanged for None), as params and optimiser state are
+    before the first epoch: a jitted epoch given uncommitted arrays compiles again for its replicated outputs."""
     if mesh is None:
         return tree
     return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))

@@ -1,35 +1,26 @@
 """The policy: observation -> MLP encoder -> causal transformer -> MLP head -> action (docs/spec.md §6).
 
-Params are a plain dict::
+Params are a plain dict, with the normalisation statistics (not trained); written for one sequence, vmap at
+the call site::
 
     {"encoder": mlp, "pos": (context, D), "transformer": stacked blocks, "ln_f": ..., "head": mlp,
      "norm": {"obs_mean", "obs_std", "act_mean", "act_std", "act_base"}}
 
-The normalisation statistics live with the params (and are not trained). Written for one sequence;
-vmap at the call site.
+Two attentions (``PolicyConfig.attention``), each with its rollout :class:`Memory` (:func:`memory`):
 
-Two attentions (``PolicyConfig.attention``):
+- ``"window"``, the paper's: acting, the transformer runs over a rolling window of the last ``context``
+  observations, with learned absolute positions ("pos"), at every policy step.
+- ``"stream"``, beyond the paper: each position attends to the last ``context`` steps (itself included) with
+  a learned bias per offset, so a rollout keeps every layer's keys and values and runs the transformer on the
+  new step alone (``nn.transformer_step``), about 1/context of the window's work. Deeper layers then see
+  further back than ``context``, and it trains on whole episodes (``train``), not windows; its action at every
+  step is the one its sequence forward gives over the episode so far.
 
-- ``"window"``, the paper's: acting, the transformer reads a rolling window of the last ``context``
-  observations, with learned absolute positions ("pos"), and runs over all of it at every policy step.
-- ``"stream"``, a variant beyond the paper: each position attends to the last ``context`` steps (itself
-  included) with a learned bias per offset instead of absolute positions, so a rollout keeps every
-  layer's keys and values and runs the transformer on the new step alone (``nn.transformer_step``), about
-  1/context of the window's work. What a position sees then reaches further back than ``context`` in the
-  deeper layers, and the network is trained on whole episodes (``train``) rather than on windows. Its action
-  at every step is the one its sequence forward gives over the episode so far.
-
-A rollout holds what the policy remembers between its steps in a :class:`Memory`: :func:`memory`
-gives either one.
-
-The network predicts the action relative to a fixed linear function of the raw observation,
-``action = obs @ act_base + act_mean + act_std * output``. With ``PolicyConfig.residual`` (the default)
-``act_base`` picks the previous action out of the observation, so the network predicts the change of the
-motion channel from one policy step to the next; otherwise it is zero and the network predicts the action
-itself. The change is what carries the decision: the labels are the waves (or motions) that reached the
-robot through a channel that low-passes the operator's commands, so consecutive labels differ by 6–25% of
-their spread on Lift. Predicting them outright, the network's error (about 0.14 of the spread at the CPU
-size) was as large as that change, and the cloned policy mostly repeated its last output.
+The network predicts ``action = obs @ act_base + act_mean + act_std * output``. With ``PolicyConfig.residual``
+(the default) ``act_base`` picks the previous action out of the observation, so the network predicts the
+motion channel's change from one policy step to the next (otherwise ``act_base`` is zero): the channel
+low-passes the operator, and predicted outright, the network's error (about 0.14 of the labels' spread at the
+CPU size) was as large as that change, and the cloned policy repeated itself (docs/spec.md §6.2).
 """
 
 from __future__ import annotations
@@ -103,10 +94,8 @@ class PolicyConfig:
 
 def obs_keys_for(task, arch: str, observe_force: bool = False, observe_gripper: bool = False) -> tuple:
     """What a policy of ``arch`` observes on ``task`` (docs/spec.md §6.1): robot pose, task state, previous
-    action (and reaction); for the ablations, the interaction force and the finger positions. The fingers are
-    left out by default, as in the paper: a cloned policy given them closes the gripper only once it sees the
-    fingers closing, which in closed loop nothing starts (docs/design.md, "What the Lift quickstart taught").
-    """
+    action (and reaction); for the ablations, the interaction force and the finger positions (why the fingers
+    are left out by default, as in the paper: docs/design.md#what-the-lift-quickstart-taught)."""
     a = architectures.get(arch)
     sample = jax.eval_shape(task.reset, task.default_params(), jax.random.key(0)).obs
     gripper = ("gripper_qpos",) if observe_gripper and "gripper_qpos" in sample else ()
@@ -215,8 +204,7 @@ def denormalize(params: dict, act_norm, obs):
 
 
 def normalize_actions(params: dict, act, obs):
-    """The network's target for actions ``act`` at raw observations ``obs``: the inverse of
-    :func:`denormalize`."""
+    """The network's target for actions ``act`` at raw observations ``obs``: the inverse of :func:`denormalize`."""
     n = params["norm"]
     return (act - obs @ n["act_base"] - n["act_mean"]) / n["act_std"]
 
@@ -227,12 +215,9 @@ def act(config: PolicyConfig, params: dict, obs_TxO, mask_T):
 
 
 class Memory(NamedTuple):
-    """What an actor remembers between policy steps, and how it acts on it.
-
-    ``init(obs_dim) -> state`` is the state at an episode's start; ``step(params, state, obs (obs_dim,)) ->
-    (action, state)`` takes the new flat observation (:func:`flatten_obs`) and acts. Both are written for one
-    environment.
-    """
+    """What an actor remembers between policy steps, for one environment: ``init(obs_dim) -> state`` at an
+    episode's start; ``step(params, state, obs (obs_dim,)) -> (action, state)`` acts on the new flat
+    observation (:func:`flatten_obs`)."""
 
     init: Callable
     step: Callable
@@ -240,8 +225,7 @@ class Memory(NamedTuple):
 
 def window_memory(context: int, act_fn: Callable) -> Memory:
     """A rolling window of the last ``context`` observations (oldest first, steps before the episode's start
-    masked out: the training windows' layout), acted on by ``act_fn(params, window (T, O), mask (T,)) ->
-    action``: how the paper's policy acts, and how a scripted actor can read its history."""
+    masked out: the training windows' layout), acted on by ``act_fn(params, window (T, O), mask (T,)) -> action``."""
 
     def init(obs_dim):
         return jnp.zeros((context, obs_dim), jnp.float32), jnp.zeros((context,), bool)

@@ -1,19 +1,12 @@
-"""Episodes at 20 Hz over the 500 Hz loop, for any actor, batched with vmap.
+"""Episodes at 20 Hz over the 500 Hz loop, for any actor, batched with vmap (docs/design.md#the-loop-and-the-actors).
 
-An *actor* decides each policy step and runs it through ``Task.advance`` (or ``Task.step``):
-
-* :func:`teleop_actor`: a scripted operator moving the wave-teleoperation master (demonstrations);
-  or, with an active :class:`Script`, replaying a recorded demonstration's per-tick waves open loop;
-* a learned policy (see ``wavejax.policy``) through the same interface.
-
-:func:`run_episode` (a fixed horizon, with records) and :func:`run_until_done` (until the episode ends)
-are the loops that collection, replay, training-time rollouts, evaluation and sweeps share, on either
-physics backend (the task is bound to one). They are written for one environment; :func:`run_episodes`
-and :func:`run_until_done_batch` compute the same over a batch (and trace several times faster than
-``vmap`` of them), and :func:`batched` runs a batch in chunks over the local devices.
-
-Every environment of a batch carries a simulation id (``sims``), unique over the batch: mujoco C's
-backend keeps each environment's float64 state in the process under that id (MJX ignores it).
+An *actor* decides each policy step and runs it through ``Task.advance``: :func:`teleop_actor` (a scripted
+operator on the wave-teleoperation master, or the open-loop replay of a :class:`Script`) or a learned policy
+(:func:`policy_actor`). :func:`run_episode` (a fixed horizon, with records) and :func:`run_until_done` (until
+the episode ends) run one environment on the task's backend; :func:`run_episodes` and
+:func:`run_until_done_batch` compute the same over a batch, and :func:`batched` runs a batch in chunks over the
+local devices. Every environment of a batch carries a simulation id (``sims``), unique over the batch, under
+which mujoco C's backend keeps its float64 state in the process (MJX ignores it).
 """
 
 from __future__ import annotations
@@ -29,21 +22,17 @@ from wavejax.tasks.base import Task, TaskParams, TaskState, hold_or_ramp
 
 class Actor(NamedTuple):
     """``init(key, actor input) -> actor state``; ``step(actor input, actor state, task state, key) -> (task
-    state, actor state, gripper cmd, ticks)``. The input (a policy's params, a replay's script) is handed
-    to every step, not kept in the state: under ``vmap`` an input shared by the batch then stays one array
-    (one matmul for the batch), where a copy in each environment's state would be a per-environment
-    copy of the weights, copied again at every step (docs/performance.md, "C backend tick")."""
+    state, actor state, gripper cmd, ticks)``. The input (a policy's params, a replay's script) goes to every
+    step, not into the state, so under ``vmap`` an input shared by the batch stays one array rather than a copy
+    per environment (docs/performance.md#c-backend-tick)."""
 
     init: Callable
     step: Callable
 
 
 class Script(NamedTuple):
-    """Recorded commands that override a teleoperation actor's own, for exact replay.
-
-    Replaying through the very program that collected (only this data differs, ``active`` included)
-    reproduces an episode bitwise on CPU in the same batch layout.
-    """
+    """Recorded commands that override a teleoperation actor's own: replayed through the program that
+    collected (only this data differs), an episode is reproduced bitwise on CPU in the same batch layout."""
 
     u_ticks: jax.Array   # (T, 25, 6) per-tick waves
     gripper: jax.Array   # (T,) gripper commands
@@ -56,12 +45,9 @@ def empty_script(horizon: int) -> Script:
 
 
 def teleop_actor(task: Task, params: TaskParams, operator, master: teleop.MasterConfig | None = None) -> Actor:
-    """A scripted operator drives the master device; the waves that reach the robot are the labels.
-
-    The actor input is a :class:`Script`; when active, its recorded waves and gripper commands reach the
-    robot instead of the master's (the operator and master still run, unseen), which is how a
-    demonstration is replayed open loop.
-    """
+    """A scripted operator drives the master device; the waves that reach the robot are the labels. The
+    input is a :class:`Script`: when active, its waves and gripper commands reach the robot instead (the
+    operator and master still run, unseen)."""
     mp = (master or teleop.MasterConfig()).arrays()
 
     def init(key, script: Script):
@@ -94,8 +80,7 @@ def episode_keys(key: jax.Array):
 
 
 def _start(task: Task, key: jax.Array, sim, params: TaskParams, actor: Actor, actor_input):
-    """An episode's reset task state (in simulation ``sim``), actor state, and the key its steps' keys come
-    from."""
+    """An episode's reset task state (in simulation ``sim``), actor state, and its steps' key."""
     k_reset, k_actor, k_steps = episode_keys(key)
     return task.reset(params, k_reset, sim), actor.init(k_actor, actor_input), k_steps
 
@@ -111,14 +96,13 @@ def _step(actor: Actor, actor_input, ts: TaskState, astate, key: jax.Array):
 
 def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,
                 horizon: int | None = None):
-    """Reset and run one episode for ``horizon`` policy steps (the task's by default).
-
-    ``actor_input`` is handed to ``actor.init`` and every step (a :class:`Script` for teleoperation).
+    """Reset and run one episode for ``horizon`` policy steps (the task's by default), handing
+    ``actor_input`` to ``actor.init`` and every step.
 
     Returns:
       (final task state, records) where records are stacked over steps (T, ...):
-      ``obs`` (the observation the actor saw), ``u``, ``v``, ``xd_r`` (means over the step's 25 ticks),
-      ``xd_e``, ``u_ticks`` (25, 6) per-tick commands, ``gripper``, ``valid`` (the episode was still
+      ``obs`` (the observation the actor saw), ``u``, ``v``, ``xd_r``, ``xd_e`` (means over the step's 25
+      ticks), ``u_ticks`` (25, 6) per-tick commands, ``gripper``, ``valid`` (the episode was still
       running when the step began), ``success`` and ``nan`` after the step.
     """
     horizon = horizon or task.horizon
@@ -133,9 +117,8 @@ def run_episode(task: Task, params: TaskParams, actor: Actor, key: jax.Array, ac
 
 
 # --- batches -----------------------------------------------------------------------------------------
-# run_episodes and run_until_done_batch compute vmap of run_episode and run_until_done, with the loop written
-# over the vmapped step: a vmapped loop batches its whole body several times over, and tracing took 2-3x as
-# long (docs/performance.md#tracing). Compiled apart, their rounding may differ (final states within ~1e-4).
+# run_episodes and run_until_done_batch compute vmap of run_episode and run_until_done with the loop written over
+# the vmapped step, which traces 2-3x faster (docs/performance.md#tracing); their rounding may differ (~1e-4).
 
 #: ``setup(x) -> (params, actor, actor input)`` of one environment, from its entry of the batch's ``xs``
 Setup = Callable[[object], tuple]
@@ -171,11 +154,9 @@ def freeze(live, new, old):
 def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, horizon: int | None = None,
                          sims=None, progress: Callable | None = None):
     """:func:`run_until_done` over a batch (environments as in :func:`run_episodes`): one ``while_loop``
-    that steps every environment until all are done (or ``horizon``, which may be traced: one program for
-    every horizon up to the task's), a finished one's state kept.
-
-    ``progress(step, done, batch)``, if given, is called on the host after every policy step with the step
-    reached and how many of the batch's episodes are done (a ``jax.debug.callback``: the caller prints)."""
+    until all are done (or ``horizon``, which may be traced: one program for every horizon up to the task's),
+    a finished one's state kept. ``progress(step, done, batch)``, if given, is called on the host after every
+    policy step (a ``jax.debug.callback``) with the step reached and how many of the batch are done."""
     horizon = task.horizon if horizon is None else horizon
     ts, astate, k_steps = _batch_start(task, setup, keys, xs, sims)
 
@@ -197,9 +178,8 @@ def run_until_done_batch(task: Task, setup: Setup, keys: jax.Array, xs=None, hor
     return ts
 
 
-#: widest MJX chunk spread over several CPU devices: at chunk 250 a 2-device MJX Lift rollout hung in XLA's
-#: CPU runtime (all threads waiting; chunk 100 ran; docs/performance.md#cpu-devices). Wider chunks run on one
-#: device. mujoco C's loop has no such limit.
+#: widest MJX chunk spread over several CPU devices (wider run on one; mujoco C has no such limit): at chunk 250
+#: a 2-device MJX rollout hung in XLA's CPU runtime (docs/performance.md#cpu-devices-and-chunks)
 MAX_SHARDED_CPU_CHUNK = 100
 #: MJX's default chunk: rollouts vmapped at once (wider costs compile time and memory, gains little on a CPU)
 MJX_CHUNK = 50
@@ -226,18 +206,13 @@ def default_chunk(backend: str, n: int, chunk: int | None = None) -> int:
 
 
 def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False, backend: str = "mjx"):
-    """``vmap(fn)`` over the leading axis of ``xs``, run as ``lax.map`` over chunks of ``chunk``, with the
-    chunks spread over the local devices. With ``per_chunk``, ``fn(xs_chunk, sims_chunk)`` is already
-    batched: it maps a chunk (``chunk``, ...) of ``xs`` to its results (as :func:`run_episodes` does), and
-    is given the chunk's simulation ids (their places in the whole batch, see the module docstring).
+    """``vmap(fn)`` over the leading axis of ``xs`` (a multiple of ``chunk``), run as ``lax.map`` over chunks
+    of ``chunk`` spread over :func:`shard_count` local devices. With ``per_chunk``, ``fn(xs_chunk, sims_chunk)``
+    is already batched (as :func:`run_episodes` is) and is given the chunk's simulation ids (their places in
+    the whole batch). ``fn`` may close over arrays (even tracers of an enclosing ``jit``): they are replicated.
 
-    Each device runs whole chunks of exactly ``chunk`` environments, so an environment is computed with
-    the same vmap width (and the same program) whatever the device count: the results do not depend on
-    how many devices there are (:func:`shard_count` says how many are used; on CPU, ``wavejax.env`` makes
-    one per core). Chunking bounds memory and avoids a CPU deadlock seen with very wide vmapped MJX scans.
-    The leading size must be a multiple of ``chunk``.
-
-    ``fn`` may close over arrays (even tracers of an enclosing ``jit``); they are replicated on every device.
+    Each device runs whole chunks of exactly ``chunk`` environments, so an environment gets the same vmap
+    width and program, and the same results, whatever the device count; chunking also bounds memory.
     """
     n = jax.tree.leaves(xs)[0].shape[0]
     if n % chunk:
@@ -261,14 +236,11 @@ def batched(fn: Callable, xs, chunk: int, per_chunk: bool = False, backend: str 
 
 def memory_actor(task: Task, params: TaskParams, memory: policy.Memory, obs_keys: tuple, interpolate=None,
                  latency=0) -> Actor:
-    """An actor that acts at 20 Hz on what it remembers (a ``policy.Memory``: a learned policy's, or a
-    scripted actor's ``policy.window_memory``) of the ``obs_keys`` entries of its observations, its
-    action (7,) (6-D command, gripper) or (6,) held or ramped as the architecture says.
-
-    ``interpolate`` (hold or ramp; the architecture's if None) and ``latency`` [control ticks] may be
-    traced, so a sweep can vmap them (see :func:`wavejax.tasks.base.hold_or_ramp`). The actor input is
-    handed to ``memory.step`` (a policy's params, so checkpoints can be batched).
-    """
+    """An actor that acts at 20 Hz on what its ``policy.Memory`` remembers of the ``obs_keys`` entries of its
+    observations, its action (7,) (6-D command, gripper) or (6,) held or ramped as ``interpolate`` says (the
+    architecture's if None). ``interpolate`` and ``latency`` [control ticks] may be traced, so a sweep can vmap
+    them (:func:`wavejax.tasks.base.hold_or_ramp`); the actor input goes to ``memory.step`` (a policy's params,
+    so checkpoints can be batched)."""
     prev_key = task.arch.action_obs[0]  # the previous action: prev_xd_r (MA) or prev_u (wave archs)
     obs_keys = tuple(obs_keys)
     obs_dim = sum(task.obs_spec()[k].shape[-1] for k in obs_keys)
@@ -285,9 +257,8 @@ def memory_actor(task: Task, params: TaskParams, memory: policy.Memory, obs_keys
             action = jnp.concatenate([action, jnp.zeros(1)])
         source = hold_or_ramp(task.arch.interpolate if interpolate is None else interpolate, latency)
         new, _, ticks = task.advance(params, ts, action[6], source, (ts.command, action[:6]))
-        # The previous action the policy observes is its own last output. In the demonstrations that entry
-        # is the previous step's label exactly (the tick-mean of what reached the slave), but in a ramped
-        # rollout the tick-mean would be the midpoint of the old and new commands: half a step stale.
+        # The previous action observed is the policy's own last output: the demonstrations' entry is the
+        # previous label, but a ramped rollout's tick-mean would be half a step stale (docs/spec.md §6.1).
         prev = jnp.where(new.done & ts.done, new.obs[prev_key], action[:6])
         new = new._replace(obs={**new.obs, prev_key: prev})
         return new, mstate, action[6], ticks
@@ -303,11 +274,8 @@ def policy_actor(task: Task, params: TaskParams, config, interpolate=None, laten
 
 def run_until_done(task: Task, params: TaskParams, actor: Actor, key: jax.Array, actor_input=None,
                    horizon: int | None = None) -> TaskState:
-    """Reset and run one episode until it is done (or ``horizon``), recording nothing.
-
-    A ``while_loop``: under vmap a batch stops once every episode in it is done, which is what makes
-    evaluation cheaper than running every episode to the horizon.
-    """
+    """Reset and run one episode until it is done (or ``horizon``), recording nothing: a ``while_loop``, so
+    under vmap a batch stops once every episode in it is done."""
     horizon = horizon or task.horizon
     ts, astate, k_steps = _start(task, key, 0, params, actor, actor_input)
 

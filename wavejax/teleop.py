@@ -1,12 +1,9 @@
-"""The master side of wave teleoperation (docs/spec.md §4).
+"""The master side of wave teleoperation (docs/spec.md §4); 6-D vectors stack linear [m] and angular [rad] parts.
 
-A virtual master device (mass 1.2) is moved by the operator's displacement per tick; a master port,
-coupled to the device by a spring ``K_m`` and matched to the channel by ``-b xd_md``, sends the wave
-``u_m`` to the slave controller and receives the slave's reflected wave ``v_m``. With no delay in the
-channel ``u_s = u_m`` and ``v_m = v_s``. The 6-D vectors stack the linear [m] and angular [rad] parts.
-
-As a command source for :func:`wavejax.tasks.base.build`'s ``advance``, :func:`master_source` closes the
-channel tick by tick: the master reads the slave's wave reflected on the previous tick.
+A virtual master device is moved by the operator's displacement each tick; a master port, coupled to it by a
+spring ``K_m`` and matched to the channel by ``-b xd_md``, sends the wave ``u_m`` to the slave controller and
+receives the slave's reflected wave ``v_m`` (no delay: ``u_s = u_m``, ``v_m = v_s``). :func:`master_source`
+closes the channel tick by tick, as a command source for ``Task.advance``.
 """
 
 from __future__ import annotations
@@ -53,10 +50,9 @@ def init_master() -> MasterState:
 
 
 def master_tick(p: MasterParams, b: jax.Array, s: MasterState, disp: jax.Array, v_m: jax.Array, dt: float = DT):
-    """One 2 ms master step, the equations of docs/spec.md §4.1: the device moves by the operator's
-    displacement, pushed back by the force it felt last tick; the port's loop ``b xd_md = sqrt(2b) v_m + F_md``
-    is solved exactly (the published one-tick delay there makes the channel unstable), so the port is
-    matched: it reflects none of ``v_m`` back into ``u_m``.
+    """One 2 ms master step (docs/spec.md §4.1): the device moves by the operator's displacement, pushed back
+    by the force it felt last tick; the port's loop ``b xd_md = sqrt(2b) v_m + F_md`` is solved exactly (the
+    published one-tick delay there makes the channel unstable), so it reflects none of ``v_m`` into ``u_m``.
 
     Args:
       p: master parameters.
@@ -80,11 +76,9 @@ def master_tick(p: MasterParams, b: jax.Array, s: MasterState, disp: jax.Array, 
 
 
 def master_source(p: MasterParams, b: jax.Array, velocity: jax.Array):
-    """Command source for ``Task.advance``: the operator moves the device at ``velocity`` (6,) this step.
-
-    Source state: a :class:`MasterState`. The slave's reflected wave of the previous tick is read from the
-    controller state (``cs.v``).
-    """
+    """Command source for ``Task.advance`` (source state: a :class:`MasterState`): the operator moves the
+    device at ``velocity`` (6,) [m/s, rad/s] this step, against the slave's wave reflected on the previous
+    tick (the controller state's ``cs.v``)."""
 
     def source(ms: MasterState, cs, k):
         del k

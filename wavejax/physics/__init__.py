@@ -1,9 +1,6 @@
 """Physics backends: MJX (``physics.mjx``: pure JAX, any device) and mujoco C (``physics.mujoco_c``: the
-CPU's fastest). Both offer the same calls, written for one environment, so a task's reset and step, the
-actors, the rollout loops, collection, evaluation, sweeps and scans are written once over them.
-
-This package's ``__init__`` imports neither backend: the lower modules (``robot``) import the MJX adapter
-alone, and ``tasks`` picks one by name.
+CPU's fastest), with the same calls for one environment, so everything above is written once over them.
+This ``__init__`` imports neither: ``robot`` imports the MJX adapter alone, and ``tasks`` picks one by name.
 """
 
 from __future__ import annotations

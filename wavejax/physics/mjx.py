@@ -1,13 +1,6 @@
-"""The MJX physics backend: pure, jittable, vmappable; the only module that touches MJX's internals.
-
-A backend (``wavejax.physics.Backend``) gives :mod:`wavejax.tasks.base` the moments of a 2 ms tick
-(MuJoCo's ``mj_step1`` / control / ``mj_step2`` split, as ``mjcb_control`` sees it). The hand's contact
-wrench is ``robot.contact_wrench``, which reads MJX's contacts through :func:`contact_wrench` here, or
-mujoco C's contact sensor.
-
-Every other call into ``mujoco.mjx`` private parts (``Data._impl``, ``mjx._src``) goes through the
-functions below, so that an MJX upgrade touches this file alone.
-"""
+"""The MJX physics backend: pure, jittable, vmappable; a 2 ms tick split as MuJoCo's ``mj_step1`` / control /
+``mj_step2``. Every call into ``mujoco.mjx``'s private parts (``Data._impl``, ``mjx._src``) is here, so that an
+MJX upgrade touches this file alone."""
 
 from __future__ import annotations
 
@@ -59,7 +52,7 @@ def contacts(m: mjx.Model, d: mjx.Data) -> Contacts | None:
 
 
 def contact_friction(d: mjx.Data) -> jax.Array:
-    """(ncon, 5) the friction each contact of ``d`` uses (tests check the per-episode friction reaches it)."""
+    """(ncon, 5) the friction each contact of ``d`` uses."""
     return d._impl.contact.friction
 
 
@@ -70,7 +63,7 @@ def contact_wrench(m: mjx.Model, robot, d: mjx.Data) -> jax.Array:
     if c is None:
         return jnp.zeros(6)
     hand = jnp.asarray(robot.robot_geoms)
-    # the force acts on geom[1] along +normal: the hand gets +f if it is geom[1], -f if geom[0]
+    # the hand gets +f where it is geom[1] (see Contacts), -f where it is geom[0]
     on_hand = (hand[c.geom[:, 1]].astype(c.force.dtype) - hand[c.geom[:, 0]].astype(c.force.dtype))[:, None]
     f_world = jnp.einsum("ni,nij->nj", c.force[:, :3], c.frame) * on_hand
     arm = c.pos - d.site_xpos[robot.tcp_site]

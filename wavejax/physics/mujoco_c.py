@@ -1,26 +1,13 @@
-"""The mujoco C physics backend: each simulation an ``MjData`` of a ``mujoco.batch.Batch``, stepped in C.
+"""The mujoco C physics backend: each simulation an ``MjData`` of a ``mujoco.batch.Batch``, stepped in C
+(docs/design.md#one-simulation-core-two-backends).
 
-It offers the calls of ``wavejax.physics.Backend`` (``start``, ``sense``, ``advance``, ``settle``,
-``finite``, ``arm_mass``), written for one environment, so the task's reset and 20 Hz step are the very
-functions MJX runs. What differs is what an environment's data is: here a :class:`CData`, the fields
-the controller and the task's hooks read (MJX's shapes, float32) copied out of C, with the id of the
-simulation that holds the float64 state. A tick is one ``io_callback`` whose batching rule
-(``jax.custom_batching``) hands the whole batch to C at once, so under ``vmap`` (and ``lax.map`` over
-chunks, and ``shard_map`` over CPU devices) each tick is one call per chunk, not one per environment.
-
-The simulations live in the process, in groups: each batched ``start`` makes one group (one ``Batch``)
-for its environments, keyed by their sim ids, and every later tick of those ids steps it. A state whose
-group was started again since (the same ids reused) is refused with a clear error, not stepped on the
-newer simulation.
-
-What the hooks read is found, not listed: :func:`fields_read` traces them on a stand-in for MJX's data
-that records every field touched. A field MuJoCo C's batch cannot return per simulation, as MJX lays it
-out, is a ``NotImplementedError`` naming it (``mujoco.batch.DATA_FIELDS`` are those it can; MJX's contact
-list and mass matrix are not: the hand's contact wrench comes from a contact sensor added to the model,
-``robot.HAND_WRENCH_SENSOR``, and the arm's mass matrix from ``MjData.M``).
-
-A simulation whose state stops being finite, whose controls are not finite, or that MuJoCo C warns is
-unstable (bad qpos, qvel, qacc or ctrl; C then resets it) ends there as a NaN episode, as in MJX.
+An environment's data is a :class:`CData`: the fields the controller and the task's hooks read (found by
+:func:`fields_read`; MJX's shapes, float32) copied out of C, and the id of the simulation holding the float64 state.
+A tick is one ``io_callback`` whose batching rule (``jax.custom_batching``) hands the whole batch to C: one call per
+chunk under ``vmap``, ``lax.map`` and ``shard_map``, not one per environment. Each batched ``start`` makes one
+:class:`Group` of simulations, keyed by their sim ids, that later ticks of those ids step; a state whose group was
+started again since is refused, not stepped on the newer one. A simulation whose state or controls stop being
+finite, or that MuJoCo C warns is unstable (bad qpos, qvel, qacc or ctrl; C then resets it), ends as a NaN episode.
 """
 
 from __future__ import annotations
@@ -57,9 +44,8 @@ NOT_STEPPED = frozenset({"cacc", "cfrc_int", "cfrc_ext", "subtree_linvel", "subt
 @jax.tree_util.register_pytree_node_class
 class CData:
     """One environment's data from mujoco C, as the hooks see it: attribute access (as on ``mjx.Data``) to
-    ``view``, the fields of the tick's moment (see :func:`make`); ``fresh`` the fields at the state after
-    the last step; ``sim`` the simulation's id, ``gen`` its start's number, ``bad`` whether it ended
-    unstable."""
+    ``view``, the fields of the tick's moment (see :func:`make`); ``fresh`` the fields at the state after the
+    last step; ``sim`` the simulation's id, ``gen`` its start's number, ``bad`` whether it ended unstable."""
 
     __slots__ = ("view", "fresh", "sim", "gen", "bad")
 
@@ -85,13 +71,10 @@ class CData:
 
 
 def fields_read(probe: Callable, m, d_example, episode_example) -> dict[str, jax.ShapeDtypeStruct]:
-    """The data fields ``probe(m, d, episode)`` reads, with MJX's per-environment shapes.
-
-    ``probe`` runs what one policy step reads (the controller's kinematics, the task's hooks and the
-    observation); it is traced on a stand-in for ``d_example`` (an ``mjx.Data`` of shape structs) that
-    records each attribute read. ``robot.contact_wrench``'s read of :data:`CONTACT` is answered with the
-    sensor's shape. A field mujoco C's batch cannot return per simulation is a ``NotImplementedError``.
-    """
+    """The data fields ``probe(m, d, episode)`` reads (what one policy step reads: the controller's kinematics,
+    the task's hooks, the observation), with MJX's per-environment shapes: traced on a stand-in for
+    ``d_example`` (an ``mjx.Data`` of shape structs) that records each attribute read and answers
+    :data:`CONTACT` and :data:`MASS` with their shapes."""
     read: set[str] = set()
 
     class Recorder:
@@ -120,11 +103,8 @@ def fields_read(probe: Callable, m, d_example, episode_example) -> dict[str, jax
 
 
 def episode_fields(episode_model: Callable, m, episode_example) -> list[tuple[int, str]]:
-    """``[(leaf index, MjModel field name)]`` of the model arrays ``episode_model(m, episode)`` sets.
-
-    Found by tracing: an array the hook leaves alone comes back as the very input. A field it sets that is
-    not a plain ``MjModel`` array is a ``NotImplementedError``, not a silent skip.
-    """
+    """``[(leaf index, MjModel field name)]`` of the model arrays ``episode_model(m, episode)`` sets, found by
+    tracing: an array the hook leaves alone comes back as the very input (:func:`make` refuses the rest)."""
     found = []
 
     def probe(model, episode):
@@ -333,9 +313,8 @@ class Simulations:
         return np.stack(rows)
 
 
-#: the most float32 values one callback operand carries: XLA's CPU runtime copies a larger host operand
-#: asynchronously, and with a callback running on each of several CPU devices at once that copy waited for
-#: a thread the callbacks held (a deadlock at 250 environments a device; docs/performance.md)
+#: the most float32 values one callback operand carries: XLA's CPU runtime copies a larger one asynchronously,
+#: which deadlocked with callbacks on several CPU devices at once (docs/performance.md#one-core)
 OPERAND_LIMIT = 8192
 
 
@@ -371,8 +350,7 @@ def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Calla
       mj_model: the task's model (the one MJX would run).
       sensored: the same scene compiled with the hand's contact sensor (``robot.load_model(hand_wrench=True)``).
       robot: the scene's ``robot.Robot``.
-      probe: ``probe(m, d, episode)`` runs everything one policy step reads of the data (see
-        :func:`fields_read`).
+      probe: ``probe(m, d, episode)`` runs everything one policy step reads of the data (:func:`fields_read`).
       episode_model: the task's ``episode_model`` hook.
       episode_example: an episode's shape structs (``jax.eval_shape`` of the task's ``sample_episode``).
     """
