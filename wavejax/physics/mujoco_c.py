@@ -309,7 +309,7 @@ class Simulations:
         rows = []
         for i in np.asarray(ids, np.int64):
             group = self.groups[int(self.owner[i])]
-            rows.append(group.warnings()[int(np.searchsorted(group.ids, i))])
+            rows.append(group.warnings()[int(np.flatnonzero(group.ids == i)[0])])  # ids need not be sorted
         return np.stack(rows)
 
 
