@@ -1,6 +1,4 @@
-"""The task registry: one name -> one :class:`Entry` (the task's module, its scripted operator, its model
-size in the paper, the paper's demonstration counts, its training stop threshold). ``make("lift",
-arch="WA")`` builds a Task."""
+"""The task registry: one name -> one :class:`Entry`; ``make("lift", arch="WA")`` builds a Task."""
 
 from __future__ import annotations
 
@@ -16,8 +14,7 @@ from wavejax.tasks import door, lift, operators, wipe
 from wavejax.tasks.base import TICKS, Task, TaskParams, TaskState, build
 
 class Entry(NamedTuple):
-    """Everything a task's name stands for (the paper's success rates for these rows are data, in
-    ``results/paper/paper.json``)."""
+    """Everything a task's name stands for (the paper's success rates are in ``results/paper/paper.json``)."""
 
     module: ModuleType       # SCENE, make_spec and optionally TOOL (a tool file that replaces the gripper)
     operator: Callable[[], operators.Operator]   # its scripted teleoperator
@@ -41,8 +38,7 @@ SIZES = ("cpu", "paper")
 
 
 def entry(name: str, field: str = "task") -> Entry:
-    """The registry's entry ``name``; an unknown one is a ValueError naming ``field``, the value and the
-    allowed names."""
+    """The registry's entry ``name``; for an unknown one, a ValueError that names ``field``."""
     try:
         return REGISTRY[name]
     except KeyError:
@@ -63,11 +59,10 @@ def model_size(name: str, size: str) -> dict:
     raise ValueError(f"size = {size!r} is unknown; allowed: {list(SIZES)}")
 
 
-#: what ``make(physics=...)`` may override, with the values MJX accepts: the constraint solver's options
-#: (``mjOption`` fields; the tasks' own are in their scene files: Newton, 6 iterations, 8 line-search), and
-#: ``guard_condim``, the contact dimension of a scene's guard pairs (those named ``guard_*``, which only keep
-#: the robot out of the table: Lift's hand and pads; Door and Wipe have none). The scenes give them 3
-#: (friction); 1 makes them frictionless, with a quarter of the constraint rows.
+#: what ``make(physics=...)`` may override, with the values MJX accepts: the constraint solver's ``mjOption``
+#: fields (the scenes': docs/spec.md §5.1), and ``guard_condim``, the contact dimension of the ``guard_*`` pairs
+#: that only keep the robot out of the table (Lift's hand and pads): 3 in the scenes (friction), or 1,
+#: frictionless with a quarter of the constraint rows.
 SOLVERS = {"cg": mujoco.mjtSolver.mjSOL_CG, "newton": mujoco.mjtSolver.mjSOL_NEWTON}
 PHYSICS_OPTIONS = ("iterations", "ls_iterations", "tolerance", "ls_tolerance", "solver", "guard_condim")
 GUARD_PREFIX = "guard_"
@@ -131,9 +126,8 @@ def physics_text(physics: dict | None) -> str:
 
 
 def mj_model(name: str, physics: dict | None = None, hand_wrench: bool = False):
-    """The task's ``mujoco.MjModel``: its scene, with its tool in place of the gripper where it has one,
-    and the solver options ``physics`` overridden (:func:`set_physics`); with the hand's contact sensor if
-    ``hand_wrench`` (``robot.load_model``, for mujoco C)."""
+    """The task's ``mujoco.MjModel``: its scene with its tool (if any) for the gripper, ``physics`` overridden
+    (:func:`set_physics`), and with the hand's contact sensor if ``hand_wrench`` (for mujoco C)."""
     module = entry(name).module
     return set_physics(load_model(module.SCENE, tool=getattr(module, "TOOL", None), hand_wrench=hand_wrench),
                        physics or {})

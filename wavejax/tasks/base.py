@@ -4,12 +4,10 @@ A task module (lift, door, wipe) supplies a :class:`TaskSpec` of pure hooks: how
 how an episode changes the model, what it observes and when it succeeds. :func:`build` turns a spec and an
 architecture into a :class:`Task` of jittable functions written for one environment; batch with ``vmap``.
 
-One physics tick follows MuJoCo's ``mj_step1`` / control / ``mj_step2`` split (what ``mjcb_control`` sees):
-position and velocity stages, then the controller reads fresh kinematics and writes torques, then
-actuation, constraint solve and the Euler update. One forward pass per tick, and the controller is never a
-tick stale. The tick is written once over a physics backend (``wavejax.physics``: MJX or mujoco C), which
-supplies those stages; everything else (the controller, the task's hooks, the episode's bookkeeping) is
-the same JAX code on both.
+A tick follows MuJoCo's ``mj_step1`` / control / ``mj_step2`` split: the controller reads the kinematics of
+the position and velocity stages and writes the torques for the actuation, constraint solve and Euler update,
+so a tick is one forward pass and the controller is never a tick stale. It is written once over the backend
+that supplies those stages (``wavejax.physics``, MJX or mujoco C: docs/design.md#one-simulation-core-two-backends).
 """
 
 from __future__ import annotations
@@ -29,10 +27,8 @@ from wavejax.physics import mjx as mjx_physics, mujoco_c
 TICKS = 25                 # physics ticks per policy step (500 Hz / 20 Hz)
 POLICY_DT = TICKS * controllers.DT
 GRIPPER_RATE = 0.2         # change of the normalised finger state per policy step (robosuite)
-#: matmul precision of the physics and the controller. A GPU's default for float32 is TF32 (10-bit
-#: mantissa), which made MJX's contact forces in Wipe's long presses large enough to end a third of the
-#: scripted episodes that mujoco C (and MJX on a CPU) finish (docs/performance.md); the policy keeps the
-#: default
+#: matmul precision of the physics and the controller (the policy keeps the default): under a GPU's TF32 default,
+#: MJX's contact forces end Wipe episodes that mujoco C finishes (docs/performance.md#backend-agreement)
 PRECISION = "highest"
 
 
@@ -82,10 +78,9 @@ def keep_task_state(m: mjx.Model, d: mjx.Data, episode, task):
 class TaskSpec(NamedTuple):
     """The hooks a task module provides; ids are captured in the closures.
 
-    A task with state of its own beyond the physics (Wipe's wiped mask) supplies ``init_task`` and
-    ``update_task``; ``update_task`` runs after every 500 Hz tick on the data of that tick (positions and
-    contacts of its start, the constraint forces of its solve), so nothing that happens inside a policy
-    step is missed. ``observe`` and ``evaluate`` see the task state at the end of the step.
+    A task with state beyond the physics (Wipe's wiped mask) supplies ``init_task`` and ``update_task``, which
+    runs after every 500 Hz tick on that tick's data (positions and contacts of its start, constraint forces of
+    its solve), so nothing inside a policy step is missed; ``observe`` and ``evaluate`` see it at the step's end.
     """
 
     name: str
@@ -128,10 +123,9 @@ def hold_or_ramp(interpolate, latency=0):
 
     Args:
       interpolate: hold (False) or ramp (True); a Python bool, or a traced () bool so a sweep can vmap it.
-      latency: policy latency [control ticks], 0 <= latency < TICKS, Python or traced. For the first
-        ``latency`` ticks of the step the command in force before it (the previous step's last) stays;
-        the new command then holds, or ramps to it over the remaining ``TICKS - latency`` ticks. Latency 0
-        is the undelayed schedule exactly.
+      latency: policy latency [control ticks], 0 <= latency < TICKS, Python or traced: for its first
+        ``latency`` ticks a step keeps the previous step's last command, then holds the new one or ramps to
+        it over the remaining ``TICKS - latency``.
 
     Returns:
       ``source(source_state, controller_state, k) -> (command, source_state)`` over
@@ -162,8 +156,6 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
     """Bind a task spec to an architecture and a physics backend and return its jittable functions.
 
     Args:
-      spec: the task's hooks.
-      mj_model: the task's compiled scene.
       arch: the architecture's name (``wavejax.architectures``).
       controller_config: the default gains and the (static) wave loop; the published gains and the
         closed-form loop if None.
@@ -204,11 +196,8 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
         return ctrl
 
     def observe(m_ep, d, episode, task, ctrl_mean):
-        """The observation of one environment: the robot's, then the task's (``spec.observe``).
-
-        ``ctrl_mean`` holds the step's tick-mean waves ``u``, ``v`` and ``xd_r``; ``"force"`` is the contact
-        wrench on the hand (``robot.contact_wrench``).
-        """
+        """The observation of one environment: the robot's, then the task's (``spec.observe``); ``ctrl_mean``
+        holds the step's tick-mean ``u``, ``v`` and ``xd_r``; ``"force"`` is the hand's ``robot.contact_wrench``."""
         obs = {
             "ee_pos": d.site_xpos[rb.tcp_site],
             "ee_quat": spatial.mat_to_quat(d.site_xmat[rb.tcp_site].reshape(3, 3)),
@@ -272,8 +261,8 @@ def build(spec: TaskSpec, mj_model: mujoco.MjModel, arch: str = "WA",
 
         ``source(source_state, controller_state, k) -> (command (6,), source_state)`` is called at tick
         ``k`` with the controller state before that tick (so a teleoperation master sees the last reflected
-        wave). Returns (new task state, final source state, per-tick records (25, ...)).
-        A finished episode (``state.done``) is frozen: it comes back unchanged (and mujoco C does not step it).
+        wave). A finished episode (``state.done``) comes back unchanged (mujoco C does not step it).
+        Returns (new task state, final source state, per-tick records (25, ...)).
         """
         m_ep = spec.episode_model(m, state.episode)
         gripper = move_gripper(state.gripper, gripper_cmd)

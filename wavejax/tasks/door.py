@@ -1,17 +1,13 @@
-"""Door: open a spring-latched door (docs/spec.md §5).
+"""Door: open a spring-latched door (docs/spec.md §5.3).
 
 The scene (``assets/door.xml``): a door on a hinge (0 to 0.4 rad, damping 0.1) carries a lever handle on a
 latch joint (±1.57 rad, spring 1 N·m/rad towards 0, 0.1 N·m of dry friction). A tongue on the latch sits
 behind a stop on the frame, so the door opens only once the lever is turned past about 72° (1.25 rad) and
 held there while the door is pulled along its arc.
 
-Randomised per episode: the door assembly's position, uniform within ±2 cm in x and y of its default, and
-its yaw, uniform in [-0.25, 0] rad about z (robosuite samples [-pi/2 - 0.25, -pi/2] in its frame, where
--pi/2 is the pose that faces the robot; here yaw 0 faces it), and N(0, 0.02) rad of noise on each arm joint.
-Success: hinge angle > 0.3 rad.
-
-Task observation: door position, handle position, door-to-gripper and handle-to-gripper vectors (target
-minus gripper, as Lift's ``gripper_to_cube``), hinge angle and latch angle.
+Randomised per episode (:func:`default_ranges`): the door assembly's position in x and y, its yaw about z
+(robosuite's range shifted by the -pi/2 of its frame: here yaw 0 faces the robot) and the arm's joints.
+Success: the hinge past ``SUCCESS_ANGLE``.
 """
 
 from __future__ import annotations
@@ -32,17 +28,14 @@ SUCCESS_ANGLE = 0.3          # hinge angle for success [rad]
 LATCH_CLEAR = 1.25           # latch angle beyond which the tongue clears the stop (measured in tests) [rad]
 HINGE_LIMIT = 0.4            # [rad]
 
-# Geometry a person sees, in the door body's frame (x: door normal, pointing away from the robot when
-# closed; y: along the door, towards the hinge), relative to the observed door position (the "door" site).
-# make_spec checks them against the compiled model; the scripted operator plans with them.
+# Geometry a person sees, relative to the observed door position (the "door" site), in the door body's frame
+# (x: the door's normal, away from the robot when closed; y: along the door, towards the hinge); checked in make_spec.
 HINGE_FROM_DOOR = np.array([0.0, 0.2, 0.0])      # the hinge axis [m]
 LATCH_FROM_DOOR = np.array([-0.08, -0.17, 0.0])  # the latch axis on the lever's plane [m]
 HANDLE_FROM_LATCH = np.array([-0.04, 0.12, 0.0])  # the handle site (paddle centre) at latch angle 0 [m]
 
 
 class Ranges(NamedTuple):
-    """Randomisation ranges (arrays, so a sweep can vmap over them)."""
-
     door_xy: jax.Array        # () half-width of the uniform placement in x and y [m]
     door_yaw: jax.Array       # (2,) low, high [rad]
     joint_noise: jax.Array    # () sd of the initial joint noise [rad]

@@ -1,10 +1,8 @@
-"""Lift: pick up a cube (docs/spec.md §5).
+"""Lift: pick up a cube (docs/spec.md §5.2).
 
-Randomised per episode: cube half-size in [0.020, 0.022] m per axis, position uniform within ±3 cm in x and
-y, yaw uniform in [-pi, pi), and N(0, 0.02) rad of noise on each arm joint. Success: the cube centre rises
-more than 4 cm over the table top.
-
-Task observation: cube position, cube orientation and the gripper-to-cube vector.
+Randomised per episode (:func:`default_ranges`): the cube's half-size per axis, its position in x and y and
+its yaw, and the arm's joints; mass and inertia scale with the size. Success: the cube's centre more than
+``LIFT_HEIGHT`` over the table top.
 """
 
 from __future__ import annotations
@@ -26,8 +24,6 @@ SCENE = "lift.xml"
 
 
 class Ranges(NamedTuple):
-    """Randomisation ranges (arrays, so a sweep can vmap over them)."""
-
     cube_half: jax.Array      # (2,) low, high half-size [m]
     cube_xy: jax.Array        # () half-width of the uniform placement in x and y [m]
     cube_yaw: jax.Array       # (2,) low, high [rad]
@@ -44,11 +40,9 @@ def grasp_yaw_error(ee_quat, cube_quat):
     """The turn about z [rad] that brings the (pointing-down) gripper to the cube's nearest face, in
     [-pi/4, pi/4]: the rotational counterpart of the gripper-to-cube vector.
 
-    Every face of the cube is as good to grasp, so only the yaw modulo 90° matters. A policy observing the
-    quaternions alone has to learn this saw-tooth of them (8 teeth over the cube's half-angle circle),
-    which a small network fits poorly: cloned Lift policies at CPU size closed on the cube up to 45° off
-    its faces while the operator aligns to 3° (docs/design.md, "What the Lift quickstart taught"). The scripted
-    operator turns by this same quantity.
+    Every face is as good to grasp, so only the yaw modulo 90° matters: from the quaternions alone a policy
+    would have to learn this saw-tooth of them (8 teeth over the cube's half-angle circle), which a small
+    network fits poorly (docs/design.md#what-the-lift-quickstart-taught). The scripted operator turns by it.
     """
     yaw_e = spatial.quat_yaw(spatial.quat_mul(ee_quat, spatial.quat_conj(Q_DOWN)))
     return spatial.wrap(spatial.quat_yaw(cube_quat) - yaw_e, jnp.pi / 2)

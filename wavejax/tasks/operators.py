@@ -1,11 +1,16 @@
-"""Scripted operators: what a person with a SpaceMouse would do, as pure-JAX state machines.
+"""Scripted operators: what a person with a SpaceMouse would do, as pure-JAX state machines (docs/spec.md §4.2).
 
 An operator reads the privileged observation at 20 Hz and returns the velocity at which it moves the master
 device this policy step (6-D: linear [m/s], angular [rad/s]) and a gripper command in [-1, 1]. It closes
-the loop on what it sees of the robot, as a person watching the arm does, never on the master device.
+the loop on what it sees of the robot, as a person watching the arm does, never on the master device. The
+wave channel lags the device by about a second, so it steers by where the arm is heading: it takes the error
+in position from where it expects the arm to be ``lead`` seconds ahead at its current speed. ``gain`` and
+``turn_gain`` [1/s] turn an error into device velocity, capped at the episode's speed and ``max_turn`` [rad/s].
 
 Human-like variability is drawn per episode (speed, approach height and offset, grasp depth, dwell) and per
-step (tremor, short hesitations), all from explicit keys. Written for one environment; vmap to batch.
+step (tremor, short hesitations), all from explicit keys. The tremor knocks the arm off the path and the
+demonstrations show the way back (DART's noise injection, Laskey et al. 2017); the regression averages out
+the noise the labels carry. Written for one environment; vmap to batch.
 """
 
 from __future__ import annotations
@@ -31,6 +36,20 @@ def _velocity(now, before):
     """Rate of change over the last policy step, as the operator judges it from what it saw; 0 on the first
     step (``before`` is NaN until then)."""
     return jnp.where(jnp.isnan(before), 0.0, (now - before) / POLICY_DT)
+
+
+def _draw(key, n_keys=None, **ranges) -> dict:
+    """An operator's per-episode draws, the i-th keyword on the i-th of ``n_keys`` (default: one per keyword)
+    keys split from ``key``: a ``range`` draws an int32 from it, ``(low, high)`` or ``(low, high, shape)`` a
+    uniform float."""
+    out = {}
+    for k, (name, r) in zip(jax.random.split(key, n_keys or len(ranges)), ranges.items()):
+        if isinstance(r, range):
+            out[name] = jax.random.randint(k, (), r.start, r.stop)
+        else:
+            low, high, *shape = r
+            out[name] = jax.random.uniform(k, shape[0] if shape else (), minval=low, maxval=high)
+    return out
 
 
 def _clip_norm(x, limit):
@@ -62,48 +81,28 @@ def lift_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
     """Reach for the cube while turning to its nearest face, descending as the gripper lines up; close; lift;
     retry if it slips.
 
-    The wave channel lags the device by about a second (master spring K_m against 2b, then the slave's
-    impedance), so, as a person learns to, the operator steers by where the arm is heading: it aims the
-    error at the position (and yaw) it expects the arm to reach ``lead`` seconds ahead at its current speed.
-    Without the lead on the turn, the wrist overshot the face by about 15° and swung for seconds.
+    The lead applies to the turn too (without it the wrist overshoots the face and swings for seconds).
+    ``hesitation`` is the chance per approach step of a 2-5 step pause; the tremor's sd, ``tremor`` [m/s] and
+    ``turn_tremor`` [rad/s], is drawn per episode from those ranges.
 
-    *The approach is a funnel, not a sequence of gated phases.* The height it aims for over the grasp point
-    grows from 0 to ``height`` as the gripper's sideways offset goes from ``funnel_xy[0]`` to
-    ``funnel_xy[1]`` [m], or its yaw off the cube's face from ``funnel_yaw[0]`` to ``funnel_yaw[1]`` [rad],
-    so it descends as it lines up and rises again if it drifts. Its command is then a smooth function of
-    what it sees, which a cloned policy can follow from states near the demonstrations. With "align above,
-    then descend" (gated at 3°), no demonstration showed a gripper near the cube and off its face, and
-    cloned policies that arrived there 10–40° off pushed the cube about instead of turning
-    (docs/design.md, "What the Lift quickstart taught").
+    *A funnel, not gated phases.* The height aimed for over the grasp point grows from 0 to ``height`` as the
+    sideways offset goes from ``funnel_xy[0]`` to ``funnel_xy[1]`` [m], or the yaw off the cube's face from
+    ``funnel_yaw[0]`` to ``funnel_yaw[1]`` [rad]: it descends as it lines up and rises if it drifts, so its
+    command is a smooth function of what it sees, which a cloned policy can follow
+    (docs/design.md#what-the-lift-quickstart-taught).
 
-    *Tremor.* Each step the hand adds white noise of sd ``tremor`` [m/s] and ``turn_tremor`` [rad/s], drawn
-    per episode from those ranges. Through the wave channel it knocks the arm off the operator's path, and
-    the demonstrations show the operator bringing it back: the states a cloned policy drifts into, with the
-    correction to take there (the noise injection of DART, Laskey et al. 2017). The label carries the noise
-    too, but it is unpredictable, so the regression averages it out. What it changed on the CPU
-    quickstart: docs/design.md, "What the Lift quickstart taught".
-
-    It closes once the gripper is within ``close_xy`` [m] of the grasp point sideways, ``close_z`` [m] in
-    height and ``close_yaw`` [rad] of the face, moving slower than ``close_speed`` [m/s]; the open fingers
-    clear the cube by about 2 cm a side. It holds still for ``dwell`` steps while the fingers close, then
-    lifts.
+    It closes once within ``close_xy`` [m] of the grasp point sideways, ``close_z`` [m] in height and
+    ``close_yaw`` [rad] of the face, moving slower than ``close_speed`` [m/s] (the open fingers clear the cube
+    by about 2 cm a side), holds still for ``dwell`` steps while the fingers close, then lifts.
     """
 
     def init(key) -> LiftOperatorState:
-        ks = jax.random.split(key, 8)
         return LiftOperatorState(
             phase=jnp.int32(0), timer=jnp.int32(0), pause=jnp.int32(0),
-            speed=jax.random.uniform(ks[0], (), minval=0.18, maxval=0.3),
-            height=jax.random.uniform(ks[1], (), minval=0.04, maxval=0.09),
-            offset=jax.random.uniform(ks[2], (2,), minval=-0.03, maxval=0.03),
-            grasp_dz=jax.random.uniform(ks[3], (), minval=-0.002, maxval=0.006),
-            dwell=jax.random.randint(ks[4], (), 4, 7),
-            tremor=jax.random.uniform(ks[5], (), minval=tremor[0], maxval=tremor[1]),
-            turn_tremor=jax.random.uniform(ks[6], (), minval=turn_tremor[0], maxval=turn_tremor[1]),
-            prev_ee=jnp.full((3,), jnp.nan),
-            prev_quat=jnp.full((4,), jnp.nan),
-            lead=jax.random.uniform(ks[7], (), minval=0.9, maxval=1.2),
-        )
+            prev_ee=jnp.full((3,), jnp.nan), prev_quat=jnp.full((4,), jnp.nan),
+            **_draw(key, speed=(0.18, 0.3), height=(0.04, 0.09), offset=(-0.03, 0.03, (2,)),
+                    grasp_dz=(-0.002, 0.006), dwell=range(4, 7), tremor=tremor, turn_tremor=turn_tremor,
+                    lead=(0.9, 1.2)))
 
     def step(s: LiftOperatorState, obs: dict, key):
         k_hes, k_len, k_trem = jax.random.split(key, 3)
@@ -180,45 +179,34 @@ def wipe_operator(gain: float = 2.5, turn_gain: float = 1.5, max_turn: float = 0
                   stuck_push: float = 0.1, stuck_dist: float = 0.01, press_steps: int = 20) -> Operator:
     """Follow the path of blobs pressing the tool down; if it sticks, stamp: press, lift, move, press.
 
-    The operator sees the blobs left on the table (``obs["_episode"]``, ``obs["_task"]``), as a person
-    would. It presses by moving the device down until the contact force it sees reaches its aim, as a
-    person would by feel (``force_gain`` [m/s per N] of device speed per newton of force error), and meets
-    the table slowly (``approach`` [m/s]) so that the impact stays well under the 60 N limit. Dragging, it
-    heads for a blob a little ahead of the first one left on the path. When the tool has not moved
-    ``stuck_dist`` while the device moved ``stuck_push`` sideways (high friction: the tool does not follow
-    the commanded motion; the wave channel's own lag is well under that), it
-    switches for the rest of the episode to stamping: it lifts, moves over the centre of the longest run
-    of the next blobs (up to ``stamp_blobs``) that fits under the face with ``stamp_margin`` to spare,
-    presses until those blobs are gone (or ``press_steps`` steps in contact) and lifts again.
-
-    Written against the Wipe task's observation; gains in the units of :func:`lift_operator`'s.
+    The operator sees the blobs left on the table (``obs["_episode"]``, ``obs["_task"]``), as a person would.
+    It presses by feel, moving the device down at ``force_gain`` [m/s per N] of the contact force's error from
+    its aim, and meets the table at ``approach`` [m/s] so that the impact stays well under the 60 N limit.
+    Dragging, it heads for a blob a little ahead of the first one left. Once the tool has not moved
+    ``stuck_dist`` [m] while the device moved ``stuck_push`` [m] sideways (the tool does not follow on a
+    high-friction table; the wave channel's own lag is well under that), it stamps for the rest of the
+    episode: lift, move over the centre of the longest run of the next blobs (up to ``stamp_blobs``) that fits
+    under the face with ``stamp_margin`` [m] to spare, press until they are gone (or ``press_steps`` steps in
+    contact), lift.
     """
     top = wipe_task.TABLE_TOP
     half_w, half_l = 0.025 - stamp_margin, 0.06 - stamp_margin   # the face's half-sizes [m]
 
     def init(key) -> WipeOperatorState:
-        ks = jax.random.split(key, 7)
         return WipeOperatorState(
             phase=jnp.int32(0), timer=jnp.int32(0), hop=jnp.bool_(False), anchor=jnp.zeros(2),
             pushed=jnp.float32(0.0), goal=jnp.zeros(2), goal_last=jnp.int32(0), goal_yaw=jnp.float32(0.0),
-            speed=jax.random.uniform(ks[0], (), minval=0.15, maxval=0.25),
-            drag_speed=jax.random.uniform(ks[1], (), minval=0.05, maxval=0.09),
-            press=jax.random.uniform(ks[2], (), minval=10.0, maxval=20.0),
-            hover=jax.random.uniform(ks[3], (), minval=0.015, maxval=0.025),
-            dwell=jax.random.randint(ks[4], (), 3, 7),
-            tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.005),
-            lead=jax.random.uniform(ks[6], (), minval=0.9, maxval=1.2),
             prev_ee=jnp.full((3,), jnp.nan),
-        )
+            **_draw(key, speed=(0.15, 0.25), drag_speed=(0.05, 0.09), press=(10.0, 20.0), hover=(0.015, 0.025),
+                    dwell=range(3, 7), tremor=(0.0, 0.005), lead=(0.9, 1.2)))
 
     def step(s: WipeOperatorState, obs: dict, key):
         ep, ts = obs["_episode"], obs["_task"]
         n = ep.blobs.shape[0]
         remaining = ~ts.wiped
         first = jnp.argmax(remaining)
-        # A stamp: the face's long side turned along the path ahead (yaw psi puts it along
-        # (-sin psi, cos psi); taken modulo pi, within +-pi/2 of the start), over the longest run of the next
-        # blobs whose centres fit under the face around their mean.
+        # A stamp: the face's long side along the path ahead (yaw psi puts it along (-sin psi, cos psi), taken
+        # modulo pi), centred on the mean of the longest run of the next blobs whose centres all fit under it.
         ahead = jnp.clip(first + jnp.arange(stamp_blobs), 0, n - 1)
         pts, w = ep.blobs[ahead], remaining[ahead].astype(jnp.float32)
         span = pts[-1] - pts[0]
@@ -321,64 +309,45 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
                   hesitation: float = 0.03, relax: float = 2.0) -> Operator:
     """Reach above the handle's paddle (rising first above its flange), close the hand and set the
     fingertips on the paddle with the fingers along the door, push the lever down past the latch (the
-    paddle's face turns with the lever, the gripper keeps pointing down) and hold it there while pulling
-    the door along its arc with the fingertips hooked behind the flange; start over if the hand comes off.
+    gripper keeps pointing down) and hold it there while pulling the door along its arc with the fingertips
+    hooked behind the flange; start over if the hand comes off.
 
-    The operator sees the door as a person does: its pose follows from the observed door and handle
-    positions and latch angle with the door's known shape (``tasks.door``). Reaching, it steers by where
-    the arm is heading (``lead`` seconds ahead), like the Lift operator. Against the latch spring it
-    pushes instead: it moves the device along the lever's arc at a steady speed until the lever is down,
-    then keeps it there while moving the device along the door's arc. Through the wave channel the force
-    on the handle grows with how far the device has run ahead of the hand (about 75 N per metre of device
-    travel against a stalled hand at the published gains), so a position servo on the handle, which stops
-    the device as the hand nears its target, cannot build the 13 N the spring needs at the lever's end.
-    Along the lever's length and the door's normal it keeps the fingertips on the paddle's middle and
-    lets off what the device has run ahead of the hand there (``relax`` [1/s]).
+    It reads the door's pose from the observed door and handle positions and latch angle with the door's
+    known shape (``tasks.door``), and reaches steering by the lead. Against the latch spring it moves the
+    device at a steady speed instead, along the lever's arc until the lever is down, then along the door's
+    arc: through the wave channel the force on the handle grows with how far the device has run ahead of the
+    hand (about 75 N/m against a stalled hand at the published gains), so a position servo, which stops the
+    device as the hand nears its target, cannot build the 13 N the spring needs at the lever's end. Along the
+    lever and the door's normal it keeps the fingertips on the paddle's middle, letting off what the device
+    has run ahead of the hand there at ``relax`` [1/s].
     """
     geo_hinge = jnp.asarray(door_task.HINGE_FROM_DOOR, jnp.float32)
 
     def init(key) -> DoorOperatorState:
-        ks = jax.random.split(key, 11)
         return DoorOperatorState(
-            phase=jnp.int32(0), timer=jnp.int32(0), pause=jnp.int32(0),
-            speed=jax.random.uniform(ks[0], (), minval=0.15, maxval=0.25),
-            standoff=jax.random.uniform(ks[1], (), minval=0.06, maxval=0.1),
-            offset=jax.random.uniform(ks[2], (3,), minval=-0.03, maxval=0.03),
-            depth=jax.random.uniform(ks[3], (), minval=-0.005, maxval=0.005),
-            dwell=jax.random.randint(ks[4], (), 3, 6),
-            tremor=jax.random.uniform(ks[5], (), minval=0.0, maxval=0.01),
-            turn_to=jax.random.uniform(ks[6], (), minval=1.42, maxval=1.52),
-            turn_speed=jax.random.uniform(ks[7], (), minval=0.08, maxval=0.13),
-            pull_speed=jax.random.uniform(ks[8], (), minval=0.05, maxval=0.08),
-            prev_ee=jnp.full((3,), jnp.nan),
-            lead=jax.random.uniform(ks[9], (), minval=0.9, maxval=1.2),
+            phase=jnp.int32(0), timer=jnp.int32(0), pause=jnp.int32(0), prev_ee=jnp.full((3,), jnp.nan),
             ahead=jnp.zeros(3),
-        )
-
-    def grip_err(yaw, ee_quat):
-        """Rotation (3,) [rad] to the grasp: pointing down, fingers along the door (along the lever at rest)."""
-        q = spatial.quat_mul(spatial.yaw_quat(yaw), Q_DOWN)
-        return spatial.quat_log(spatial.quat_mul(q, spatial.quat_conj(ee_quat)))
+            # a split in 11 for 10 draws: another count would change every draw, so every demonstration of a seed
+            **_draw(key, 11, speed=(0.15, 0.25), standoff=(0.06, 0.1), offset=(-0.03, 0.03, (3,)),
+                    depth=(-0.005, 0.005), dwell=range(3, 6), tremor=(0.0, 0.01), turn_to=(1.42, 1.52),
+                    turn_speed=(0.08, 0.13), pull_speed=(0.05, 0.08), lead=(0.9, 1.2)))
 
     def step(s: DoorOperatorState, obs: dict, key):
         k_hes, k_len, k_trem = jax.random.split(key, 3)
         ee, door, handle = obs["ee_pos"], obs["door_pos"], obs["handle_pos"]
         latch, hinge = obs["latch_qpos"][0], obs["hinge_qpos"][0]
-        # The door's yaw (the hinge's angle included), from where the handle is seen relative to the door
-        # and the lever's angle.
+        # The door's yaw (the hinge's angle included), from the handle seen from the door at this latch angle.
         local = door_task.handle_in_door(latch)
         seen = handle - door
         yaw = jnp.arctan2(seen[1], seen[0]) - jnp.arctan2(local[1], local[0])
         normal = _yaw_rot(yaw, jnp.array([1.0, 0.0, 0.0]))  # into the door
-        # Directions a person feels the handle give way in: the lever's arc (pushing it down) and the
-        # door's arc about the hinge (pulling it open).
+        # Where the handle gives way: along the lever's arc (pushed down) and the door's about the hinge.
         lever_t = _yaw_rot(yaw, jnp.stack([0.0 * latch, -jnp.sin(latch), -jnp.cos(latch)]))
         lever_r = _yaw_rot(yaw, jnp.stack([0.0 * latch, jnp.cos(latch), -jnp.sin(latch)]))
         rel = handle - (door + _yaw_rot(yaw, geo_hinge))
         door_t = jnp.stack([rel[1], -rel[0], 0.0 * rel[0]]) / jnp.maximum(jnp.linalg.norm(rel[:2]), 1e-6)
 
-        # Where the closed fingertips sit: on the paddle's face (which turns with the lever), between the flange
-        # and the door.
+        # The closed fingertips sit on the paddle's face (it turns with the lever), between flange and door.
         up = -lever_t
         grasp = handle + (door_task.PADDLE_HALF + 0.009) * up + s.depth * normal
         above = handle + s.standoff * jnp.array([0.0, 0.0, 1.0]) + s.depth * normal
@@ -386,7 +355,9 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
         low = ee[2] < handle[2] + 0.055
         front = above - jnp.where(low, 0.07, 0.0) * normal + s.offset * jnp.clip(1.0 - s.timer / 20.0, 0.0, 1.0)
         target = jnp.select([s.phase == 0, s.phase == 1], [front, grasp], ee)
-        rot_err = grip_err(yaw, obs["ee_quat"])
+        # The grasp's orientation: pointing down, fingers along the door (along the lever at rest).
+        q_grip = spatial.quat_mul(spatial.yaw_quat(yaw), Q_DOWN)
+        rot_err = spatial.quat_log(spatial.quat_mul(q_grip, spatial.quat_conj(obs["ee_quat"])))
 
         ee_vel = _velocity(ee, s.prev_ee)
         err = target - ee
@@ -410,8 +381,7 @@ def door_operator(gain: float = 2.5, turn_gain: float = 0.8, max_turn: float = 0
         # Pushing the lever: full speed until it is nearly down, then ease off and hold (a slight give back
         # once it is past the angle wanted; the spring's force stays wound up in the channel).
         push = s.turn_speed * jnp.clip((s.turn_to - latch) / 0.25, -0.3, 1.0)
-        # Keep the fingertips on the paddle's middle and behind the flange (along the lever and the door's
-        # normal), letting off what the device has run ahead of the hand in those directions.
+        # Along the lever and the door's normal: on the paddle's middle, letting off the device's run ahead.
         off = grasp - ee
         keep = sum(gain * jnp.dot(off, u) * u - relax * jnp.dot(s.ahead, u) * u for u in (lever_r, normal))
         pull = jnp.where(hinge < door_task.HINGE_LIMIT - 0.03, s.pull_speed, 0.0)

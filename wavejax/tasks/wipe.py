@@ -1,23 +1,16 @@
-"""Wipe: wipe a dirty table with a rectangular tool (docs/spec.md §5).
+"""Wipe: wipe a dirty table with a rectangular tool (docs/spec.md §5.4).
 
-Randomised per episode: 100 blobs of dirt laid as one random path (start uniform on the covered part of the
-table, 5 mm per step, the heading turned with probability 0.3 by N(0, 0.5) rad and turned again while the
-next step would leave the covered area, 60% of the table), the table's friction with the tool (sliding
-0.03 + max(0, N(0, 0.3)), torsional 0.005 + max(0, N(0, 0.05))), and N(0, 0.02) rad on each arm joint.
+Randomised per episode (:func:`default_ranges`): 100 blobs of dirt laid as one random path
+(:func:`sample_path`), the table's sliding and torsional friction with the tool, and the arm's joints.
 
 The blobs are task state, not geoms: :class:`WipeState` holds the wiped mask, updated after every 500 Hz
 tick (vectorised over the blobs, a few hundred flops, so there is no reason to check less often and miss a
-brief press). A blob is wiped when, on one tick, the tool touches the table (contact force over
-``CONTACT_FORCE``), the blob's centre lies inside the tool's footprint, and the tool's bottom face is below
-the blob's top there: the face has been pushed through the blob.
+brief press). A blob is wiped on a tick when the tool touches the table (contact force over
+``CONTACT_FORCE``) and its bottom face has been pushed through the blob (:func:`under_face`).
 
-The episode fails early when any other part of the arm reaches the table top (a geometric test on the arm's
-geoms, which have no contact pairs of their own) or the contact force, low-passed over about one policy
-step, exceeds ``MAX_FORCE``. Success: every
-blob wiped. Reward: the proportion wiped.
-
-Task observation (robosuite's condensed wipe observation): centroid of the remaining blobs, radius of the
-circle around it that holds them all, tool-to-centroid vector, proportion wiped, contact flag.
+The episode fails early when any other part of the arm reaches the table top (a geometric test: those geoms
+have no contact pairs) or the low-passed contact force exceeds ``MAX_FORCE``. Success: every blob wiped.
+Reward: the proportion wiped. Task observation: robosuite's condensed one.
 
 Friction: the tool-table contact is an explicit ``<pair>``, and MJX takes a pair's friction from
 ``pair_friction``, never from ``geom_friction``; :func:`make_spec`'s ``episode_model`` writes the sampled
@@ -52,8 +45,6 @@ PATH_RETRIES = 10         # heading resamples before a step that would leave the
 
 
 class Ranges(NamedTuple):
-    """Randomisation ranges (arrays, so a sweep can vmap over them)."""
-
     coverage: jax.Array       # () fraction of the table's half-extents the path may cover
     line_width: jax.Array     # () margin kept from the covered area's edge is half of this [m]
     path_step: jax.Array      # () distance between consecutive blobs [m]
@@ -70,8 +61,6 @@ class Episode(NamedTuple):
 
 
 class WipeState(NamedTuple):
-    """What the task carries from tick to tick."""
-
     wiped: jax.Array          # (N_BLOBS,) bool
     contact: jax.Array        # () bool: the tool touched the table on the last tick
     arm_touch: jax.Array      # () bool: some part of the arm other than the tool reached the table
@@ -221,8 +210,7 @@ def make_spec(mj_model: mujoco.MjModel, horizon: int = 1000) -> TaskSpec:
         }
 
     def evaluate(m, d, ep: Episode, s: WipeState):
-        success = jnp.all(s.wiped)
-        return success, jnp.mean(s.wiped.astype(jnp.float32)), s.arm_touch | s.overforce
+        return jnp.all(s.wiped), jnp.mean(s.wiped.astype(jnp.float32)), s.arm_touch | s.overforce
 
     return TaskSpec(name="wipe", horizon=horizon, has_gripper=False, default_ranges=default_ranges,
                     sample_episode=sample_episode, episode_model=episode_model, initial_qpos=initial_qpos,
