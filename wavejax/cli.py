@@ -44,9 +44,8 @@ def _print_row(row, epochs: int | None = None):
 
 
 class EvalProgress:
-    """Prints an evaluation's phases (``evaluate.evaluate``'s, or each of a sweep's groups): when it compiled,
-    then a line that updates (at most twice a second) with the policy step reached and an estimate of the
-    time left."""
+    """Prints an evaluation's (or a sweep group's) compile time, then a line, updated at most twice a second,
+    with the policy step reached and the time left."""
 
     def __init__(self):
         self.lock = threading.Lock()
@@ -455,10 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
 # --- the entry point ----------------------------------------------------------------------------------
 
 def _exit_promptly_on_interrupt() -> None:
-    """Make Ctrl-C end the process within about a second, even while XLA compiles (a long call into C++
-    during which Python runs no handler): CPython's C-level handler writes the signal to a wakeup socket
-    at once, and a thread watching it lets any file being written finish (at most
-    :data:`INTERRUPT_GRACE`), removes unfinished temporary files, prints one line and exits with 130."""
+    """Make Ctrl-C end the process within about a second, even inside a long call into XLA: CPython's C-level
+    handler writes the signal to a wakeup socket, and a thread watching it lets a file being written finish
+    (:data:`INTERRUPT_GRACE`), removes unfinished temporary files, prints one line and exits with 130."""
     if threading.current_thread() is not threading.main_thread():
         return
     recv, send = socket.socketpair()

@@ -100,9 +100,8 @@ DATA_AXIS = "data"
 
 
 def data_devices(tcfg: TrainConfig) -> int:
-    """How many local devices each step's batch is split over: ``schedule.devices`` if set, else the most
-    local devices, up to all of them, that divide ``schedule.batch`` (so every device takes an equal share:
-    ``batch = 300`` on 8 devices uses 6; a multiple of the device count uses all)."""
+    """How many local devices each step's batch is split over: ``schedule.devices`` if set, else the most that
+    divide ``schedule.batch`` (``batch = 300`` on 8 devices uses 6)."""
     local, devices = jax.local_device_count(), tcfg.schedule.devices
     if devices > local:
         raise ValueError(f"TrainConfig.schedule.devices = {devices}, but there are {local} local devices "
@@ -293,11 +292,9 @@ def task_for(tcfg: TrainConfig, backend: str = "auto"):
 
 
 def prepare(tcfg: TrainConfig, pcfg: PolicyConfig, backend: str = "auto"):
-    """Load the dataset, split it by demonstration, and complete the configs: the policy's for the task,
-    and ``evaluation.physics`` from the dataset's manifest where it is empty.
-
-    Returns (tcfg, task, pcfg, seq_train, seq_val, norm, manifest).
-    """
+    """Load the dataset, split it by demonstration, and complete the configs (the policy's for the task,
+    ``evaluation.physics`` from the manifest where empty): ``-> (tcfg, task, pcfg, seq_train, seq_val, norm,
+    manifest)``."""
     dataset = tcfg.data.dataset
     arrays, manifest = data.load(dataset)
     if not tcfg.evaluation.physics:
@@ -356,13 +353,10 @@ def train(tcfg: TrainConfig, pcfg: PolicyConfig, *, resume: bool = True,
           progress: Callable[[dict], None] | None = None, backend: str = "auto") -> dict:
     """Train, checkpointing every ``eval_every`` epochs into ``tcfg.out``; returns a summary.
 
-    ``last.ckpt`` is the latest checkpoint and ``best.ckpt`` the one whose rollouts did best: succeeded
-    most often, then, on ties, made the most progress (the task's mean reward); rollouts need
-    ``eval_envs`` > 0. ``epoch_<epoch, 5 digits>.ckpt`` keeps each of them.
-
-    With ``resume`` and a ``last.ckpt`` of the same config in ``out``, training continues from it
-    (``epochs``, ``max_seconds`` and ``devices`` may differ). The in-training rollouts run on ``backend``
-    (``wavejax.physics``), which each checkpoint's metadata records.
+    ``last.ckpt`` is the latest checkpoint, ``best.ckpt`` the one whose rollouts (``eval_envs`` > 0) did best
+    (:func:`_rollout_score`), ``epoch_<epoch, 5 digits>.ckpt`` each of them. With ``resume`` and a
+    ``last.ckpt`` of the same config in ``out``, training continues from it (``epochs``, ``max_seconds`` and
+    ``devices`` may differ). The in-training rollouts run on ``backend``, which the metadata records.
     """
     tcfg, task, pcfg, seq_train, seq_val, norm, manifest = prepare(tcfg, pcfg, backend)
     stored, sched, ev = config.run_config(tcfg, pcfg), tcfg.schedule, tcfg.evaluation
