@@ -43,8 +43,7 @@ WAVE_CONTROLLERS = ("wave_impedance", "wave_osc", "force_input")
 def demo_controller(name: str) -> str | None:
     """The slave controller demonstrations for ``name`` must be collected with; None if any will do.
 
-    A wave label only means what it meant during teleoperation when the same controller receives it: the
-    waves that drove the impedance controller do not make the operational-space one do the same motion.
+    A wave label only means what it meant during teleoperation under the same controller (docs/spec.md §3).
     MA learns the reference motion the slave executed, which its motion controller reproduces (replayed
     open loop, it succeeds), so MA trains on any wave controller's demonstrations.
     """

@@ -11,9 +11,8 @@ Every controller is a pure function ``tick(gains, state, command, kin) -> (tau, 
 All four produce joint torques with bias (gravity + Coriolis) compensation, dynamically consistent
 nullspace posture torques towards ``state.q_posture``, and the motor torque limits applied.
 
-The port quantities are recorded in the state: ``xd_port``/``f_port`` are the velocity and force at the
-wave port during this tick, and ``u``/``v`` their waves, so that ``f_port.xd_port == (u.u - v.v)/2``
-holds exactly at every tick.
+The state records the wave port's velocity and force this tick (``xd_port``, ``f_port``) and their waves
+(``u``, ``v``), so ``f_port.xd_port == (u.u - v.v)/2`` holds exactly at every tick (docs/spec.md §2.8).
 """
 
 from __future__ import annotations
@@ -33,10 +32,9 @@ DT = 0.002  # physics and controller period [s]
 LOOPS = ("delayed", "published", "closed_form")
 
 #: damping of the task-space inertia inverse, relative to the Frobenius norm of the mass-weighted Jacobian
-#: ``B = L^-1 J^T`` (see task_inertia), which lies between its largest singular value and sqrt(6) times it.
-#: B's condition number was 12 (median) and at most 173 over Panda states of Wipe episodes with
-#: sigma_min(J) > 0.01; there the damping changes Lambda by at most 6 * (173 * 1e-4)^2 = 2e-3, and by
-#: about 1e-5 at the median.
+#: ``B = L^-1 J^T`` (task_inertia), which lies between its largest singular value and sqrt(6) times it. Over
+#: Panda states of Wipe episodes with sigma_min(J) > 0.01, B's condition number was 12 (median) and at most 173:
+#: the damping changes Lambda there by at most 6 * (173 * 1e-4)^2 = 2e-3, and by about 1e-5 at the median.
 SINGULAR_DAMPING = 1e-4
 
 
@@ -53,10 +51,9 @@ class ControllerConfig:
       osc_kp: operational-space stiffness [1/s²]; osc_kv its damping [1/s] (critically damped by default).
       osc_companion: OSC companion damping as a multiple of b (published 0.3).
       null_kp: nullspace posture stiffness [1/s²]; null_kv its damping [1/s].
-      loop: how the algebraic loop of eq. (5)-(6) is broken: "closed_form" (solved exactly each tick, the
-        default), "delayed" (the previous tick's companion force, as published) or "published" (the same
-        in the published order, which is unstable at Nyquist). See :func:`wave_reference` for why the
-        default is not the published delay. Static: it changes the graph.
+      loop: how the algebraic loop of eq. (5)-(6) is broken (:func:`wave_reference`): "closed_form" (solved
+        exactly each tick, the default), "delayed" (the previous tick's companion force, as published) or
+        "published" (the same in the published order, unstable at Nyquist). Static: it changes the graph.
     """
 
     b_v: float = 75.0
@@ -153,13 +150,12 @@ def integrate_reference(state: ControllerState, xd_r: jax.Array, dt: float) -> C
 
 
 def damped_triangular(b: jax.Array, delta) -> jax.Array:
-    """Upper-triangular ``R`` (n, n) with ``R^T R = b^T b + delta^2 I``, for ``b`` (m, n), by Householder QR
-    of ``[b; delta I]``: the damped normal matrix without forming ``b^T b``, which would square the
-    condition number in float32.
+    """Upper-triangular ``R`` (n, n) with ``R^T R = b^T b + delta^2 I`` for ``b`` (m, n), by Householder QR.
 
-    Written out (n reflections over static slices) rather than through ``jnp.linalg.qr`` or ``svd``, so
-    that under ``vmap`` it is a few fused elementwise kernels: on a GPU a batched SVD here took 38% of a
-    Lift tick (``docs/performance.md#task-space-inertia``). ``delta > 0`` keeps every column nonzero.
+    The QR of ``[b; delta I]`` never forms ``b^T b``, which would square the condition number in float32.
+    Written out (n reflections over static slices) rather than through ``jnp.linalg.qr`` or ``svd``, so that
+    under ``vmap`` it is a few fused elementwise kernels (``docs/performance.md#task-space-inertia``: a batched
+    SVD took 38% of a GPU tick). ``delta > 0`` keeps every column nonzero.
     """
     m, n = b.shape
     x = jnp.concatenate([b, delta * jnp.eye(n, dtype=b.dtype)])           # (m + n, n)
@@ -175,12 +171,8 @@ def damped_triangular(b: jax.Array, delta) -> jax.Array:
 
 def cholesky(a: jax.Array) -> jax.Array:
     """Lower-triangular ``L`` (n, n) with ``L L^T = a`` for a symmetric positive definite ``a``, column by
-    column (unrolled).
-
-    Like :func:`damped_triangular`, written out over static slices rather than through
-    ``jnp.linalg.cholesky``: on the CPU that is one LAPACK call per matrix, which for a vmapped batch of the
-    Panda's 7 x 7 mass matrices, with the two triangular solves of :func:`task_inertia`, was slower than
-    these loops (``benchmarks/linalg_cost.py``, ``docs/performance.md#task-space-inertia``).
+    column, unrolled like :func:`damped_triangular`: under ``vmap`` on the CPU ``jnp.linalg.cholesky`` is one
+    LAPACK call per matrix, slower for the Panda's 7 x 7 (``docs/performance.md#task-space-inertia``).
     """
     n = a.shape[0]
     low = jnp.zeros_like(a)
@@ -191,8 +183,7 @@ def cholesky(a: jax.Array) -> jax.Array:
 
 
 def triangular_solve(t: jax.Array, b: jax.Array, lower: bool) -> jax.Array:
-    """``x`` with ``t x = b`` for a triangular ``t`` (n, n) and ``b`` (n, k), by substitution one row at a
-    time (unrolled): forward for a lower ``t``, backward for an upper one."""
+    """``x`` with ``t x = b`` for a triangular ``t`` (n, n) and ``b`` (n, k), by substitution (unrolled rows)."""
     n = t.shape[0]
     x = jnp.zeros_like(b)
     for i in (range(n) if lower else range(n - 1, -1, -1)):
@@ -210,25 +201,21 @@ def triangular_inverse(r: jax.Array) -> jax.Array:
 def task_inertia(kin: Kinematics) -> tuple[jax.Array, jax.Array]:
     """End-effector inertia ``Lambda = (J M^-1 J^T)^-1`` (6, 6), damped at singularities, and ``M^-1 J^T`` (7, 6).
 
-    With ``M = L L^T`` and ``B = L^-1 J^T`` (7, 6), ``J M^-1 J^T = B^T B``. The damped inertia is
-    ``Lambda = (B^T B + delta^2 I)^-1`` with ``delta = SINGULAR_DAMPING * |B|_F``: in terms of the singular
-    values ``s`` of ``B`` (``B = U S V^T``), ``V diag(1 / (s^2 + delta^2)) V^T``, the exact inverse away from
-    a singularity and bounded (by ``1 / delta^2``) at one. It is computed as ``R^-1 R^-T`` from the QR factor
-    of ``[B; delta I]`` (:func:`damped_triangular`), so ``B^T B`` is never formed: float32 does not square
-    the condition number first.
+    With ``M = L L^T`` and ``B = L^-1 J^T`` (7, 6), ``J M^-1 J^T = B^T B``, and the damped inertia is
+    ``Lambda = (B^T B + delta^2 I)^-1`` with ``delta = SINGULAR_DAMPING * |B|_F`` (docs/spec.md §2.3): exact away
+    from a singularity, bounded by ``1 / delta^2`` at one: ``R^-1 R^-T`` with ``R`` from :func:`damped_triangular`.
 
     Why: at the arm's reach boundary (a runaway reference stretching it, as in a Wipe evaluation) ``J`` loses
     rank; there ``J M^-1 J^T`` is singular to float32 (condition 1e8 to 1e10 seen), and ``jnp.linalg.inv``
     returned garbage (entries of 1e9, a nullspace "projector" amplifying 100-fold) and, on a zero pivot, NaN,
-    which the torque clip passes through. robosuite's ``opspace_matrices`` uses a pseudo-inverse here for the
-    same reason.
+    which the torque clip passes through.
     """
     chol = cholesky(kin.mass)
     b = triangular_solve(chol, kin.jac.T, lower=True)          # (7, 6)
     delta = SINGULAR_DAMPING * jnp.sqrt(jnp.sum(b * b))
     r_inv = triangular_inverse(damped_triangular(b, jnp.maximum(delta, jnp.finfo(b.dtype).tiny)))
     # R^-1 R^-T as a broadcast and a sum, not a matmul: under vmap on the CPU a batched (6, 6) product is a
-    # GEMM call per matrix, 0.32 ms of a C-backend tick at 250 environments (docs/performance.md#c-backend-tick)
+    # GEMM call per matrix (docs/performance.md#c-backend-tick)
     lam = jnp.sum(r_inv[:, None, :] * r_inv[None, :, :], axis=-1)
     minv_jt = triangular_solve(chol.T, b, lower=False)         # L^-T L^-1 J^T
     return 0.5 * (lam + lam.T), minv_jt
@@ -243,8 +230,8 @@ def joint_torques(gains: Gains, state: ControllerState, kin: Kinematics, wrench:
     """
     lam, minv_jt = task_inertia(kin)
     posture = kin.mass @ (gains.null_kp * (state.q_posture - kin.q) - gains.null_kv * kin.qd)
-    # Jbar^T posture = Lambda (M^-1 J^T)^T posture (Lambda is symmetric): matrix-vector products only, since
-    # forming Jbar was a batched (7, 6, 6) matmul, as costly as Lambda's on the CPU (docs/performance.md#c-backend-tick)
+    # Jbar^T posture = Lambda (M^-1 J^T)^T posture (Lambda is symmetric): matrix-vector products only; forming
+    # Jbar would be another batched matmul, a GEMM call per matrix on the CPU (docs/performance.md#c-backend-tick)
     null = posture - kin.jac.T @ (lam @ (minv_jt.T @ posture))
     tau = kin.jac.T @ wrench + kin.bias + null
     return jnp.clip(tau, -tau_limit, tau_limit)
@@ -265,18 +252,15 @@ def wave_reference(gains: Gains, state: ControllerState, u_r, kin: Kinematics, s
 
     ``stiff_fn(state) -> (6,)`` is the part of ``f_r`` that does not depend on ``xd_r`` (for the impedance
     law ``k e - c xd_e``; for the OSC ``Lambda kp e``), evaluated at the reference pose held in ``state``.
-    The three ways of breaking the algebraic loop:
+    The three ways of breaking the algebraic loop (docs/spec.md §2.2):
 
     * ``"closed_form"`` (default): ``xd_r = (sqrt(2b) u_r - stiff) / (b + damp)``, exact within the tick.
     * ``"delayed"``: ``xd_r`` from the previous tick's ``f_r``; then ``f_r`` with the stiffness at the
-      reference pose of the start of this tick; then integrate the reference. Stable, and its mean motion
-      equals the closed form's to O(dt), but with ``d = b`` it carries a period-2 mode that decays only as
-      ``(1 - k dt / 2b)`` per tick (about 1 s): every jump in ``u_r`` rings in ``xd_r`` and ``v_r``, and
-      the wave port, which pairs ``xd_r`` with last tick's force, is not passive (see the tests).
-    * ``"published"``: as delayed, but the reference is integrated before ``f_r`` is formed (the published
-      order). With ``d = b`` this has a period-2 mode that grows by ``1 + k dt / (2b)`` per tick
-      (x1.002 at the published gains): harmless in the mean motion, but ``xd_r`` and ``v`` oscillate
-      without bound. Kept for reproduction; tested.
+      reference pose of the start of this tick; then integrate the reference. With ``d = b`` a period-2 mode
+      decays only as ``(1 - k dt / 2b)`` per tick (about 1 s): every jump in ``u_r`` rings in ``xd_r`` and
+      ``v_r``, and the wave port, pairing ``xd_r`` with last tick's force, is not passive.
+    * ``"published"``: as delayed, but the reference is integrated before ``f_r`` is formed. With ``d = b``
+      its period-2 mode grows by ``1 + k dt / (2b)`` per tick: ``xd_r`` and ``v`` oscillate without bound.
 
     Returns:
       (state with the integrated reference and new ``xd_r``, ``f_r``; ``f_port``, the force paired with

@@ -1,12 +1,11 @@
 """Neural-network building blocks over plain dict params: dense, LayerNorm, GELU, dropout, and a causal
 pre-LayerNorm transformer whose layers are stacked on a leading axis and run with an unrolled ``lax.scan``.
 
-The transformer attends in one of two ways. Without a band (the paper's), every position attends to every
-earlier one of its sequence, and positions are told apart by the caller's absolute embeddings. With a band
-of width ``W`` (:func:`transformer_init`'s ``band``), position ``t`` attends to ``t - W + 1 .. t`` only, with a
-learned bias per head and offset, and no absolute positions: a position's output then does not depend on
-where its sequence began, so a stream can be run one step at a time with each layer's keys and values kept
-(:func:`transformer_step`), and gives what the whole sequence gives.
+Without a band (the paper's), every position attends to every earlier one of its sequence, told apart by the
+caller's absolute embeddings. With a band of width ``W`` (:func:`transformer_init`'s ``band``), position ``t``
+attends to ``t - W + 1 .. t`` only, with a learned bias per head and offset and no absolute positions: an output
+does not depend on where its sequence began, so a stream run one step at a time with each layer's keys and
+values kept (:func:`transformer_step`) gives what the whole sequence gives.
 
 Everything is written for one sequence (T, D); batch with ``vmap``.
 """
@@ -46,12 +45,10 @@ def layer_norm_init(d: int) -> dict:
 def layer_norm(p: dict, x, eps: float = 1e-5):
     """LayerNorm over the last axis, with a hand-written backward pass.
 
-    Each pass reads a row once for its statistics: the forward takes the mean and the mean square together,
-    and the backward its two row means together, so each can be one fused reduction. Differentiating the
-    two-pass ``jnp.var`` form chains reductions instead (the variance waits for the mean). The one-pass
-    variance loses precision when a row's mean dwarfs its spread; the residual stream it normalises is
-    not like that. With a fused q/k/v projection (since taken back), a Lift-size train step on the CPU got
-    1.3x faster (docs/performance.md#levers).
+    Each pass reads a row once: the forward takes the mean and the mean square together, the backward its two
+    row means, each one fused reduction, where differentiating ``jnp.var`` chains them (the variance waits for
+    the mean; docs/performance.md#levers). The one-pass variance loses precision when a row's mean dwarfs its
+    spread; the residual stream it normalises is not like that.
     """
     return _layer_norm(x, p["scale"], p["bias"], eps)
 
@@ -96,14 +93,13 @@ def _mix32(x):
 
 
 def keep_mask(key, shape, rate):
-    """Bernoulli(1 - rate) keep decisions for dropout, one per element of ``shape``.
+    """Bernoulli(1 - rate) keep decisions for dropout (to within 2^-24), one per element of ``shape``.
 
-    Each element hashes its flat index with two words drawn from ``key``: two rounds of :func:`_mix32`
-    per element, where ``jax.random.bernoulli`` runs a 20-round Threefry-2x32 block per two elements. So
-    the mask is a pure function of (key, index), like Threefry's: the same under ``jit``, ``vmap`` and any
-    device count, and independent between keys as far as the two words are. On an H100, Threefry's
-    Bernoulli draw was the largest fusion of a Wipe-size train step (docs/performance.md#train-step). The keep
-    probability is ``1 - rate`` to within 2^-24.
+    Each element hashes its flat index with two words drawn from ``key``: two rounds of :func:`_mix32`, where
+    ``jax.random.bernoulli`` runs a 20-round Threefry-2x32 block per two elements (on an H100 its draw was the
+    largest fusion of a Wipe-size train step; docs/performance.md#train-step). Like Threefry's, the mask is a
+    pure function of (key, index): the same under ``jit``, ``vmap`` and any device count, and independent
+    between keys as far as the two words are.
     """
     n = math.prod(shape)
     if n > 2**32:
@@ -170,11 +166,10 @@ def band_width(p: dict) -> int:
     return p["rel_bias"].shape[-1] if "rel_bias" in p else 0
 
 
-#: compute dtypes of the transformer's matmuls. Inputs and weights are cast to it and products accumulate in
-#: float32. A product that only feeds another matmul (q, k, v, the attention's output, the feed-forward's
-#: hidden layer and its activation) stays in the compute dtype, as under PyTorch's autocast; the attention
-#: logits and whatever joins the residual stream return in float32, and the residual stream, LayerNorm and
-#: softmax stay float32.
+#: compute dtypes of the transformer's matmuls: inputs and weights are cast to it, products accumulate in float32.
+#: A product that only feeds another matmul (q, k, v, the attention's output, the feed-forward's hidden layer and
+#: its activation) stays in the compute dtype, as under PyTorch's autocast; the attention logits, whatever joins
+#: the residual stream, the stream itself, LayerNorm and softmax are float32.
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
@@ -203,9 +198,8 @@ def _attention(bp: dict, h_q, kk, v, allowed, offset, dtype, drop):
         if "rel_bias" in bp:
             logits = logits + bp["rel_bias"][:, offset]
         att = drop(jax.nn.softmax(jnp.where(allowed[None], logits, -1e30), axis=-1))
-        # heads first, as the product's batch dimension leaves it: on the CPU, asking for "thk" added a
-        # transpose of the output that ran the product about ten times slower than the logits' product
-        # of the same size (docs/performance.md#policy-forward)
+        # heads first, as the product's batch dimension leaves it: "thk" added a transpose that ran the product
+        # about ten times slower on the CPU (docs/performance.md#policy-forward)
         o = _matmul("hts,shk->htk", att, v, dtype, dtype)
         return _matmul("htk,hkd->td", o, bp["wo"], dtype) + bp["bo"]
 
@@ -238,10 +232,8 @@ def _banded_attention(bp: dict, h, kk, v, mask, band: int, dtype, drop, key):
 
 def _keys_values(bp: dict, h, dtype):
     """One block's keys and values (T, H, hd) at the normalised inputs ``h`` (T, D), in ``dtype``."""
-    # Three projections (these two and the query in _attention), not one of the concatenated weights: on an
-    # H100 the fused one's split of its output and, backward, the concatenation of the three gradients moved
-    # q/k/v-sized arrays between layouts, 4.3 ms of a Wipe-size train step of 46 ms (docs/performance.md#train-step;
-    # the saving is not measured yet). On the CPU the two are alike.
+    # Three projections (these two and the query in _attention), not one fused: on an H100 the fused one's
+    # output split and gradient concatenation moved q/k/v-sized arrays between layouts (docs/performance.md#train-step).
     with jax.named_scope("attention"):
         return (_matmul("td,dhk->thk", h, bp["wk"], dtype, dtype),
                 _matmul("td,dhk->thk", h, bp["wv"], dtype, dtype))
@@ -262,15 +254,12 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
       x: (T, D) embeddings.
       mask: (T,) bool, positions that hold data; others are neither attended to nor trusted.
       act: activation of the feed-forward layer.
-      rate: dropout rate.
-      key: PRNG key for dropout (ignored when not training).
-      train: whether dropout is on.
+      rate, key, train: the dropout rate, its PRNG key (ignored when not training) and whether dropout is on.
       dtype: compute dtype of the matmuls (see :data:`COMPUTE_DTYPES`).
-      last_only: compute the last block for the last position alone, and return (1, D). The earlier blocks
-        still run over every position, since the last one attends to their keys and values. This is what
-        acting needs (one action, from the newest step), and it saves the last block's work at the T - 1
-        other positions: a fraction 1/layers of the forward, less its keys and values. Not for training: the
-        dropout masks would differ from the full forward's.
+      last_only: compute the last block for the last position alone, and return (1, D), as acting needs (one
+        action, from the newest step): it saves about 1/layers of the forward (the earlier blocks and the last
+        one's keys and values still run over every position). Not for training: the dropout masks would
+        differ from the full forward's.
 
     Returns:
       (T, D) outputs, or (1, D) with ``last_only``; output t depends only on inputs at positions <= t (and,
@@ -280,9 +269,8 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         raise ValueError("transformer: last_only = True is for inference; it needs train = False")
     T = x.shape[0]
     band = band_width(p)
-    # A band much narrower than the sequence (a whole demonstration, for training) attends block by block:
-    # each block of ``band`` queries over its own keys and the previous block's, 2 band keys a query
-    # instead of T. The same result as the dense band, to rounding (tested).
+    # A band much narrower than the sequence (a whole demonstration, for training) attends block by block
+    # (_banded_attention), 2 band keys a query instead of T: the dense band's result, to rounding (tested).
     blocked = band and T > 2 * band
     if not blocked or last_only:  # the dense (T, T) layout, for all rows or for the last block's last one
         offset = jnp.arange(T)[:, None] - jnp.arange(T)[None, :]               # (T, T): how far back
@@ -308,9 +296,8 @@ def transformer(p: dict, x, mask, *, act, rate, key, train: bool, dtype=jnp.floa
         x = x + dropout(k3, _feed_forward(bp, x, act, dtype), rate, train)
         return x, None
 
-    # Unrolled: a rolled scan over layers stacks every layer's saved activations into (layers, ...) buffers
-    # and slices them back out in the backward pass; on an H100 those copies took a fifth of a Wipe-size
-    # train step (docs/performance.md#levers).
+    # Unrolled: a rolled scan stacks every layer's saved activations into (layers, ...) buffers and slices them
+    # back out backward, copies that took a fifth of a Wipe-size H100 train step (docs/performance.md#levers).
     if not last_only:
         x, _ = jax.lax.scan(block, x, (p, keys), unroll=True)
         return x
@@ -333,9 +320,8 @@ def stream_init(layers: int, band: int, heads: int, head_dim: int, dtype=jnp.flo
 def transformer_step(p: dict, x, cache: dict, *, act, dtype=jnp.float32):
     """A banded transformer's output at the next step of a stream, and the cache with that step in it.
 
-    The same as :func:`transformer`'s last output over the whole stream so far (all positions real), at the
-    cost of one position: each block computes the new step's query, key and value, and attends over the
-    cached keys and values of the last ``band`` steps. Inference only (no dropout).
+    :func:`transformer`'s last output over the whole stream so far (all positions real) at the cost of one
+    position: each block attends from the new step over the cached last ``band`` steps. Inference only (no dropout).
 
     Args:
       p: stacked, banded block params.
@@ -357,10 +343,9 @@ def transformer_step(p: dict, x, cache: dict, *, act, dtype=jnp.float32):
 
     K, V = cache["k"], cache["v"]
     x = x[None]                                                            # (1, D)
-    # A Python loop over the layers, each writing its new key and value into the whole cache in place: a
-    # scan over the layers would slice the cache into per-layer inputs and stack the outputs back, and
-    # under vmap that moved the batch axis of the whole cache twice a step. Lift's paper-size step at 500
-    # environments on the CPU: 217 ms scanned, 112 ms so (docs/performance.md#stream-attention).
+    # A Python loop over the layers, each writing its key and value into the whole cache in place: a scan would
+    # slice the cache into per-layer inputs and stack them back, under vmap moving the whole cache's batch axis
+    # twice a step, twice as slow (docs/performance.md#stream-attention).
     for layer in range(K.shape[0]):
         bp = jax.tree.map(lambda a: a[layer], p)
         h = layer_norm(bp["ln1"], x)

@@ -51,9 +51,8 @@ def load_model(scene: str, tool: str | None = None, hand_wrench: bool = False) -
         scene's panda.xml as it is if None (see :func:`tool_spec`).
       hand_wrench: add :data:`HAND_WRENCH_SENSOR`, a contact sensor of the hand's subtree (hand, fingers or
         tool) reduced to the net force: its 9 values are the net force and torque the hand exerts on what it
-        touches (world frame) and the force-weighted centroid they act at. MuJoCo C computes it in every
-        step; :func:`wrench_from_sensor` turns it into :func:`contact_wrench`'s wrench. Sensors do not change
-        the dynamics. The MJX models go without it (MJX reads its contacts directly).
+        touches (world frame) and the force-weighted centroid they act at, for :func:`wrench_from_sensor`.
+        Sensors do not change the dynamics; the MJX models go without it (MJX reads its contacts directly).
     """
     if tool is None and not hand_wrench:
         return mujoco.MjModel.from_xml_path(asset_path(scene))
@@ -77,8 +76,8 @@ def tool_spec(scene: str, tool: str) -> mujoco.MjSpec:
 
     Removes from the hand body the fingers, their actuators, the hand's own geoms and its fingertip TCP
     site, gives the hand no mass of its own (the gripper housing goes with the gripper), and attaches the
-    tool file's body ``"tool"`` to the hand flange. The tool file supplies the new ``"tcp"`` site.
-    One arm file serves both kinds of scene, and a gripper scene compiles exactly as before.
+    tool file's body ``"body"`` to the hand flange, its names prefixed ``"tool_"``; the tool's ``"tcp"`` site
+    keeps its name. One arm file serves both kinds of scene.
     """
     spec = mujoco.MjSpec.from_file(asset_path(scene))
     hand = spec.body("hand")
@@ -117,8 +116,7 @@ def make_robot(mj_model: mujoco.MjModel) -> Robot:
     finger_ctrl = [mj_model.actuator(n).id for n in GRIPPER_ACTUATORS] if has_gripper else []
     arm_ctrl = np.array([mj_model.actuator(f"motor{i}").id for i in range(1, 8)])
     hand = mj_model.body("hand").id
-    # Every body in the hand's subtree (hand and fingers, or the tool) counts as the end effector for contact wrenches.
-    # (MuJoCo numbers a body after its parent.)
+    # The hand's subtree (hand and fingers, or the tool) is the end effector; MuJoCo numbers a body after its parent.
     in_hand = np.arange(mj_model.nbody) == hand
     for b in range(hand + 1, mj_model.nbody):
         in_hand[b] = in_hand[mj_model.body_parentid[b]]
@@ -185,12 +183,11 @@ def kinematics(m: mjx.Model, robot: Robot, d: mjx.Data, mass: jax.Array | None =
 
 
 def contact_wrench(m: mjx.Model, robot: Robot, d: mjx.Data) -> jax.Array:
-    """Wrench the environment applies to the hand and fingers (6,) [N, N·m about the TCP], world frame.
+    """Wrench the environment applies to the hand's subtree (6,) [N, N·m about the TCP], world frame.
 
-    This is the interaction force ``f_e`` of the paper's ablation. Reads the constraint forces of the last
-    solve in ``d``: MJX's contacts, or, in data from mujoco C that carries :data:`HAND_CONTACT` (the
-    :data:`HAND_WRENCH_SENSOR`'s values; ``physics.mujoco_c``), those. Either way the moment is about the TCP
-    of ``d``'s own kinematics.
+    The interaction force ``f_e`` of the paper's ablation, from the last solve in ``d``: the
+    :data:`HAND_WRENCH_SENSOR`'s values where ``d`` carries :data:`HAND_CONTACT` (data from ``physics.mujoco_c``),
+    else MJX's contacts. Either way the moment is about the TCP of ``d``'s own kinematics.
     """
     net = getattr(d, HAND_CONTACT, None)
     if net is not None:

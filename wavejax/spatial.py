@@ -52,11 +52,8 @@ def quat_integrate_world(q, w, dt):
 
 
 def orientation_error(q_ref, q):
-    """Orientation error used by the impedance law (docs/spec.md §2).
-
-    The vector part of ``q_ref (x) conj(q)``, with the sign chosen so the scalar part is >= 0 (the short
-    way round). For small errors it is half the rotation vector from ``q`` to ``q_ref`` in the world frame.
-    """
+    """Orientation error of the impedance law (docs/spec.md §2.4): the vector part of ``q_ref (x) conj(q)``,
+    signed so its scalar part is >= 0; for small errors half the rotation vector from ``q`` to ``q_ref`` (world)."""
     dq = quat_mul(q_ref, quat_conj(q))
     return jnp.where(dq[..., :1] < 0, -1.0, 1.0) * dq[..., 1:]
 

@@ -18,15 +18,8 @@ import jax.numpy as jnp
 
 
 def port_impedance(b_v, b_w):
-    """Impedance vector of a 6-D port.
-
-    Args:
-      b_v: linear wave impedance [N·s/m], scalar or (...,).
-      b_w: angular wave impedance [N·m·s/rad], scalar or (...,).
-
-    Returns:
-      (..., 6) impedance, linear part first.
-    """
+    """(..., 6) impedance of a 6-D port, linear part first, from ``b_v`` [N·s/m] and ``b_w`` [N·m·s/rad], each
+    a scalar or (...,)."""
     b_v, b_w = jnp.broadcast_arrays(jnp.asarray(b_v, jnp.float32), jnp.asarray(b_w, jnp.float32))
     return jnp.concatenate([jnp.repeat(b_v[..., None], 3, -1), jnp.repeat(b_w[..., None], 3, -1)], axis=-1)
 
@@ -50,8 +43,7 @@ def from_waves(u, v, b):
     """Waves to power variables: ``xd = (u + v)/sqrt(2b)``, ``f = sqrt(b/2)(u - v)``.
 
     Args:
-      u: input wave (..., n) [sqrt(W)].
-      v: output wave (..., n) [sqrt(W)].
+      u, v: input and output waves, each (..., n) [sqrt(W)].
       b: wave impedance, broadcastable to (..., n).
 
     Returns:
