@@ -67,6 +67,11 @@ def test_the_mjx_adapter_reads_contacts_and_constraint_rows(lift_wa, lift_vreset
     n = c.geom.shape[0]
     assert n > 0 and c.frame.shape == (n, 3, 3) and c.force.shape == (n, 6) and c.dist.shape == (n,)
     assert mjx_physics.contact_friction(d).shape[-1] == 5
+    # data_shapes, which the C backend reads MJX's layout from, is the shape of the data start returns
+    want = jax.eval_shape(lift_wa.physics.start, m, jnp.zeros(m.nq), jnp.zeros(m.nu))
+    assert jax.tree.structure(mjx_physics.data_shapes(m)) == jax.tree.structure(want)
+    assert all(jax.tree.leaves(jax.tree.map(lambda a, b: (a.shape, a.dtype) == (b.shape, b.dtype),
+                                            mjx_physics.data_shapes(m), want)))
     # at the reset pose the hand touches nothing: no wrench
     np.testing.assert_array_equal(np.asarray(wrench), 0.0)
 

@@ -22,6 +22,11 @@ def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
     return mjx.put_model(mj_model, impl="jax")
 
 
+def data_shapes(m: mjx.Model) -> mjx.Data:
+    """Shape structs of an environment's data as ``start`` returns it, without tracing the forward pass."""
+    return jax.eval_shape(mjx.make_data, m)
+
+
 def constraint_rows(d: mjx.Data) -> int:
     """The number of constraint rows ``d`` has room for (static)."""
     return int(d._impl.efc_J.shape[0])

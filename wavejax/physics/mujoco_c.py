@@ -355,7 +355,7 @@ def make(mj_model: mujoco.MjModel, sensored: mujoco.MjModel, robot, probe: Calla
       episode_example: an episode's shape structs (``jax.eval_shape`` of the task's ``sample_episode``).
     """
     m = mjx_backend.put_model(mj_model)
-    d_example = jax.eval_shape(mjx_backend.make(mj_model).start, m, jnp.zeros(mj_model.nq), jnp.zeros(mj_model.nu))
+    d_example = mjx_backend.data_shapes(m)
     read = fields_read(probe, m, d_example, episode_example)
     layout = Layout(read)
     found = episode_fields(episode_model, m, episode_example)
