@@ -244,6 +244,18 @@ def lift_vstep(lift_wa):
     return jax.jit(jax.vmap(lift_wa.step))
 
 
+@pytest.fixture(scope="session")
+def lift_c_vreset(lift_c):
+    """``jit(vmap(reset))`` of Lift WA on mujoco C over (params, keys, sim ids), VBATCH environments."""
+    return jax.jit(jax.vmap(lift_c.reset))
+
+
+@pytest.fixture(scope="session")
+def lift_c_vstep(lift_c):
+    """``jit(vmap(step))`` of Lift WA on mujoco C over (params, states, actions), VBATCH environments."""
+    return jax.jit(jax.vmap(lift_c.step))
+
+
 BATCH, CHUNK = 50, 25  # teleoperated Lift, shared by the collection, Lift, label, dataset and training tests
 
 

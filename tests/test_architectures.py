@@ -41,9 +41,9 @@ def test_same_training_pairs_only_architectures_that_learn_the_same_thing():
     assert pairs == {(a, a) for a in names} | {("WA", "WA_INT"), ("WA_INT", "WA")}
 
 
-# MA compiles its own vmapped step (about 1.3 minutes); WA uses the session's
+# on the backend that collected them (mujoco C): MA compiles its own vmapped step, WA uses the session's
 @pytest.mark.parametrize("arch", [pytest.param("MA", marks=pytest.mark.slow), "WA"])
-def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vstep, arch):
+def test_20hz_labels_replay_to_success(collected, lift_c, lift_c_vreset, lift_c_vstep, arch):
     # The labels a policy learns (means over each 20 Hz step) are enough to redo the demo open loop
     # through the architecture's own controller and hold/ramp: perfect imitation would succeed. (MA's ramp
     # lags the executed reference by half a step, so an occasional grasp slips: 7 of 8 seen.)
@@ -51,9 +51,9 @@ def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vst
     keep = np.flatnonzero(np.asarray(ts.success))[:8]  # 8: the width of the session's vmapped WA step
     arrays = collect.demo_arrays(recs, keep)
     if arch == "WA":
-        reset, step, p = lift_vreset, lift_vstep, lift_wa.default_params()
+        reset, step, p = lift_c_vreset, lift_c_vstep, lift_c.default_params()
     else:
-        task = tasks.make("lift", arch=arch)
+        task = tasks.make("lift", arch=arch, backend="c")
         reset, step, p = jax.jit(jax.vmap(task.reset)), jax.jit(jax.vmap(task.step)), task.default_params()
     label = architectures.get(arch).label
     acts = np.concatenate([arrays[label], arrays["gripper"][..., None]], -1)
@@ -63,7 +63,7 @@ def test_20hz_labels_replay_to_success(collected, lift_wa, lift_vreset, lift_vst
 
     params = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(keep),) + x.shape), p)
     # run_episode resets with the first of three keys split from the episode key
-    s = reset(params, jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys[keep]))
+    s = reset(params, jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys[keep]), jnp.arange(len(keep)))
     ee = []
     for t in range(acts.shape[1]):
         ee.append(s.obs["ee_pos"])

@@ -76,14 +76,14 @@ def test_the_mjx_adapter_reads_contacts_and_constraint_rows(lift_wa, lift_vreset
     np.testing.assert_array_equal(np.asarray(wrench), 0.0)
 
 
-def test_backends_start_from_the_same_states(lift_wa, lift_c, lift_vreset):
+def test_backends_start_from_the_same_states(lift_wa, lift_c, lift_vreset, lift_c_vreset):
     """From the same keys both backends sample the same episodes and start states bitwise; the kinematics
     MuJoCo C computes (float64, then float32) agree with MJX's to float32 rounding."""
     keys = jax.random.split(jax.random.key(3), VBATCH)
     p = lift_wa.default_params()
     params = jax.tree.map(lambda x: jnp.broadcast_to(x, (VBATCH,) + x.shape), p)
     m = lift_vreset(params, keys)
-    c = jax.jit(jax.vmap(lift_c.reset))(params, keys, jnp.arange(VBATCH))
+    c = lift_c_vreset(params, keys, jnp.arange(VBATCH))
     for a, b in zip(jax.tree.leaves(m.episode), jax.tree.leaves(c.episode)):
         np.testing.assert_array_equal(a, b)
     for k in ("qpos", "qvel"):
@@ -94,7 +94,8 @@ def test_backends_start_from_the_same_states(lift_wa, lift_c, lift_vreset):
         np.testing.assert_allclose(m.obs[k], c.obs[k], atol=2e-6, err_msg=k)
 
 
-def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_c, lift_vreset, lift_vstep):
+def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_c, lift_vreset, lift_vstep, lift_c_vreset,
+                                                       lift_c_vstep):
     """The same reset states and held action through MJX (float32) and mujoco C (float64), eight policy
     steps of 25 ticks, by the very same step function: the arm, fingers and cube end within 1e-4 of each
     other, against 3 mrad or more of travel."""
@@ -103,10 +104,9 @@ def test_c_physics_follows_mjx_over_eight_policy_steps(lift_wa, lift_c, lift_vre
     params = jax.tree.map(lambda x: jnp.broadcast_to(x, (VBATCH,) + x.shape), p)
     actions = jnp.broadcast_to(ACTION, (VBATCH, 7))
     s0 = lift_vreset(params, keys)
-    c_step = jax.jit(jax.vmap(lift_c.step))
-    s, c = s0, jax.jit(jax.vmap(lift_c.reset))(params, keys, jnp.arange(VBATCH))
+    s, c = s0, lift_c_vreset(params, keys, jnp.arange(VBATCH))
     for _ in range(8):
-        s, c = lift_vstep(params, s, actions), c_step(params, c, actions)
+        s, c = lift_vstep(params, s, actions), lift_c_vstep(params, c, actions)
     assert not np.asarray(c.nan).any() and (np.asarray(c.t) == 8).all()
     qpos = np.asarray(s.data.qpos)
     travel = np.abs(qpos - np.asarray(s0.data.qpos))[:, lift_wa.robot.arm_qpos].max(1)

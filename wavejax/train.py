@@ -122,16 +122,16 @@ def loss_and_grad(pcfg: PolicyConfig, seq: data.Sequences, params, idx, key, dro
     ``mesh`` as the module docstring says."""
     keys = jax.random.split(key, idx.shape[0])
 
-    def grad(params, idx, keys, axis=None):
+    def grad(params, idx, keys, seq, axis=None):
         loss = lambda p: example_loss(pcfg, p, seq, idx, keys, True, dropout, axis, length, count)  # noqa: E731
         return jax.value_and_grad(loss)(params)
 
     if mesh is None:
-        return grad(params, idx, keys)
-    shard = lambda params, idx, keys: jax.lax.psum(grad(params, idx, keys, DATA_AXIS), DATA_AXIS)  # noqa: E731
+        return grad(params, idx, keys, seq)
+    shard = lambda *args: jax.lax.psum(grad(*args, DATA_AXIS), DATA_AXIS)  # noqa: E731
     P = jax.sharding.PartitionSpec
-    return jax.shard_map(shard, mesh=mesh, in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS)), out_specs=P(),
-                         check_vma=False)(params, idx, keys)
+    return jax.shard_map(shard, mesh=mesh, in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS), P()), out_specs=P(),
+                         check_vma=False)(params, idx, keys, seq)
 
 
 def steps_per_epoch(tcfg: TrainConfig, n_examples: int) -> int:
@@ -265,9 +265,18 @@ def epoch_step(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan:
 
 def make_epoch_fn(pcfg: PolicyConfig, tcfg: TrainConfig, seq: data.Sequences, plan: EpochPlan):
     """Jitted :func:`epoch_step` ``(params, opt_state, key) -> (params, opt_state, metrics)``, data-parallel
-    over :func:`data_devices` devices."""
-    hp, mesh = hyper(tcfg, pcfg), data_mesh(tcfg)
-    return parallel.jit_on(lambda params, opt, key: epoch_step(pcfg, tcfg, seq, plan, params, opt, key, hp, mesh), mesh)
+    over :func:`data_devices` devices. The dataset and :func:`hyper` are arguments of the program, not
+    constants in it, so runs that differ only in them (a learning rate, another split's values) share it."""
+    mesh = data_mesh(tcfg)
+    hp = Hyper(*(jnp.asarray(x, jnp.float32) for x in hyper(tcfg, pcfg)))
+    hp, seq = parallel.replicate((hp, seq), mesh)
+    fn = parallel.jit_on(lambda params, opt, key, hp, seq: epoch_step(pcfg, tcfg, seq, plan, params, opt, key, hp, mesh),
+                         mesh)
+    def epoch(params, opt, key):
+        return fn(params, opt, key, hp, seq)
+
+    epoch._cache_size = fn._cache_size  # the compiled programs, which a test counts
+    return epoch
 
 
 def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
@@ -279,11 +288,11 @@ def make_val_fn(pcfg: PolicyConfig, seq: data.Sequences, batch: int):
     real = (np.arange(n * batch) < W).reshape(n, batch, 1)  # not the padding that fills the last batch
 
     @jax.jit
-    def val(params):
+    def val(params, seq):
         pred, target, mask = jax.lax.map(lambda i: predict(pcfg, params, seq, i), jnp.asarray(idx))
         return masked_mse(pred, target, mask * real)
 
-    return val
+    return lambda params: val(params, seq)
 
 
 def task_for(tcfg: TrainConfig, backend: str = "auto"):
