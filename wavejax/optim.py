@@ -37,7 +37,9 @@ def init(params) -> AdamState:
 
 
 def global_norm(tree) -> jax.Array:
-    return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
+    # each leaf reduced as a vector: XLA's CPU compiler took 18 s over the small test net's 29 leaves
+    # reduced in their own shapes (0.5 s so), for the same sums
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x.reshape(-1))) for x in jax.tree.leaves(tree)))
 
 
 @jax.named_scope("adamw")
