@@ -42,7 +42,7 @@ def test_same_training_pairs_only_architectures_that_learn_the_same_thing():
 
 
 # on the backend that collected them (mujoco C): MA compiles its own vmapped step, WA uses the session's
-@pytest.mark.parametrize("arch", [pytest.param("MA", marks=pytest.mark.slow), "WA"])
+@pytest.mark.parametrize("arch", ["MA", "WA"])
 def test_20hz_labels_replay_to_success(collected, lift_c, lift_c_vreset, lift_c_vstep, arch):
     # The labels a policy learns (means over each 20 Hz step) are enough to redo the demo open loop
     # through the architecture's own controller and hold/ramp: perfect imitation would succeed. (MA's ramp
