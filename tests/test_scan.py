@@ -34,3 +34,17 @@ def test_vmapped_scan_equals_separate_runs(synthetic, tmp_path):
     with pytest.raises(ValueError, match="cannot be scanned"):
         scan.scan_members(base, pcfg, [{"embed": 64}])
 
+
+
+def test_a_failed_sweep_loses_no_members_checkpoint(synthetic, tmp_path, monkeypatch):
+    """The members' checkpoints are written before their evaluation sweep runs."""
+    def failing(*args, **kwargs):
+        raise RuntimeError("the sweep failed")
+
+    monkeypatch.setattr(scan.sweep, "run", failing)
+    base = train_config(synthetic, tmp_path, epochs=1, eval_every=1, out=str(tmp_path / "scan"), devices=1)
+    with pytest.raises(RuntimeError, match="the sweep failed"):
+        scan.scan(base, SMALL, [{"seed": 0}, {"seed": 1}], eval_cfg=scan.sweep.SweepConfig(seeds=1, envs=1))
+    for i in range(2):
+        tc, _, _ = config.load_policy(tmp_path / "scan" / f"member_{i}" / "last.ckpt")
+        assert tc.seed == i

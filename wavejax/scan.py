@@ -48,17 +48,17 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     keys and :class:`wavejax.train.Hyper`.
 
     Member ``m`` is the computation ``train`` runs with its configs (``scan_members``), up to vmap's float
-    reassociation. Runs ``schedule.epochs`` epochs (no early stop), then evaluates every member with one
-    sweep over the stacked params on ``backend`` (``eval_cfg``, a ``sweep.SweepConfig`` checked before the
-    training; None: ``evaluation.eval_envs`` environments of one seed, none if 0) and, with ``tcfg.out``,
-    writes each member's checkpoint to ``out/member_<i>/last.ckpt``.
+    reassociation. Runs ``schedule.epochs`` epochs (no early stop); with ``tcfg.out``, writes each member's
+    checkpoint to ``out/member_<i>/last.ckpt``; then evaluates every member with one sweep over the stacked
+    params on ``backend`` (``eval_cfg``, a ``sweep.SweepConfig`` checked before the training; None:
+    ``evaluation.eval_envs`` environments of one seed, none if 0).
 
     Returns:
       ``{"members": [row, ...], "history", "seconds", ...}``: a member's row holds its hyperparameters, final
       ``loss`` and ``val_loss``, ``rollout_success`` (the mean over the grid's points and its seeds x
       environments; ``rollout_success_by_point`` too when the grid has axes), ``rollout_nan`` and
-      ``checkpoint`` (None where not done); ``history`` has per-epoch ``loss`` and ``val_loss`` lists over
-      members.
+      ``checkpoint`` (None where not done); ``history`` has per-epoch ``loss``, ``lr``, ``grad_norm`` and
+      ``val_loss`` lists over members.
     """
     if not members:
         raise ValueError("scan: no members")
@@ -95,12 +95,19 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
     seconds = time.perf_counter() - t_start
     params, opt = parallel.unreplicate((params, opt), mesh)
     member = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
+    saved = {}  # each member's checkpoint, written before the sweep so that a failed sweep loses no training
+    for i, (t, p) in enumerate(cfgs if tcfg.out else ()):
+        saved[i] = str(Path(tcfg.out) / f"member_{i}" / "last.ckpt")
+        own = [{k: v[i] if isinstance(v, list) else v for k, v in h.items()} for h in history]
+        checkpoint.save(saved[i], config=config_lib.run_config(t, p), params=member(params, i),
+                        opt_state=member(opt, i)._asdict(), dataset=manifest["sha256"],
+                        metadata=train.metadata(epochs, own, steps, scan_member=i))
     swept = sweep.run(task, pcfg, [member(params, i) for i in range(len(cfgs))], eval_cfg)["rows"] if eval_cfg else []
     rows = []
     for i, (t, p) in enumerate(cfgs):
         row = {"member": i, "seed": t.seed, **train.hyper(t, p)._asdict(), "loss": history[-1]["loss"][i],
                "val_loss": history[-1]["val_loss"][i] if val_fn else None, "rollout_success": None,
-               "rollout_nan": None, "checkpoint": None}
+               "rollout_nan": None, "checkpoint": saved.get(i)}
         points = [r for r in swept if r.get("checkpoint", 0) == i]  # its rows, in the grid's order
         if points:
             row["rollout_success"] = float(np.mean([r["mean"] for r in points]))
@@ -108,12 +115,6 @@ def scan(tcfg: TrainConfig, pcfg: PolicyConfig, members: list[dict], *, eval_cfg
             if eval_cfg.axes:
                 row["rollout_success_by_point"] = {sweep.point_label(q): r["mean"]
                                                    for q, r in zip(eval_cfg.points, points)}
-        if tcfg.out:
-            row["checkpoint"] = str(Path(tcfg.out) / f"member_{i}" / "last.ckpt")
-            own = [{k: v[i] if isinstance(v, list) else v for k, v in h.items()} for h in history]
-            meta = train.metadata(epochs, own, steps, scan_member=i)
-            checkpoint.save(row["checkpoint"], config=config_lib.run_config(t, p), params=member(params, i),
-                            opt_state=member(opt, i)._asdict(), dataset=manifest["sha256"], metadata=meta)
         rows.append(row)
     return {"members": rows, "history": history, "seconds": round(seconds, 2), "steps_per_epoch": steps,
             "data_devices": train.data_devices(tcfg), "params": params, "policy_config": pcfg, "task": task}
